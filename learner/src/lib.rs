@@ -1,0 +1,1 @@
+//! The TRPO learner for goal-conditioned policies.

@@ -1,0 +1,5 @@
+//! The vocabulary every arcrl process speaks: environments and tasks, the random number
+//! generator, and (in later modules) the neural-network core, messages and configuration.
+
+pub mod env;
+pub mod rng;

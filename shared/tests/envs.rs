@@ -1,0 +1,266 @@
+//! Physics a user would check by eye, determinism, reset round trips and bad input, per environment.
+
+use arcrl_shared::env::ant::{joint_limits, Ant};
+use arcrl_shared::env::nav2d::{Layout, Nav2d};
+use arcrl_shared::env::pendulum::{angle_normalize, pendulum_update};
+use arcrl_shared::env::{make_env, Env, EnvBatch, EnvConfig, EnvError, ENV_NAMES};
+use arcrl_shared::rng::Rng;
+
+fn run(env: &mut dyn Env, actions: impl Fn(usize) -> Vec<f32>, steps: usize) -> Vec<Vec<f32>> {
+    let spec = env.spec().clone();
+    let goal = vec![0.0; spec.goal_dim];
+    let mut s = vec![0.0; spec.state_dim];
+    let mut out = Vec::new();
+    for t in 0..steps {
+        env.step(&actions(t), &goal, &mut s).unwrap();
+        out.push(s.clone());
+    }
+    out
+}
+
+#[test]
+fn nav2d_wall_stops_the_point_and_the_gap_lets_it_through() {
+    let mut env = Nav2d::new(Layout::Wall, &EnvConfig::default()).unwrap();
+    // Below the gap: driving right ends exactly at the wall's left face.
+    env.reset_to(&[-0.8, -0.5]).unwrap();
+    let traj = run(&mut env, |_| vec![1.0, 0.0], 30);
+    let wall_face = -env.blocks()[0].x1;
+    let last = traj.last().unwrap();
+    assert_eq!(last[0], wall_face, "stopped at the wall face");
+    assert_eq!(last[1], -0.5);
+    // Through the gap (centred at y = 0.5): the point crosses to the right half.
+    env.reset_to(&[-0.8, 0.5]).unwrap();
+    let last = run(&mut env, |_| vec![1.0, 0.0], 30).pop().unwrap();
+    assert!(last[0] > 0.9, "crossed through the gap: {last:?}");
+}
+
+#[test]
+fn nav2d_rooms_doorways_connect_all_four_rooms() {
+    let mut env = Nav2d::new(Layout::Rooms, &EnvConfig::default()).unwrap();
+    // Room (−,−) → (+,−) through the doorway at y = −0.5, then up through the doorway at x = 0.5.
+    env.reset_to(&[-0.8, -0.5]).unwrap();
+    let mut s = run(&mut env, |_| vec![1.0, 0.0], 15).pop().unwrap();
+    assert!(s[0] > 0.4, "{s:?}");
+    env.reset_to(&[0.5, -0.8]).unwrap();
+    s = run(&mut env, |_| vec![0.0, 1.0], 20).pop().unwrap();
+    assert!(s[1] > 0.9, "{s:?}");
+    // A wall elsewhere stops it: from (−0.8, −0.2) going up hits the horizontal wall.
+    env.reset_to(&[-0.8, -0.2]).unwrap();
+    s = run(&mut env, |_| vec![0.0, 1.0], 20).pop().unwrap();
+    assert!(s[1] < 0.0, "{s:?}");
+}
+
+#[test]
+fn nav2d_rapier_cross_check_matches_analytic() {
+    use arcrl_shared::env::nav2d::rapier_check::Nav2dRapier;
+    for layout in [Layout::Wall, Layout::Rooms] {
+        let mut analytic = Nav2d::with_radius(layout, &EnvConfig::default(), Nav2dRapier::RADIUS).unwrap();
+        let mut physics = Nav2dRapier::new(layout, 2.0);
+        let mut rng = Rng::new(3);
+        let (mut worst, mut close, mut total) = (0.0f32, 0usize, 0usize);
+        for _episode in 0..20 {
+            let mut s = vec![0.0; 2];
+            analytic.reset(&mut rng, &mut s);
+            physics.reset_to(&s);
+            let mut a_state = vec![0.0; 2];
+            for _ in 0..50 {
+                let a = [rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)];
+                analytic.step(&a, &[0.0, 0.0], &mut a_state).unwrap();
+                let p = physics.step(&a);
+                let e = (p[0] - a_state[0]).abs().max((p[1] - a_state[1]).abs());
+                worst = worst.max(e);
+                close += usize::from(e < 0.005);
+                total += 1;
+                s.copy_from_slice(&a_state);
+                // Resync so one contact's small difference does not compound.
+                physics.reset_to(&a_state);
+            }
+        }
+        // The ball's rounded contact deflects around wall corners where the analytic point meets a
+        // square corner, so a few corner steps differ; everywhere else they agree to 5 mm, and no
+        // step differs by the width of a wall (nobody passes a wall the other one stops at).
+        let frac = close as f32 / total as f32;
+        assert!(frac > 0.95, "{layout:?}: only {frac} of steps agree within 5 mm");
+        assert!(worst < 0.1, "{layout:?}: rapier and analytic differ by {worst} m");
+    }
+}
+
+#[test]
+fn wheeled_drives_straight_at_the_expected_speed_and_turns_in_place() {
+    let mut env = make_env("wheeled", &EnvConfig::default()).unwrap();
+    env.reset_to(&[-1.0, 0.0, 1.0, 0.0, 0.0, 0.0]).unwrap();
+    let traj = run(env.as_mut(), |_| vec![0.5, 0.5], 30);
+    let s = traj.last().unwrap();
+    // 0.5 × 10 rad/s × 0.1 m = 0.5 m/s forward.
+    assert!((s[4] - 0.5).abs() < 0.05, "forward speed {}", s[4]);
+    assert!(s[1].abs() < 0.05 && s[3].abs() < 0.05, "drove straight: {s:?}");
+    let travelled = s[0] + 1.0;
+    assert!((travelled - 0.5 * 1.5).abs() < 0.15, "travelled {travelled} m in 1.5 s");
+    // Opposite wheel speeds: yaw in place at (v_r − v_l) / (2 · half-track) = 2.5 rad/s.
+    env.reset_to(&[0.0, 0.0, 1.0, 0.0, 0.0, 0.0]).unwrap();
+    let s = run(env.as_mut(), |_| vec![-0.5, 0.5], 10).pop().unwrap();
+    assert!(s[0].abs() < 0.05 && s[1].abs() < 0.05, "turned in place: {s:?}");
+    assert!((s[5].abs() - 2.5).abs() < 0.4, "yaw rate {}", s[5]);
+}
+
+#[test]
+fn pusher_moves_the_block_and_friction_stops_it() {
+    let mut env = make_env("pusher", &EnvConfig::default()).unwrap();
+    env.reset_to(&[-0.5, 0.0, 0.06, 0.0, 0.0, 0.1]).unwrap();
+    // Push +x for 8 steps (0.8 m of end-effector travel), then lift away and wait.
+    let traj = run(env.as_mut(), |t| if t < 8 { vec![1.0, 0.0, 0.0] } else { vec![0.0, 0.0, 1.0] }, 30);
+    let after_push = &traj[10];
+    let end = traj.last().unwrap();
+    assert!(end[3] > 0.1, "block moved: {end:?}");
+    assert!((end[3] - traj[25][3]).abs() < 1e-3, "block stopped by friction: {} vs {}", end[3], traj[25][3]);
+    assert!((end[5] - 0.1).abs() < 0.01, "block rests on the table: {end:?} (after push {after_push:?})");
+}
+
+#[test]
+fn ant_random_torques_stay_physical() {
+    let mut ant = Ant::new(&EnvConfig::default()).unwrap();
+    let mut rng = Rng::new(11);
+    let mut s = vec![0.0; 15];
+    ant.reset(&mut rng, &mut s);
+    let (mut worst_pen, mut worst_limit) = (0.0f32, 0.0f32);
+    for _ in 0..1000 {
+        let a: Vec<f32> = (0..8).map(|_| rng.range(-1.0, 1.0)).collect();
+        ant.step(&a, &[0.0; 15], &mut s).unwrap();
+        assert!(s.iter().all(|x| x.is_finite()), "NaN in {s:?}");
+        worst_pen = worst_pen.max(-ant.lowest_point());
+        for k in 0..8 {
+            let (lo, hi) = joint_limits(k);
+            worst_limit = worst_limit.max(lo - s[7 + k]).max(s[7 + k] - hi);
+        }
+    }
+    eprintln!("ant: penetration {worst_pen} m, limit violation {} deg", worst_limit.to_degrees());
+    assert!(worst_pen < 0.05, "feet sink {worst_pen} m into the floor");
+    assert!(worst_limit.to_degrees() < 5.0, "joint limit violated by {}°", worst_limit.to_degrees());
+}
+
+#[test]
+fn pendulum_matches_the_closed_form_update() {
+    let mut env = make_env("pendulum", &EnvConfig::default()).unwrap();
+    let (mut th, mut thd) = (2.0f32, -0.5f32);
+    env.reset_to(&[th.cos(), th.sin(), thd]).unwrap();
+    let mut s = vec![0.0; 3];
+    for t in 0..50 {
+        let u = ((t as f32) * 0.3).sin() * 3.0; // exceeds the bound: clipped to ±2
+        let r = env.step(&[u], &[], &mut s).unwrap().reward;
+        let dot_new = (thd + (15.0 * th.sin() + 3.0 * u.clamp(-2.0, 2.0)) * 0.05).clamp(-8.0, 8.0);
+        let cost = angle_normalize(th).powi(2) + 0.1 * thd * thd + 0.001 * u.clamp(-2.0, 2.0).powi(2);
+        th += dot_new * 0.05;
+        thd = dot_new;
+        assert!((r + cost).abs() < 1e-4, "reward {r} vs {}", -cost);
+        assert!(
+            (s[0] - th.cos()).abs() < 1e-4 && (s[1] - th.sin()).abs() < 1e-4 && (s[2] - thd).abs() < 1e-4
+        );
+    }
+    let (t2, d2, _) = pendulum_update(0.0, 0.0, 0.0);
+    assert_eq!((t2, d2), (0.0, 0.0), "upright at rest stays");
+}
+
+#[test]
+fn every_env_is_deterministic_and_resets_to_a_state() {
+    for name in ENV_NAMES {
+        let mut env = make_env(name, &EnvConfig::default()).unwrap();
+        let spec = env.spec().clone();
+        let rollout = |env: &mut dyn Env, seed: u64| {
+            let mut rng = Rng::new(seed);
+            let mut s = vec![0.0; spec.state_dim];
+            let mut g = vec![0.0; spec.goal_dim];
+            env.reset(&mut rng, &mut s);
+            env.sample_goal(&mut rng, &mut g);
+            let mut all = s.clone();
+            for _ in 0..40 {
+                let a: Vec<f32> = (0..spec.action_dim).map(|_| rng.range(-1.0, 1.0)).collect();
+                env.step(&a, &g, &mut s).unwrap();
+                all.extend_from_slice(&s);
+            }
+            all
+        };
+        let a = rollout(env.as_mut(), 5);
+        let b = rollout(env.as_mut(), 5);
+        assert_eq!(a, b, "{name}: same seed, different trajectory");
+        // Reset-to-state round trip: the state read back is the state set, and rolling out from a
+        // state reached mid-trajectory reproduces the continuation bitwise.
+        let mut rng = Rng::new(9);
+        let mut s = vec![0.0; spec.state_dim];
+        env.reset(&mut rng, &mut s);
+        let goal = vec![0.0; spec.goal_dim];
+        let act: Vec<f32> = vec![0.3; spec.action_dim];
+        for _ in 0..5 {
+            env.step(&act, &goal, &mut s).unwrap();
+        }
+        let mid = s.clone();
+        env.reset_to(&mid).unwrap();
+        let mut back = vec![0.0; spec.state_dim];
+        env.state(&mut back);
+        let err = mid.iter().zip(&back).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+        // 2e-3: the Ant's hard joint limits can overshoot by ~1e-3 rad and reset_to clamps them in.
+        assert!(err < 2e-3, "{name}: reset_to read-back error {err}: {mid:?} vs {back:?}");
+        let mut first = vec![0.0; spec.state_dim];
+        env.step(&act, &goal, &mut first).unwrap();
+        env.reset_to(&mid).unwrap();
+        let mut second = vec![0.0; spec.state_dim];
+        env.step(&act, &goal, &mut second).unwrap();
+        assert_eq!(first, second, "{name}: stepping from a restored state is not reproducible");
+    }
+}
+
+#[test]
+fn bad_actions_are_rejected_with_a_clear_error() {
+    for name in ENV_NAMES {
+        let mut env = make_env(name, &EnvConfig::default()).unwrap();
+        let spec = env.spec().clone();
+        let goal = vec![0.0; spec.goal_dim];
+        let mut s = vec![0.0; spec.state_dim];
+        env.reset(&mut Rng::new(1), &mut s);
+        let before = s.clone();
+        let err = env.step(&vec![0.0; spec.action_dim + 1], &goal, &mut s).unwrap_err();
+        assert!(matches!(err, EnvError::ActionLength { .. }), "{err}");
+        assert!(err.to_string().contains("expected"), "{err}");
+        let mut nan = vec![0.0; spec.action_dim];
+        nan[0] = f32::NAN;
+        let err = env.step(&nan, &goal, &mut s).unwrap_err();
+        assert!(err.to_string().contains("not finite"), "{err}");
+        let mut now = vec![0.0; spec.state_dim];
+        env.state(&mut now);
+        assert_eq!(before, now, "{name}: a rejected action changed the state");
+        let mut bad_state = before.clone();
+        bad_state[0] = f32::INFINITY;
+        assert!(env.reset_to(&bad_state).is_err());
+        assert!(env.reset_to(&before[1..]).is_err());
+    }
+    assert!(make_env("nav2d-wall", &EnvConfig { epsilon: Some(0.0), ..Default::default() }).is_err());
+    let unknown = make_env("nope", &EnvConfig::default()).err().unwrap();
+    assert!(unknown.to_string().contains("nav2d-wall"), "{unknown}");
+}
+
+#[test]
+fn batch_steps_in_parallel_like_single_envs() {
+    let n = 8;
+    let mut batch = EnvBatch::new(n, 42, || make_env("nav2d-rooms", &EnvConfig::default())).unwrap();
+    let mut states = vec![0.0; n * 2];
+    let mut goals = vec![0.0; n * 2];
+    batch.reset_all(&mut states, &mut goals);
+    let mut singles: Vec<Box<dyn Env>> = Vec::new();
+    for i in 0..n {
+        let mut e = make_env("nav2d-rooms", &EnvConfig::default()).unwrap();
+        e.reset_to(&states[2 * i..2 * i + 2]).unwrap();
+        singles.push(e);
+    }
+    let (mut next, mut rew, mut ok) = (vec![0.0; n * 2], vec![0.0; n], vec![0.0; n]);
+    let mut rng = Rng::new(0);
+    for _ in 0..30 {
+        let actions: Vec<f32> = (0..2 * n).map(|_| rng.range(-1.0, 1.0)).collect();
+        batch.step_all(&actions, &goals, &mut next, &mut rew, &mut ok).unwrap();
+        for i in 0..n {
+            let mut s = vec![0.0; 2];
+            let r = singles[i].step(&actions[2 * i..2 * i + 2], &goals[2 * i..2 * i + 2], &mut s).unwrap();
+            assert_eq!(&next[2 * i..2 * i + 2], &s[..]);
+            assert_eq!(rew[i], r.reward);
+        }
+    }
+    assert!(batch.step_all(&[0.0; 3], &goals, &mut next, &mut rew, &mut ok).is_err());
+}
