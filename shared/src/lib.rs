@@ -2,4 +2,5 @@
 //! generator, and (in later modules) the neural-network core, messages and configuration.
 
 pub mod env;
+pub mod nn;
 pub mod rng;

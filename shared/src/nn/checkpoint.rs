@@ -1,0 +1,141 @@
+//! Parameters saved as safetensors with metadata; written atomically, refused clearly when damaged.
+
+use super::gaussian::GaussianPolicy;
+use super::mlp::{Activation, Mlp};
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// Why a checkpoint could not be written or read.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    /// File-system failure.
+    #[error("checkpoint {path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    /// Not a readable safetensors file (truncated, corrupted, not safetensors).
+    #[error("checkpoint {path}: not a valid safetensors file (truncated or corrupted?): {reason}")]
+    Format { path: PathBuf, reason: String },
+    /// Readable, but not what was asked for or internally inconsistent.
+    #[error("checkpoint {path}: {reason}")]
+    Mismatch { path: PathBuf, reason: String },
+}
+
+/// Named f32 tensors and string metadata, as read from a file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Checkpoint {
+    /// Tensors by name (1-D; shapes live in the metadata).
+    pub tensors: HashMap<String, Vec<f32>>,
+    /// String metadata.
+    pub metadata: HashMap<String, String>,
+}
+
+/// Writes `tensors` and `metadata` to `path` atomically: a temporary file in the same folder,
+/// synced, then renamed over the target, so a crash never leaves half a checkpoint.
+pub fn save(
+    path: &Path,
+    tensors: &[(&str, &[f32])],
+    metadata: HashMap<String, String>,
+) -> Result<(), CheckpointError> {
+    let bytes: Vec<Vec<u8>> =
+        tensors.iter().map(|(_, t)| t.iter().flat_map(|x| x.to_le_bytes()).collect()).collect();
+    let views: Vec<(String, TensorView)> = tensors
+        .iter()
+        .zip(&bytes)
+        .map(|((name, t), b)| {
+            (name.to_string(), TensorView::new(Dtype::F32, vec![t.len()], b).expect("f32 view"))
+        })
+        .collect();
+    let data = safetensors::serialize(views, Some(metadata))
+        .map_err(|e| CheckpointError::Format { path: path.into(), reason: e.to_string() })?;
+    let io = |source| CheckpointError::Io { path: path.into(), source };
+    let tmp = path.with_extension("safetensors.tmp");
+    {
+        use std::io::Write;
+        let mut f = std::fs::File::create(&tmp).map_err(io)?;
+        f.write_all(&data).map_err(io)?;
+        f.sync_all().map_err(io)?;
+    }
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
+/// Reads a checkpoint written by [`save`].
+pub fn load(path: &Path) -> Result<Checkpoint, CheckpointError> {
+    let data = std::fs::read(path).map_err(|source| CheckpointError::Io { path: path.into(), source })?;
+    let st = SafeTensors::deserialize(&data)
+        .map_err(|e| CheckpointError::Format { path: path.into(), reason: e.to_string() })?;
+    let (_, meta) = SafeTensors::read_metadata(&data)
+        .map_err(|e| CheckpointError::Format { path: path.into(), reason: e.to_string() })?;
+    let mut tensors = HashMap::new();
+    for name in st.names() {
+        let view = st
+            .tensor(name)
+            .map_err(|e| CheckpointError::Format { path: path.into(), reason: e.to_string() })?;
+        if view.dtype() != Dtype::F32 {
+            return Err(CheckpointError::Mismatch {
+                path: path.into(),
+                reason: format!("tensor `{name}` is {:?}, expected F32", view.dtype()),
+            });
+        }
+        let v = view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        tensors.insert(name.to_string(), v);
+    }
+    Ok(Checkpoint { tensors, metadata: meta.metadata().clone().unwrap_or_default() })
+}
+
+fn sizes_string(sizes: &[usize]) -> String {
+    sizes.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(",")
+}
+
+/// Saves a Gaussian policy's flat parameters with its shape and a version number.
+pub fn save_policy(
+    path: &Path,
+    policy: &GaussianPolicy,
+    params: &[f32],
+    version: u64,
+) -> Result<(), CheckpointError> {
+    let meta = HashMap::from([
+        ("kind".to_string(), "gaussian_policy".to_string()),
+        ("sizes".to_string(), sizes_string(&policy.mean.sizes)),
+        ("activation".to_string(), policy.mean.activation.name().to_string()),
+        ("act_dim".to_string(), policy.act_dim.to_string()),
+        ("version".to_string(), version.to_string()),
+    ]);
+    save(path, &[("params", params)], meta)
+}
+
+/// Loads a policy saved by [`save_policy`]: its shape, parameters and version.
+pub fn load_policy(path: &Path) -> Result<(GaussianPolicy, Vec<f32>, u64), CheckpointError> {
+    let mut ck = load(path)?;
+    let bad = |reason: String| CheckpointError::Mismatch { path: path.into(), reason };
+    let get = |k: &str| ck.metadata.get(k).cloned().ok_or_else(|| bad(format!("metadata `{k}` missing")));
+    if get("kind")? != "gaussian_policy" {
+        return Err(bad(format!("kind is `{}`, expected `gaussian_policy`", get("kind")?)));
+    }
+    let sizes: Vec<usize> = get("sizes")?
+        .split(',')
+        .map(|s| s.parse().map_err(|_| bad(format!("bad layer size `{s}`"))))
+        .collect::<Result<_, _>>()?;
+    let activation = match get("activation")?.as_str() {
+        "tanh" => Activation::Tanh,
+        "relu" => Activation::Relu,
+        other => return Err(bad(format!("unknown activation `{other}`"))),
+    };
+    let version = get("version")?.parse().map_err(|_| bad("version is not an integer".into()))?;
+    if sizes.len() < 2 || sizes.contains(&0) {
+        return Err(bad(format!("layer sizes {sizes:?} are not a network")));
+    }
+    let act_dim = *sizes.last().unwrap();
+    let policy = GaussianPolicy { mean: Mlp::new(&sizes, activation), act_dim };
+    let params = ck.tensors.remove("params").ok_or_else(|| bad("tensor `params` missing".into()))?;
+    if params.len() != policy.num_params() {
+        return Err(bad(format!(
+            "`params` has {} values but layers {sizes:?} need {}",
+            params.len(),
+            policy.num_params()
+        )));
+    }
+    if let Some(i) = params.iter().position(|x| !x.is_finite()) {
+        return Err(bad(format!("params[{i}] is not finite")));
+    }
+    Ok((policy, params, version))
+}

@@ -1,0 +1,270 @@
+//! A multilayer perceptron over one flat `f32` parameter vector.
+//!
+//! The flat vector is what travels through shared memory and what TRPO's conjugate gradient works
+//! on. Layout, per layer `l` (fan-in `i`, fan-out `o`): the weights `W_l` as a row-major `i × o`
+//! matrix, then the bias `b_l` (`o`). Hidden layers use the chosen activation, the output is linear.
+//! Batches are split into chunks processed in parallel with rayon; each chunk keeps its cached
+//! activations so backward and Jacobian-vector products reuse the forward pass.
+
+use super::gemm::gemm;
+use crate::rng::Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Hidden-layer nonlinearity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Activation {
+    /// tanh, for policies and value functions (as in the paper's TRPO).
+    Tanh,
+    /// ReLU, for representation networks (as in the paper's φ).
+    Relu,
+}
+
+impl Activation {
+    fn apply(self, x: &mut [f32]) {
+        match self {
+            Activation::Tanh => x.iter_mut().for_each(|v| *v = v.tanh()),
+            Activation::Relu => x.iter_mut().for_each(|v| *v = v.max(0.0)),
+        }
+    }
+
+    /// Multiplies `d` by the derivative, given the activation's output `y`.
+    fn backprop(self, y: &[f32], d: &mut [f32]) {
+        match self {
+            Activation::Tanh => d.iter_mut().zip(y).for_each(|(d, y)| *d *= 1.0 - y * y),
+            Activation::Relu => d.iter_mut().zip(y).for_each(|(d, y)| {
+                if *y <= 0.0 {
+                    *d = 0.0
+                }
+            }),
+        }
+    }
+
+    /// The name used in checkpoint metadata.
+    pub fn name(self) -> &'static str {
+        match self {
+            Activation::Tanh => "tanh",
+            Activation::Relu => "relu",
+        }
+    }
+}
+
+/// The shape of an MLP: `sizes = [input, hidden…, output]`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Mlp {
+    /// Layer widths, input first, output last.
+    pub sizes: Vec<usize>,
+    /// Hidden-layer activation.
+    pub activation: Activation,
+}
+
+/// Samples per parallel chunk: large enough for GEMM efficiency, small enough to use both cores.
+pub const CHUNK: usize = 2500;
+
+/// Cached activations of one chunk of a batch.
+#[derive(Default, Clone)]
+struct Chunk {
+    rows: usize,
+    /// `acts[0]` is the input, `acts[l]` the output of layer `l` (after its activation if hidden).
+    acts: Vec<Vec<f32>>,
+    grad: Vec<f32>,
+    d: Vec<f32>,
+    d_next: Vec<f32>,
+}
+
+/// Reusable buffers for batched passes; sized once, reused without allocation afterwards.
+#[derive(Default, Clone)]
+pub struct MlpWork {
+    chunks: Vec<Chunk>,
+    rows: usize,
+}
+
+impl Mlp {
+    /// A network of the given widths and hidden activation.
+    pub fn new(sizes: &[usize], activation: Activation) -> Self {
+        assert!(sizes.len() >= 2 && sizes.iter().all(|&s| s > 0), "MLP needs ≥ 2 non-zero widths");
+        Self { sizes: sizes.to_vec(), activation }
+    }
+
+    /// Input width.
+    pub fn input_dim(&self) -> usize {
+        self.sizes[0]
+    }
+
+    /// Output width.
+    pub fn output_dim(&self) -> usize {
+        *self.sizes.last().unwrap()
+    }
+
+    fn layers(&self) -> usize {
+        self.sizes.len() - 1
+    }
+
+    /// Offset of layer `l`'s weights in the flat vector; its bias follows the weights.
+    fn offset(&self, l: usize) -> usize {
+        (0..l).map(|j| (self.sizes[j] + 1) * self.sizes[j + 1]).sum()
+    }
+
+    /// Length of the flat parameter vector.
+    pub fn num_params(&self) -> usize {
+        self.offset(self.layers())
+    }
+
+    /// Glorot-uniform weights, zero biases; the output layer is scaled by `out_scale` (a small
+    /// value starts a policy near a zero mean, as is common for TRPO).
+    pub fn init(&self, rng: &mut Rng, out_scale: f32) -> Vec<f32> {
+        let mut p = vec![0.0; self.num_params()];
+        for l in 0..self.layers() {
+            let (i, o) = (self.sizes[l], self.sizes[l + 1]);
+            let lim = (6.0 / (i + o) as f32).sqrt() * if l + 1 == self.layers() { out_scale } else { 1.0 };
+            let off = self.offset(l);
+            for w in &mut p[off..off + i * o] {
+                *w = rng.range(-lim, lim);
+            }
+        }
+        p
+    }
+
+    fn prepare(&self, work: &mut MlpWork, rows: usize) {
+        let n_chunks = rows.div_ceil(CHUNK).max(1);
+        work.chunks.resize_with(n_chunks, Chunk::default);
+        work.rows = rows;
+        let np = self.num_params();
+        for (c, chunk) in work.chunks.iter_mut().enumerate() {
+            chunk.rows = rows.saturating_sub(c * CHUNK).min(CHUNK);
+            chunk.acts.resize_with(self.sizes.len(), Vec::new);
+            for (l, a) in chunk.acts.iter_mut().enumerate() {
+                a.resize(chunk.rows * self.sizes[l], 0.0);
+            }
+            let widest = *self.sizes.iter().max().unwrap();
+            chunk.d.resize(chunk.rows * widest, 0.0);
+            chunk.d_next.resize(chunk.rows * widest, 0.0);
+            chunk.grad.resize(np, 0.0);
+        }
+    }
+
+    /// Forward pass of `rows` inputs (row-major `rows × input_dim`) into `out` (`rows × output_dim`),
+    /// caching activations in `work` for [`Mlp::backward`] and [`Mlp::jvp`].
+    pub fn forward(&self, params: &[f32], x: &[f32], rows: usize, work: &mut MlpWork, out: &mut [f32]) {
+        assert_eq!(params.len(), self.num_params(), "parameter vector length");
+        assert_eq!(x.len(), rows * self.input_dim(), "input length");
+        assert_eq!(out.len(), rows * self.output_dim(), "output length");
+        self.prepare(work, rows);
+        let (din, dout) = (self.input_dim(), self.output_dim());
+        work.chunks
+            .par_iter_mut()
+            .zip(x.par_chunks(CHUNK * din))
+            .zip(out.par_chunks_mut(CHUNK * dout))
+            .for_each(|((chunk, xc), oc)| {
+                chunk.acts[0].copy_from_slice(xc);
+                for l in 0..self.layers() {
+                    let (i, o) = (self.sizes[l], self.sizes[l + 1]);
+                    let off = self.offset(l);
+                    let (w, b) = (&params[off..off + i * o], &params[off + i * o..off + (i + 1) * o]);
+                    let (prev, next) = chunk.acts.split_at_mut(l + 1);
+                    let (a, z) = (&prev[l], &mut next[0]);
+                    for row in z.chunks_mut(o) {
+                        row.copy_from_slice(b);
+                    }
+                    gemm(chunk.rows, i, o, a, false, w, false, z, 1.0);
+                    if l + 1 < self.layers() {
+                        self.activation.apply(z);
+                    }
+                }
+                oc.copy_from_slice(chunk.acts.last().unwrap());
+            });
+    }
+
+    /// Vector-Jacobian product on the cached forward pass: writes `Σ_rows (∂out/∂θ)ᵀ grad_out` into
+    /// `grad_params` and, if given, `(∂out/∂x)ᵀ grad_out` per row into `grad_input`.
+    pub fn backward(
+        &self,
+        params: &[f32],
+        work: &mut MlpWork,
+        grad_out: &[f32],
+        grad_params: &mut [f32],
+        grad_input: Option<&mut [f32]>,
+    ) {
+        let (din, dout) = (self.input_dim(), self.output_dim());
+        assert_eq!(grad_out.len(), work.rows * dout, "grad_out length");
+        assert_eq!(grad_params.len(), self.num_params(), "grad_params length");
+        let want_input = grad_input.is_some();
+        let mut dummy = Vec::new();
+        let gi: &mut [f32] = match grad_input {
+            Some(g) => {
+                assert_eq!(g.len(), work.rows * din, "grad_input length");
+                g
+            }
+            None => &mut dummy,
+        };
+        let gi_chunks: Vec<&mut [f32]> =
+            if want_input { gi.chunks_mut(CHUNK * din).collect() } else { Vec::new() };
+        let mut gi_iter = gi_chunks.into_iter();
+        let mut jobs: Vec<(&mut Chunk, &[f32], Option<&mut [f32]>)> = Vec::new();
+        for (chunk, go) in work.chunks.iter_mut().zip(grad_out.chunks(CHUNK * dout)) {
+            jobs.push((chunk, go, gi_iter.next()));
+        }
+        jobs.into_par_iter().for_each(|(chunk, go, gic)| {
+            chunk.grad.iter_mut().for_each(|g| *g = 0.0);
+            let n = chunk.rows;
+            chunk.d[..n * dout].copy_from_slice(go);
+            for l in (0..self.layers()).rev() {
+                let (i, o) = (self.sizes[l], self.sizes[l + 1]);
+                let off = self.offset(l);
+                if l + 1 < self.layers() {
+                    self.activation.backprop(&chunk.acts[l + 1], &mut chunk.d[..n * o]);
+                }
+                let d = &chunk.d[..n * o];
+                // dW = aᵀ d, db = Σ_rows d.
+                gemm(i, n, o, &chunk.acts[l], true, d, false, &mut chunk.grad[off..off + i * o], 0.0);
+                let db = &mut chunk.grad[off + i * o..off + (i + 1) * o];
+                for row in d.chunks(o) {
+                    db.iter_mut().zip(row).for_each(|(g, x)| *g += x);
+                }
+                if l > 0 || gic.is_some() {
+                    let w = &params[off..off + i * o];
+                    gemm(n, o, i, d, false, w, true, &mut chunk.d_next[..n * i], 0.0);
+                    std::mem::swap(&mut chunk.d, &mut chunk.d_next);
+                }
+            }
+            if let Some(g) = gic {
+                g.copy_from_slice(&chunk.d[..n * din]);
+            }
+        });
+        grad_params.copy_from_slice(&work.chunks[0].grad);
+        for chunk in &work.chunks[1..] {
+            grad_params.iter_mut().zip(&chunk.grad).for_each(|(g, c)| *g += c);
+        }
+    }
+
+    /// Forward-mode Jacobian-vector product on the cached forward pass: `out = (∂out/∂θ) v` per row.
+    pub fn jvp(&self, params: &[f32], work: &mut MlpWork, v: &[f32], out: &mut [f32]) {
+        let dout = self.output_dim();
+        assert_eq!(v.len(), self.num_params(), "tangent length");
+        assert_eq!(out.len(), work.rows * dout, "jvp output length");
+        work.chunks.par_iter_mut().zip(out.par_chunks_mut(CHUNK * dout)).for_each(|(chunk, oc)| {
+            let n = chunk.rows;
+            // Tangent of the input is zero; t_l = t_{l-1} W + a_{l-1} dW + db, then × act'.
+            for l in 0..self.layers() {
+                let (i, o) = (self.sizes[l], self.sizes[l + 1]);
+                let off = self.offset(l);
+                let (w, dw, db) =
+                    (&params[off..off + i * o], &v[off..off + i * o], &v[off + i * o..off + (i + 1) * o]);
+                let t = &mut chunk.d_next[..n * o];
+                for row in t.chunks_mut(o) {
+                    row.copy_from_slice(db);
+                }
+                gemm(n, i, o, &chunk.acts[l], false, dw, false, t, 1.0);
+                if l > 0 {
+                    gemm(n, i, o, &chunk.d[..n * i], false, w, false, t, 1.0);
+                }
+                if l + 1 < self.layers() {
+                    self.activation.backprop(&chunk.acts[l + 1], t);
+                }
+                std::mem::swap(&mut chunk.d, &mut chunk.d_next);
+            }
+            oc.copy_from_slice(&chunk.d[..n * dout]);
+        });
+    }
+}

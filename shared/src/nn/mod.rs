@@ -1,0 +1,12 @@
+//! The neural-network core: MLPs over flat `f32` vectors (forward, VJP, JVP, input gradient), the
+//! Gaussian policy, Adam, and safetensors checkpoints.
+
+pub mod adam;
+pub mod checkpoint;
+pub mod gaussian;
+pub mod gemm;
+pub mod mlp;
+
+pub use adam::Adam;
+pub use gaussian::GaussianPolicy;
+pub use mlp::{Activation, Mlp, MlpWork};
