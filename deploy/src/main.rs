@@ -1,9 +1,10 @@
-//! `arcrl`: the user-facing command — benchmarks now; training, launch, monitoring as they land.
+//! `arcrl`: the user-facing command: in-process training and benchmarks (launch and monitoring as they land).
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod train;
 
 /// arcrl: Actionable Representations for Control, as cooperating processes.
 #[derive(Parser)]
@@ -20,10 +21,13 @@ enum Command {
         #[command(subcommand)]
         what: bench::BenchCommand,
     },
+    /// Train a preset's policy in this one process (the reference for the multi-process pipeline).
+    Train(train::TrainArgs),
 }
 
 fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Bench { what } => bench::run(what),
+        Command::Train(args) => train::run(args),
     }
 }

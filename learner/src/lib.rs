@@ -1,1 +1,9 @@
-//! The TRPO learner for goal-conditioned policies.
+//! The TRPO learner for goal-conditioned policies: GAE, conjugate gradient, the TRPO step, the
+//! value baseline, run configuration, and the in-process trainer.
+
+pub mod cg;
+pub mod config;
+pub mod gae;
+pub mod trainer;
+pub mod trpo;
+pub mod value;

@@ -2,5 +2,6 @@
 //! generator, and (in later modules) the neural-network core, messages and configuration.
 
 pub mod env;
+pub mod metrics;
 pub mod nn;
 pub mod rng;

@@ -6,31 +6,8 @@ use arcrl_shared::nn::gaussian::{kl, log_prob};
 use arcrl_shared::nn::{Activation, GaussianPolicy, Mlp, MlpWork};
 use arcrl_shared::rng::Rng;
 
-/// Straightforward f64 forward pass with the documented flat layout, written independently.
 fn reference_forward(mlp: &Mlp, p: &[f64], x: &[f64]) -> Vec<f64> {
-    let mut a = x.to_vec();
-    let mut off = 0;
-    let layers = mlp.sizes.len() - 1;
-    for l in 0..layers {
-        let (i, o) = (mlp.sizes[l], mlp.sizes[l + 1]);
-        let mut z: Vec<f64> = p[off + i * o..off + i * o + o].to_vec();
-        for r in 0..i {
-            for c in 0..o {
-                z[c] += a[r] * p[off + r * o + c];
-            }
-        }
-        off += (i + 1) * o;
-        if l + 1 < layers {
-            for v in &mut z {
-                *v = match mlp.activation {
-                    Activation::Tanh => v.tanh(),
-                    Activation::Relu => v.max(0.0),
-                };
-            }
-        }
-        a = z;
-    }
-    a
+    mlp.reference_forward_f64(p, x)
 }
 
 fn setup(act: Activation) -> (Mlp, Vec<f32>, Vec<f32>, usize) {

@@ -201,7 +201,9 @@ impl Mlp {
         let gi_chunks: Vec<&mut [f32]> =
             if want_input { gi.chunks_mut(CHUNK * din).collect() } else { Vec::new() };
         let mut gi_iter = gi_chunks.into_iter();
-        let mut jobs: Vec<(&mut Chunk, &[f32], Option<&mut [f32]>)> = Vec::new();
+        // One job per chunk: its cache, its slice of grad_out, its slice of grad_input (if wanted).
+        type Job<'a> = (&'a mut Chunk, &'a [f32], Option<&'a mut [f32]>);
+        let mut jobs: Vec<Job> = Vec::new();
         for (chunk, go) in work.chunks.iter_mut().zip(grad_out.chunks(CHUNK * dout)) {
             jobs.push((chunk, go, gi_iter.next()));
         }
@@ -236,6 +238,32 @@ impl Mlp {
         for chunk in &work.chunks[1..] {
             grad_params.iter_mut().zip(&chunk.grad).for_each(|(g, c)| *g += c);
         }
+    }
+
+    /// Slow, obviously-correct f64 forward pass of one input with the same flat layout: the
+    /// reference that tests check the fast f32 passes against by finite differences.
+    pub fn reference_forward_f64(&self, params: &[f64], x: &[f64]) -> Vec<f64> {
+        let mut a = x.to_vec();
+        for l in 0..self.layers() {
+            let (i, o) = (self.sizes[l], self.sizes[l + 1]);
+            let off = self.offset(l);
+            let mut z: Vec<f64> = params[off + i * o..off + (i + 1) * o].to_vec();
+            for (r, ar) in a.iter().enumerate() {
+                for (c, zc) in z.iter_mut().enumerate() {
+                    *zc += ar * params[off + r * o + c];
+                }
+            }
+            if l + 1 < self.layers() {
+                for v in &mut z {
+                    *v = match self.activation {
+                        Activation::Tanh => v.tanh(),
+                        Activation::Relu => v.max(0.0),
+                    };
+                }
+            }
+            a = z;
+        }
+        a
     }
 
     /// Forward-mode Jacobian-vector product on the cached forward pass: `out = (∂out/∂θ) v` per row.

@@ -1,0 +1,61 @@
+//! `arcrl train <preset>`: the in-process trainer with a progress line per iteration.
+
+use anyhow::Result;
+use arcrl_learner::config;
+use arcrl_learner::trainer::Trainer;
+use clap::Args;
+use std::path::PathBuf;
+
+/// Arguments of `arcrl train`.
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Preset name (nav2d-wall, nav2d-rooms, wheeled, wheeled-rooms, ant, pusher, pendulum) or a TOML file.
+    preset: String,
+    /// Override a config value, e.g. `--set iterations=50 --set trpo.max_kl=0.02`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+    /// Run directory (default `runs/<preset>-<unix time>`); metrics.jsonl, config.toml, checkpoints/.
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Print nothing per iteration.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// Runs `arcrl train`.
+pub fn run(args: TrainArgs) -> Result<()> {
+    let cfg = config::load(&args.preset, &args.overrides)?;
+    let run_dir = args.run_dir.unwrap_or_else(|| {
+        let t = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        PathBuf::from(format!("runs/{}-{t}", cfg.env))
+    });
+    let total = cfg.iterations;
+    let mut trainer = Trainer::new(cfg)?;
+    eprintln!("training {} for {total} iterations into {}", trainer.cfg.env, run_dir.display());
+    let quiet = args.quiet;
+    trainer.run(&run_dir, |r| {
+        if quiet {
+            return;
+        }
+        let succ = r.success_rate.map(|s| format!(" success {s:.2}")).unwrap_or_default();
+        let eval = match r.eval {
+            Some((ret, Some(s))) => format!(" | eval return {ret:.3} success {s:.2}"),
+            Some((ret, None)) => format!(" | eval return {ret:.1}"),
+            None => String::new(),
+        };
+        eprintln!(
+            "[{:>4}/{total}] steps {:>8} return {:>9.3}{succ} kl {:.4} entropy {:.3}{}{eval}",
+            r.iteration,
+            r.env_steps,
+            r.return_mean,
+            r.trpo.kl,
+            r.trpo.entropy,
+            if r.trpo.accepted { "" } else { " (step rejected)" },
+        );
+    })?;
+    eprintln!("done: {}", run_dir.display());
+    Ok(())
+}

@@ -1,0 +1,148 @@
+//! Run configuration: TOML presets (`deploy/configs/<preset>.toml`, embedded in the binary),
+//! `--set key=value` overrides, and validation that names the offending key.
+
+use crate::trpo::TrpoConfig;
+use crate::value::ValueConfig;
+use arcrl_shared::env::{make_env, EnvConfig};
+use serde::{Deserialize, Serialize};
+
+/// Everything a training run needs; every field documented where it is declared.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Environment preset name (see `arcrl bench envs`).
+    pub env: String,
+    /// Environment overrides (region, epsilon, horizon, shaped_reward).
+    #[serde(default)]
+    pub env_config: EnvConfig,
+    /// Seed of every random stream of the run.
+    #[serde(default)]
+    pub seed: u64,
+    /// TRPO iterations.
+    pub iterations: usize,
+    /// Trajectories collected per iteration (each a full horizon).
+    pub trajectories_per_iteration: usize,
+    /// Hidden widths of the policy mean network (the paper: 150-100-50).
+    #[serde(default = "default_hidden")]
+    pub policy_hidden: Vec<usize>,
+    /// Discount factor γ.
+    #[serde(default = "default_gamma")]
+    pub gamma: f32,
+    /// GAE λ.
+    #[serde(default = "default_lambda")]
+    pub lambda: f32,
+    /// Evaluate the deterministic (mean-action) policy every this many iterations (0 = never).
+    #[serde(default = "default_eval_every")]
+    pub eval_every: usize,
+    /// Episodes per evaluation (fresh uniform starts and goals).
+    #[serde(default = "default_eval_episodes")]
+    pub eval_episodes: usize,
+    /// TRPO settings.
+    #[serde(default)]
+    pub trpo: TrpoConfig,
+    /// Value-baseline settings.
+    #[serde(default)]
+    pub value: ValueConfig,
+}
+
+fn default_hidden() -> Vec<usize> {
+    vec![150, 100, 50]
+}
+fn default_gamma() -> f32 {
+    0.99
+}
+fn default_lambda() -> f32 {
+    0.97
+}
+fn default_eval_every() -> usize {
+    10
+}
+fn default_eval_episodes() -> usize {
+    100
+}
+
+/// The presets shipped in `deploy/configs/`.
+pub const PRESETS: &[(&str, &str)] = &[
+    ("nav2d-wall", include_str!("../../deploy/configs/nav2d-wall.toml")),
+    ("nav2d-rooms", include_str!("../../deploy/configs/nav2d-rooms.toml")),
+    ("wheeled", include_str!("../../deploy/configs/wheeled.toml")),
+    ("wheeled-rooms", include_str!("../../deploy/configs/wheeled-rooms.toml")),
+    ("ant", include_str!("../../deploy/configs/ant.toml")),
+    ("pusher", include_str!("../../deploy/configs/pusher.toml")),
+    ("pendulum", include_str!("../../deploy/configs/pendulum.toml")),
+];
+
+/// A configuration error naming the key and the reason.
+#[derive(Debug, thiserror::Error)]
+#[error("config: {0}")]
+pub struct ConfigError(pub String);
+
+/// Loads a preset by name, or a TOML file by path, applies `key=value` overrides (dotted keys for
+/// tables, values parsed as TOML, bare words as strings), and validates.
+pub fn load(preset_or_path: &str, overrides: &[String]) -> Result<TrainConfig, ConfigError> {
+    let text = match PRESETS.iter().find(|(n, _)| *n == preset_or_path) {
+        Some((_, t)) => t.to_string(),
+        None => std::fs::read_to_string(preset_or_path).map_err(|e| {
+            let names: Vec<&str> = PRESETS.iter().map(|(n, _)| *n).collect();
+            ConfigError(format!(
+                "`{preset_or_path}` is neither a preset ({}) nor a readable file: {e}",
+                names.join(", ")
+            ))
+        })?,
+    };
+    let mut table: toml::Table = text.parse().map_err(|e| ConfigError(format!("{preset_or_path}: {e}")))?;
+    for o in overrides {
+        let (key, raw) =
+            o.split_once('=').ok_or_else(|| ConfigError(format!("override `{o}` is not key=value")))?;
+        let value: toml::Value = format!("v = {raw}")
+            .parse::<toml::Table>()
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+        let mut node = &mut table;
+        let parts: Vec<&str> = key.trim().split('.').collect();
+        for p in &parts[..parts.len() - 1] {
+            node = node
+                .entry(p.to_string())
+                .or_insert_with(|| toml::Value::Table(Default::default()))
+                .as_table_mut()
+                .ok_or_else(|| ConfigError(format!("`{key}`: `{p}` is not a table")))?;
+        }
+        node.insert(parts[parts.len() - 1].to_string(), value);
+    }
+    let cfg: TrainConfig =
+        TrainConfig::deserialize(toml::Value::Table(table)).map_err(|e| ConfigError(e.to_string()))?;
+    validate(&cfg)?;
+    Ok(cfg)
+}
+
+/// Checks values that parse but are impossible.
+pub fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
+    let bad = |k: &str, why: &str| Err(ConfigError(format!("`{k}` {why}")));
+    make_env(&cfg.env, &cfg.env_config).map_err(|e| ConfigError(format!("`env`/`env_config`: {e}")))?;
+    if cfg.iterations == 0 {
+        return bad("iterations", "must be at least 1");
+    }
+    if cfg.trajectories_per_iteration == 0 {
+        return bad("trajectories_per_iteration", "must be at least 1");
+    }
+    if !(cfg.gamma > 0.0 && cfg.gamma <= 1.0) {
+        return bad("gamma", "must be in (0, 1]");
+    }
+    if !(0.0..=1.0).contains(&cfg.lambda) {
+        return bad("lambda", "must be in [0, 1]");
+    }
+    if !(cfg.trpo.max_kl.is_finite() && cfg.trpo.max_kl > 0.0) {
+        return bad("trpo.max_kl", "must be a finite number > 0");
+    }
+    if !(cfg.trpo.entropy_coef.is_finite() && cfg.trpo.entropy_coef >= 0.0) {
+        return bad("trpo.entropy_coef", "must be a finite number ≥ 0");
+    }
+    if cfg.policy_hidden.contains(&0) || cfg.value.hidden.contains(&0) {
+        return bad("policy_hidden/value.hidden", "layer widths must be ≥ 1");
+    }
+    if cfg.value.minibatch == 0 {
+        return bad("value.minibatch", "must be at least 1");
+    }
+    Ok(())
+}

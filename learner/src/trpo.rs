@@ -1,0 +1,256 @@
+//! One iteration of entropy-regularised TRPO (Schulman et al. 2015) on a Gaussian policy.
+//!
+//! Objective, maximised under a mean-KL trust region:
+//!   L(θ) = mean_i[ π_θ(a_i|x_i) / π_old(a_i|x_i) · Â_i ] + β · H(π_θ),
+//! with Â normalised advantages and H the (state-independent) policy entropy. The entropy enters
+//! as a term of the objective, not as a reward bonus: with a state-independent σ a per-step bonus
+//! β·H is the same for every state and would vanish from the advantages.
+//!
+//! The step: gradient g of L at θ_old; natural direction s ≈ F⁻¹ g by conjugate gradient on the
+//! Fisher-vector product F v = Jᵀ diag(1/σ²) J v / N (mean block, via one JVP and one VJP on the
+//! cached forward pass) ⊕ 2 v (log-σ block), plus damping; full step √(2δ / sᵀFs) · s; backtracking
+//! line search that accepts only when the mean KL(π_old‖π_θ) ≤ δ **and** L improved, and restores
+//! θ_old otherwise. The log-σ block is part of θ and of every step.
+
+use crate::cg::{conjugate_gradient, dot};
+use arcrl_shared::nn::gaussian::{entropy, kl, log_prob};
+use arcrl_shared::nn::{GaussianPolicy, MlpWork};
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// TRPO hyperparameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrpoConfig {
+    /// Trust-region size δ: the largest mean KL(π_old ‖ π_new) a step may take (the paper's
+    /// "learning rate" column: 0.01 for 2-D navigation).
+    pub max_kl: f32,
+    /// Entropy coefficient β of the objective (the paper: 1 for navigation, 0.1 for Ant/pushing).
+    pub entropy_coef: f32,
+    /// Conjugate-gradient iterations.
+    pub cg_iters: usize,
+    /// Damping added to the Fisher-vector product, F + λI, for a well-conditioned CG.
+    pub cg_damping: f32,
+    /// Line-search shrink factor per backtrack.
+    pub backtrack_coef: f32,
+    /// Line-search attempts before giving up (and restoring θ_old).
+    pub backtrack_iters: usize,
+}
+
+impl Default for TrpoConfig {
+    fn default() -> Self {
+        Self {
+            max_kl: 0.01,
+            entropy_coef: 0.0,
+            cg_iters: 10,
+            cg_damping: 0.1,
+            backtrack_coef: 0.8,
+            backtrack_iters: 10,
+        }
+    }
+}
+
+/// The samples one TRPO step learns from (`rows` of them).
+pub struct PolicyBatch<'a> {
+    /// Policy inputs concat(s, g), `rows × input_dim`.
+    pub inputs: &'a [f32],
+    /// Actions taken, `rows × act_dim` (unclipped samples of the behaviour policy).
+    pub actions: &'a [f32],
+    /// Normalised advantages, `rows`.
+    pub advantages: &'a [f32],
+    /// Number of samples.
+    pub rows: usize,
+}
+
+/// What a step did.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct TrpoStats {
+    /// Whether a line-search candidate was accepted (else θ was restored).
+    pub accepted: bool,
+    /// Mean KL(π_old ‖ π_new) of the accepted step (0 if rejected).
+    pub kl: f32,
+    /// Objective before the step.
+    pub surrogate_before: f32,
+    /// Objective after the step (= before if rejected).
+    pub surrogate_after: f32,
+    /// Policy entropy after the step.
+    pub entropy: f32,
+    /// Backtracks taken before acceptance (or `backtrack_iters` if rejected).
+    pub backtracks: usize,
+    /// Wall time of the Fisher-vector products (ms, total over CG).
+    pub fvp_ms: f64,
+    /// Mean KL of the last line-search candidate tried (accepted or not): why a step was refused.
+    pub candidate_kl: f32,
+    /// Objective of the last line-search candidate tried.
+    pub candidate_surrogate: f32,
+}
+
+/// Reusable buffers for TRPO steps on one policy shape.
+#[derive(Default)]
+pub struct Trpo {
+    work: MlpWork,
+    mean_old: Vec<f32>,
+    mean_new: Vec<f32>,
+    logp_old: Vec<f32>,
+    grad_out: Vec<f32>,
+    tangent: Vec<f32>,
+}
+
+impl Trpo {
+    /// Caches the forward pass at `params` on `inputs`, so [`Trpo::fvp`] can run at `params`.
+    pub fn prime(&mut self, policy: &GaussianPolicy, params: &[f32], inputs: &[f32], rows: usize) {
+        self.mean_old.resize(rows * policy.act_dim, 0.0);
+        policy.forward(params, inputs, rows, &mut self.work, &mut self.mean_old);
+    }
+
+    /// Fisher-vector product `(F + damping·I) v` at the parameters of the last cached forward pass.
+    pub fn fvp(
+        &mut self,
+        policy: &GaussianPolicy,
+        params: &[f32],
+        rows: usize,
+        damping: f32,
+        v: &[f32],
+        out: &mut [f32],
+    ) {
+        let (w, log_std) = policy.split(params);
+        let nm = policy.mean.num_params();
+        let ad = policy.act_dim;
+        self.tangent.resize(rows * ad, 0.0);
+        policy.mean.jvp(w, &mut self.work, &v[..nm], &mut self.tangent);
+        let inv_n = 1.0 / rows as f32;
+        for row in self.tangent.chunks_mut(ad) {
+            for d in 0..ad {
+                row[d] *= (-2.0 * log_std[d]).exp() * inv_n;
+            }
+        }
+        policy.mean.backward(w, &mut self.work, &self.tangent, &mut out[..nm], None);
+        for d in 0..ad {
+            out[nm + d] = 2.0 * v[nm + d];
+        }
+        out.iter_mut().zip(v).for_each(|(o, x)| *o += damping * x);
+    }
+
+    /// Objective and mean KL from π_old of the policy at `params` (forward pass into `mean_new`).
+    fn evaluate(
+        &mut self,
+        policy: &GaussianPolicy,
+        params: &[f32],
+        log_std_old: &[f32],
+        batch: &PolicyBatch,
+        beta: f32,
+    ) -> (f32, f32) {
+        let ad = policy.act_dim;
+        self.mean_new.resize(batch.rows * ad, 0.0);
+        policy.forward(params, batch.inputs, batch.rows, &mut self.work, &mut self.mean_new);
+        let (_, log_std) = policy.split(params);
+        let (mut surr, mut kl_sum) = (0.0f64, 0.0f64);
+        for i in 0..batch.rows {
+            let (a, m_new, m_old) = (
+                &batch.actions[i * ad..(i + 1) * ad],
+                &self.mean_new[i * ad..(i + 1) * ad],
+                &self.mean_old[i * ad..(i + 1) * ad],
+            );
+            let ratio = (log_prob(a, m_new, log_std) - self.logp_old[i]).exp();
+            surr += (ratio * batch.advantages[i]) as f64;
+            kl_sum += kl(m_old, log_std_old, m_new, log_std) as f64;
+        }
+        let n = batch.rows as f64;
+        ((surr / n) as f32 + beta * entropy(log_std), (kl_sum / n) as f32)
+    }
+
+    /// One TRPO update of `params` in place.
+    pub fn step(
+        &mut self,
+        policy: &GaussianPolicy,
+        params: &mut [f32],
+        batch: &PolicyBatch,
+        cfg: &TrpoConfig,
+    ) -> TrpoStats {
+        let ad = policy.act_dim;
+        let rows = batch.rows;
+        assert_eq!(batch.inputs.len(), rows * policy.input_dim(), "inputs length");
+        assert_eq!(batch.actions.len(), rows * ad, "actions length");
+        assert_eq!(batch.advantages.len(), rows, "advantages length");
+        let old = params.to_vec();
+        let (w_old, log_std_old) = policy.split(&old);
+        let log_std_old = log_std_old.to_vec();
+
+        // Forward at θ_old (cached for the gradient and every FVP).
+        self.mean_old.resize(rows * ad, 0.0);
+        policy.mean.forward(w_old, batch.inputs, rows, &mut self.work, &mut self.mean_old);
+        self.logp_old.clear();
+        for i in 0..rows {
+            let lp = log_prob(
+                &batch.actions[i * ad..(i + 1) * ad],
+                &self.mean_old[i * ad..(i + 1) * ad],
+                &log_std_old,
+            );
+            self.logp_old.push(lp);
+        }
+
+        // Gradient of L at θ_old: ∇ log π · Â (ratio = 1), plus β for each log σ.
+        let nm = policy.mean.num_params();
+        let mut g = vec![0.0; params.len()];
+        self.grad_out.resize(rows * ad, 0.0);
+        let inv_n = 1.0 / rows as f32;
+        let inv_var: Vec<f32> = log_std_old.iter().map(|ls| (-2.0 * ls).exp()).collect();
+        let mut g_log_std = vec![0.0f64; ad];
+        for i in 0..rows {
+            for d in 0..ad {
+                let k = i * ad + d;
+                let diff = batch.actions[k] - self.mean_old[k];
+                self.grad_out[k] = batch.advantages[i] * diff * inv_var[d] * inv_n;
+                g_log_std[d] += (batch.advantages[i] * (diff * diff * inv_var[d] - 1.0)) as f64;
+            }
+        }
+        policy.mean.backward(w_old, &mut self.work, &self.grad_out, &mut g[..nm], None);
+        for d in 0..ad {
+            g[nm + d] = (g_log_std[d] / rows as f64) as f32 + cfg.entropy_coef;
+        }
+
+        // Natural direction and step length.
+        let mut fvp_time = 0.0;
+        let s = conjugate_gradient(
+            |v, out| {
+                let t = Instant::now();
+                self.fvp(policy, &old, rows, cfg.cg_damping, v, out);
+                fvp_time += t.elapsed().as_secs_f64();
+            },
+            &g,
+            cfg.cg_iters,
+            1e-10,
+        );
+        let mut hs = vec![0.0; s.len()];
+        self.fvp(policy, &old, rows, cfg.cg_damping, &s, &mut hs);
+        let shs = dot(&s, &hs).max(1e-20);
+        let step_len = (2.0 * cfg.max_kl / shs).sqrt();
+
+        let surrogate_before =
+            batch.advantages.iter().sum::<f32>() * inv_n + cfg.entropy_coef * entropy(&log_std_old);
+        let mut stats = TrpoStats { surrogate_before, fvp_ms: fvp_time * 1e3, ..Default::default() };
+        let mut frac = 1.0f32;
+        for k in 0..cfg.backtrack_iters {
+            for i in 0..params.len() {
+                params[i] = old[i] + frac * step_len * s[i];
+            }
+            let (surr, mean_kl) = self.evaluate(policy, params, &log_std_old, batch, cfg.entropy_coef);
+            stats.candidate_kl = mean_kl;
+            stats.candidate_surrogate = surr;
+            if mean_kl.is_finite() && mean_kl <= cfg.max_kl && surr > surrogate_before {
+                stats.accepted = true;
+                stats.kl = mean_kl;
+                stats.surrogate_after = surr;
+                stats.backtracks = k;
+                stats.entropy = entropy(policy.split(params).1);
+                return stats;
+            }
+            frac *= cfg.backtrack_coef;
+        }
+        params.copy_from_slice(&old);
+        stats.surrogate_after = surrogate_before;
+        stats.backtracks = cfg.backtrack_iters;
+        stats.entropy = entropy(&log_std_old);
+        stats
+    }
+}

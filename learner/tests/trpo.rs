@@ -1,0 +1,167 @@
+//! TRPO's pieces checked: the Fisher-vector product against finite differences of the KL in f64,
+//! the three known bugs of other TRPOs, and a short deterministic learning run.
+
+use arcrl_learner::config;
+use arcrl_learner::trainer::Trainer;
+use arcrl_learner::trpo::{PolicyBatch, Trpo, TrpoConfig};
+use arcrl_shared::nn::gaussian::kl;
+use arcrl_shared::nn::{GaussianPolicy, MlpWork};
+use arcrl_shared::rng::Rng;
+
+struct Fixture {
+    policy: GaussianPolicy,
+    params: Vec<f32>,
+    inputs: Vec<f32>,
+    actions: Vec<f32>,
+    advantages: Vec<f32>,
+    rows: usize,
+}
+
+/// Samples drawn from the policy, advantages favouring actions close to the mean.
+fn fixture() -> Fixture {
+    let policy = GaussianPolicy::new(3, 2, &[8, 6]);
+    let mut rng = Rng::new(21);
+    let mut params = policy.init(&mut rng);
+    // A less trivial mean network than the near-zero initial output layer.
+    for p in params.iter_mut().take(policy.mean.num_params()) {
+        *p += rng.range(-0.3, 0.3);
+    }
+    let rows = 64;
+    let inputs: Vec<f32> = (0..rows * 3).map(|_| rng.range(-1.0, 1.0)).collect();
+    let mut mean = vec![0.0; rows * 2];
+    policy.forward(&params, &inputs, rows, &mut MlpWork::default(), &mut mean);
+    let (mut actions, mut advantages) = (vec![0.0; rows * 2], vec![0.0; rows]);
+    for i in 0..rows {
+        let (z0, z1) = (rng.normal(), rng.normal());
+        actions[2 * i] = mean[2 * i] + z0;
+        actions[2 * i + 1] = mean[2 * i + 1] + z1;
+        advantages[i] = 1.0 - 0.5 * (z0 * z0 + z1 * z1) + 0.5 * z0; // prefers small |z| and z0 > 0
+    }
+    Fixture { policy, params, inputs, actions, advantages, rows }
+}
+
+fn mean_kl_f64(f: &Fixture, p_old: &[f64], p_new: &[f64]) -> f64 {
+    let nm = f.policy.mean.num_params();
+    let mut total = 0.0;
+    for i in 0..f.rows {
+        let x: Vec<f64> = f.inputs[i * 3..i * 3 + 3].iter().map(|&v| v as f64).collect();
+        let m1 = f.policy.mean.reference_forward_f64(&p_old[..nm], &x);
+        let m2 = f.policy.mean.reference_forward_f64(&p_new[..nm], &x);
+        for d in 0..2 {
+            let (s1, s2) = (p_old[nm + d], p_new[nm + d]);
+            let (v1, v2) = ((2.0 * s1).exp(), (2.0 * s2).exp());
+            total += s2 - s1 + (v1 + (m1[d] - m2[d]).powi(2)) / (2.0 * v2) - 0.5;
+        }
+    }
+    total / f.rows as f64
+}
+
+#[test]
+fn fisher_vector_product_matches_the_kl_hessian() {
+    let f = fixture();
+    let n = f.policy.num_params();
+    let mut rng = Rng::new(3);
+    let u: Vec<f32> = (0..n).map(|_| rng.range(-1.0, 1.0)).collect();
+    let v: Vec<f32> = (0..n).map(|_| rng.range(-1.0, 1.0)).collect();
+    let mut trpo = Trpo::default();
+    let mut mean = vec![0.0; f.rows * 2];
+    // The FVP runs on the cached forward pass of the parameters it is evaluated at.
+    let mut work_mean = MlpWork::default();
+    f.policy.forward(&f.params, &f.inputs, f.rows, &mut work_mean, &mut mean);
+    let mut fv = vec![0.0; n];
+    trpo.prime(&f.policy, &f.params, &f.inputs, f.rows);
+    trpo.fvp(&f.policy, &f.params, f.rows, 0.0, &v, &mut fv);
+    let ufv: f64 = u.iter().zip(&fv).map(|(a, b)| *a as f64 * *b as f64).sum();
+    // uᵀ H v = ∂²/∂a∂b KL(θ, θ + a u + b v) at 0, by central differences in f64.
+    let p: Vec<f64> = f.params.iter().map(|&x| x as f64).collect();
+    let h = 1e-3;
+    let at = |a: f64, b: f64| {
+        let q: Vec<f64> =
+            p.iter().zip(u.iter().zip(&v)).map(|(p, (u, v))| p + a * *u as f64 + b * *v as f64).collect();
+        mean_kl_f64(&f, &p, &q)
+    };
+    let fd = (at(h, h) - at(h, -h) - at(-h, h) + at(-h, -h)) / (4.0 * h * h);
+    assert!((ufv - fd).abs() < 1e-3 * (1.0 + fd.abs()), "uᵀFv = {ufv}, finite differences {fd}");
+}
+
+#[test]
+fn failed_line_search_restores_parameters_because_kl_is_checked() {
+    let f = fixture();
+    let mut params = f.params.clone();
+    let batch =
+        PolicyBatch { inputs: &f.inputs, actions: &f.actions, advantages: &f.advantages, rows: f.rows };
+    // With δ = 0.03 the quadratic model underestimates this batch's KL slightly: the full step
+    // improves the objective but lands just outside the trust region. One line-search try only:
+    // it must be refused on KL alone, and the parameters restored.
+    let cfg = TrpoConfig { max_kl: 0.03, backtrack_iters: 1, ..TrpoConfig::default() };
+    let stats = Trpo::default().step(&f.policy, &mut params, &batch, &cfg);
+    assert!(!stats.accepted, "{stats:?}");
+    assert!(stats.candidate_surrogate > stats.surrogate_before, "the candidate did improve: {stats:?}");
+    assert!(stats.candidate_kl > cfg.max_kl, "and was refused for its KL: {stats:?}");
+    assert_eq!(params, f.params, "parameters not restored after a failed line search");
+}
+
+#[test]
+fn accepted_steps_respect_the_kl_bound_and_move_the_log_std() {
+    let f = fixture();
+    let mut params = f.params.clone();
+    let batch =
+        PolicyBatch { inputs: &f.inputs, actions: &f.actions, advantages: &f.advantages, rows: f.rows };
+    let cfg = TrpoConfig::default();
+    let stats = Trpo::default().step(&f.policy, &mut params, &batch, &cfg);
+    assert!(stats.accepted && stats.surrogate_after > stats.surrogate_before, "{stats:?}");
+    // Independent KL between the old and the new policy on the batch.
+    let p_old: Vec<f64> = f.params.iter().map(|&x| x as f64).collect();
+    let p_new: Vec<f64> = params.iter().map(|&x| x as f64).collect();
+    let kl_new = mean_kl_f64(&f, &p_old, &p_new);
+    assert!(kl_new <= cfg.max_kl as f64 * 1.001, "KL {kl_new} exceeds δ = {}", cfg.max_kl);
+    assert!(kl_new > 0.1 * cfg.max_kl as f64, "step far inside the trust region: {kl_new}");
+    // Advantages favour actions near the mean: σ must shrink, i.e. log σ is part of the step.
+    let (_, ls_old) = f.policy.split(&f.params);
+    let (_, ls_new) = f.policy.split(&params);
+    for d in 0..2 {
+        assert!(ls_new[d] < ls_old[d] - 1e-3, "log σ[{d}] not updated: {} → {}", ls_old[d], ls_new[d]);
+    }
+    // And the reported KL is the one of the closed form on the batch.
+    let mut m_old = vec![0.0; f.rows * 2];
+    let mut m_new = vec![0.0; f.rows * 2];
+    f.policy.forward(&f.params, &f.inputs, f.rows, &mut MlpWork::default(), &mut m_old);
+    f.policy.forward(&params, &f.inputs, f.rows, &mut MlpWork::default(), &mut m_new);
+    let k: f32 = (0..f.rows)
+        .map(|i| kl(&m_old[2 * i..2 * i + 2], ls_old, &m_new[2 * i..2 * i + 2], ls_new))
+        .sum::<f32>()
+        / f.rows as f32;
+    assert!((k - stats.kl).abs() < 1e-4, "reported KL {} vs {k}", stats.kl);
+}
+
+#[test]
+fn nav2d_wall_success_clearly_improves_with_a_fixed_seed() {
+    let overrides: Vec<String> =
+        ["iterations=40", "trajectories_per_iteration=100", "eval_every=0", "eval_episodes=200", "seed=1"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+    let cfg = config::load("nav2d-wall", &overrides).unwrap();
+    let mut trainer = Trainer::new(cfg).unwrap();
+    let (_, before) = trainer.evaluate().unwrap();
+    for _ in 0..40 {
+        trainer.iterate().unwrap();
+    }
+    let (_, after) = trainer.evaluate().unwrap();
+    let (before, after) = (before.unwrap(), after.unwrap());
+    eprintln!("nav2d-wall deterministic success: {before:.2} → {after:.2}");
+    assert!(after >= 0.5 && after > before + 0.3, "success {before} → {after}");
+}
+
+#[test]
+fn config_errors_name_the_key() {
+    let e = config::load("nav2d-wall", &["trpo.max_kll=0.1".into()]).unwrap_err().to_string();
+    assert!(e.contains("max_kll"), "{e}");
+    let e = config::load("nav2d-wall", &["env_config.epsilon=0".into()]).unwrap_err().to_string();
+    assert!(e.contains("epsilon"), "{e}");
+    let e = config::load("nav2d-wall", &["iterations=\"many\"".into()]).unwrap_err().to_string();
+    assert!(e.contains("iterations") || e.contains("integer"), "{e}");
+    let e = config::load("nav2d-wall", &["trajectories_per_iteration=0".into()]).unwrap_err().to_string();
+    assert!(e.contains("trajectories_per_iteration"), "{e}");
+    assert!(config::load("no-such-preset", &[]).unwrap_err().to_string().contains("nav2d-wall"));
+}
