@@ -24,7 +24,7 @@ pub enum Activation {
 impl Activation {
     fn apply(self, x: &mut [f32]) {
         match self {
-            Activation::Tanh => x.iter_mut().for_each(|v| *v = v.tanh()),
+            Activation::Tanh => x.iter_mut().for_each(|v| *v = fast_tanh(*v)),
             Activation::Relu => x.iter_mut().for_each(|v| *v = v.max(0.0)),
         }
     }
@@ -48,6 +48,23 @@ impl Activation {
             Activation::Relu => "relu",
         }
     }
+}
+
+/// tanh by a 13/6 odd rational approximation (the coefficients of Eigen's float `ptanh`): a few
+/// ulp from libm's `tanh` and several times faster, because it vectorises where the libm call does not.
+#[inline]
+pub fn fast_tanh(x: f32) -> f32 {
+    let x = x.clamp(-7.905_311, 7.905_311);
+    let x2 = x * x;
+    let p = ((((((-2.760_768_5e-16 * x2 + 2.000_188e-13) * x2 - 8.604_672e-11) * x2 + 5.122_297e-8) * x2
+        + 1.485_722_4e-5)
+        * x2
+        + 6.372_619_3e-4)
+        * x2
+        + 4.893_524_6e-3)
+        * x;
+    let q = ((1.198_258_4e-6 * x2 + 1.185_347e-4) * x2 + 2.268_434_6e-3) * x2 + 4.893_525e-3;
+    p / q
 }
 
 /// The shape of an MLP: `sizes = [input, hidden…, output]`.
@@ -294,5 +311,17 @@ impl Mlp {
             }
             oc.copy_from_slice(&chunk.d[..n * dout]);
         });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn fast_tanh_is_close_to_libm() {
+        let worst = (-100_000..=100_000)
+            .map(|i| i as f32 * 1e-4)
+            .map(|x| (super::fast_tanh(x) - x.tanh()).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst < 1e-6, "max error {worst}");
     }
 }
