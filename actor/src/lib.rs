@@ -1,1 +1,136 @@
-//! The simulation actor: steps many environments in lockstep with the newest policy and publishes trajectory batches over iceoryx2 (the actor/learner issue builds it).
+//! The simulation actor: owns many environments of one preset, steps them in lockstep with batched
+//! inference of the newest policy it has, and publishes whole trajectory batches over iceoryx2.
+//!
+//! Each batch is written by [`collect`] straight into a loaned shared-memory sample (no staging
+//! buffer), tagged with the policy version that acted and a checksum of its bytes, and sent. The
+//! actor knows nothing of TRPO: it takes weights from the history-1 `arcrl/policy` service and
+//! stops when the learner marks them finished or on SIGINT/SIGTERM.
+
+use anyhow::{bail, Context, Result};
+use arcrl_learner::config::{self, TrainConfig};
+use arcrl_shared::env::{make_env, EnvBatch};
+use arcrl_shared::ipc::{self, Limits, RolloutHeader, Transport, Waiter, Wake, WeightsHeader};
+use arcrl_shared::metrics::MetricsWriter;
+use arcrl_shared::nn::GaussianPolicy;
+use arcrl_shared::rng::Rng;
+use arcrl_shared::rollout::{checksum, collect, CollectWork, RolloutLayout};
+use clap::Args;
+use serde_json::json;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// Arguments of `arcrl actor` / `arcrl-actor`.
+#[derive(Args, Debug, Clone)]
+pub struct ActorArgs {
+    /// Run config: a resolved `config.toml` (as `arcrl up` writes) or a preset name.
+    #[arg(long)]
+    pub config: String,
+    /// Override a config value, e.g. `--set pipeline.envs_per_actor=25`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// This actor's id (0-based); seeds its environments and noise apart from other actors.
+    #[arg(long, default_value_t = 0)]
+    pub actor_id: u32,
+    /// Restart count, set by the supervisor: a restarted actor draws fresh random streams.
+    #[arg(long, default_value_t = 0)]
+    pub incarnation: u32,
+    /// Run directory for metrics (`metrics.jsonl`).
+    #[arg(long)]
+    pub run_dir: PathBuf,
+}
+
+/// Seed of actor `id` in its `incarnation`th life: distinct for every pair.
+pub fn actor_seed(run_seed: u64, id: u32, incarnation: u32) -> u64 {
+    run_seed ^ (0x9e37_79b9_7f4a_7c15u64.wrapping_mul(1 + id as u64 + ((incarnation as u64) << 32)))
+}
+
+/// Runs an actor until the learner finishes or a termination signal arrives.
+pub fn run(args: ActorArgs) -> Result<()> {
+    let cfg = config::load(&args.config, &args.overrides)?;
+    if cfg.pipeline.prefix.is_empty() {
+        bail!("`pipeline.prefix` is empty: start actors with `arcrl up`, or set it with --set pipeline.prefix=...");
+    }
+    run_with(cfg, args.actor_id, args.incarnation, &args.run_dir)
+}
+
+/// [`run`] on an already loaded config.
+pub fn run_with(cfg: TrainConfig, actor_id: u32, incarnation: u32, run_dir: &std::path::Path) -> Result<()> {
+    let n = cfg.envs_per_actor();
+    let seed = actor_seed(cfg.seed, actor_id, incarnation);
+    let mut envs = EnvBatch::new(n, seed, || make_env(&cfg.env, &cfg.env_config))?;
+    let spec = envs.spec().clone();
+    let policy = GaussianPolicy::new(spec.state_dim + spec.goal_dim, spec.action_dim, &cfg.policy_hidden);
+    let layout = RolloutLayout::for_spec(&spec, n);
+    let limits = Limits { actors: cfg.pipeline.actors };
+    let t = Transport::new(&cfg.pipeline.prefix, &format!("actor-{actor_id}"), limits)?;
+    let publisher = t.rollout_publisher(layout.len())?;
+    let ready = t.notifier("arcrl/rollouts/ready")?;
+    let weights = t.weights_subscriber("arcrl/policy")?;
+    let policy_ready = Waiter::new(t.listener("arcrl/policy/ready")?)?;
+    let mut metrics = MetricsWriter::open(run_dir, &format!("actor-{actor_id}"))?;
+    let mut rng = Rng::stream(seed, u64::MAX);
+    let mut work = CollectWork::default();
+
+    let mut params: Option<(WeightsHeader, Vec<f32>)> = None;
+    let (mut seq, mut same_version, mut env_steps) = (0u64, 0usize, 0u64);
+    let start = Instant::now();
+    loop {
+        if t.terminating() {
+            break;
+        }
+        if let Some(w) = ipc::receive_weights(&weights, policy.num_params())? {
+            if params.as_ref().is_none_or(|(h, _)| h.version != w.0.version) {
+                same_version = 0;
+            }
+            params = Some(w);
+        }
+        let Some((header, theta)) = &params else {
+            if policy_ready.wait(Duration::from_millis(200))? == Wake::Terminate {
+                break;
+            }
+            continue;
+        };
+        if header.flags & WeightsHeader::FINISHED != 0 {
+            break;
+        }
+        if same_version >= cfg.pipeline.batches_per_version {
+            // Enough batches of this version are in flight: wait for the learner's next one.
+            if policy_ready.wait(Duration::from_millis(200))? == Wake::Terminate {
+                break;
+            }
+            continue;
+        }
+        let t0 = Instant::now();
+        let sample =
+            publisher.loan_slice_uninit(layout.len()).map_err(|e| anyhow::anyhow!("rollout loan: {e:?}"))?;
+        // Zero-fill once so the payload is initialised memory; `collect` then overwrites every float.
+        let mut sample = sample.write_from_fn(|_| 0.0f32);
+        collect(&mut envs, &policy, theta, false, &mut rng, &mut work, sample.payload_mut())
+            .context("rollout")?;
+        let sum = checksum(sample.payload());
+        let mut h = RolloutHeader::new(actor_id, seq, header.version, &layout);
+        h.incarnation = incarnation;
+        h.checksum = sum;
+        *sample.user_header_mut() = h;
+        sample.send().map_err(|e| anyhow::anyhow!("rollout send: {e:?}"))?;
+        ready.notify().map_err(|e| anyhow::anyhow!("rollout notify: {e:?}"))?;
+        let rollout_s = t0.elapsed().as_secs_f64();
+        env_steps += layout.steps() as u64;
+        metrics.write(
+            "batch",
+            seq,
+            json!({
+                "actor_id": actor_id, "incarnation": incarnation, "seq": seq, "policy_version": header.version,
+                "checksum": format!("{sum:016x}"), "trajectories": n, "env_steps": env_steps,
+                "steps_per_sec": layout.steps() as f64 / rollout_s.max(1e-9),
+                "elapsed_s": start.elapsed().as_secs_f64(),
+            })
+            .as_object()
+            .cloned()
+            .unwrap_or_default(),
+        )?;
+        seq += 1;
+        same_version += 1;
+    }
+    Ok(())
+}

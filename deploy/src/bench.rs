@@ -92,7 +92,7 @@ fn bench_envs(json: bool, seconds: f64, only: &[String]) -> Result<()> {
 fn bench_trpo(json: bool, repeats: usize) -> Result<()> {
     use arcrl_learner::trpo::{PolicyBatch, Trpo, TrpoConfig};
     use arcrl_learner::value::{ValueConfig, ValueFunction};
-    use arcrl_shared::nn::{GaussianPolicy, MlpWork};
+    use arcrl_shared::nn::{Dense, GaussianPolicy, MlpWork, Parts};
     // (name, trajectories, steps, state dim = goal dim, action dim): the paper's settings.
     for (name, n_traj, steps, sd, ad) in [("nav2d", 100, 50, 2, 2), ("ant", 250, 200, 15, 8)] {
         let rows = n_traj * steps;
@@ -106,7 +106,13 @@ fn bench_trpo(json: bool, repeats: usize) -> Result<()> {
         let actions: Vec<f32> = mean.iter().map(|m| m + rng.normal()).collect();
         let advantages: Vec<f32> = (0..rows).map(|_| rng.normal()).collect();
         let returns: Vec<f32> = (0..rows).map(|_| rng.normal()).collect();
-        let batch = PolicyBatch { inputs: &inputs, actions: &actions, advantages: &advantages, rows };
+        let input_rows = Dense::new(&inputs, din);
+        let batch = PolicyBatch {
+            inputs: &input_rows,
+            actions: Parts::single(&actions, ad),
+            advantages: &advantages,
+            behaviour_log_prob: None,
+        };
         let cfg = TrpoConfig::default();
         let mut value = ValueFunction::new(din, &ValueConfig::default(), &mut rng);
         let mut trpo = Trpo::default();
@@ -116,7 +122,7 @@ fn bench_trpo(json: bool, repeats: usize) -> Result<()> {
             let t0 = Instant::now();
             let stats = trpo.step(&policy, &mut params, &batch, &cfg);
             let t1 = Instant::now();
-            value.fit(&inputs, &returns, &mut rng);
+            value.fit(&input_rows, &returns, &mut rng);
             let t2 = Instant::now();
             if r > 0 {
                 iter_ms.push((t2 - t0).as_secs_f64() * 1e3);

@@ -1,10 +1,11 @@
-//! `arcrl`: the user-facing command: in-process training and benchmarks (launch and monitoring as they land).
+//! `arcrl`: the user-facing command: launch a run, train in-process, benchmark; and the process roles `arcrl up` starts.
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod bench;
 mod train;
+mod up;
 
 /// arcrl: Actionable Representations for Control, as cooperating processes.
 #[derive(Parser)]
@@ -23,11 +24,20 @@ enum Command {
     },
     /// Train a preset's policy in this one process (the reference for the multi-process pipeline).
     Train(train::TrainArgs),
+    /// Launch a run: the learner and N actor processes over iceoryx2 shared memory, supervised.
+    Up(up::UpArgs),
+    /// One actor process (what `arcrl up` starts; also installed as `arcrl-actor`).
+    Actor(arcrl_actor::ActorArgs),
+    /// The learner process (what `arcrl up` starts; also installed as `arcrl-learner`).
+    Learner(arcrl_learner::pipeline::LearnerArgs),
 }
 
 fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Bench { what } => bench::run(what),
         Command::Train(args) => train::run(args),
+        Command::Up(args) => up::run(args),
+        Command::Actor(args) => arcrl_actor::run(args),
+        Command::Learner(args) => arcrl_learner::pipeline::run(args),
     }
 }

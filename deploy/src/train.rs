@@ -34,14 +34,15 @@ pub fn run(args: TrainArgs) -> Result<()> {
     });
     let total = cfg.iterations;
     let mut trainer = Trainer::new(cfg)?;
-    eprintln!("training {} for {total} iterations into {}", trainer.cfg.env, run_dir.display());
+    eprintln!("training {} for {total} iterations into {}", trainer.learner.cfg.env, run_dir.display());
     let quiet = args.quiet;
-    trainer.run(&run_dir, |r| {
+    trainer.run(&run_dir, |rep| {
         if quiet {
             return;
         }
+        let r = &rep.update;
         let succ = r.success_rate.map(|s| format!(" success {s:.2}")).unwrap_or_default();
-        let eval = match r.eval {
+        let eval = match rep.eval {
             Some((ret, Some(s))) => format!(" | eval return {ret:.3} success {s:.2}"),
             Some((ret, None)) => format!(" | eval return {ret:.1}"),
             None => String::new(),

@@ -43,6 +43,58 @@ pub struct TrainConfig {
     /// Value-baseline settings.
     #[serde(default)]
     pub value: ValueConfig,
+    /// Multi-process settings (`arcrl up`).
+    #[serde(default)]
+    pub pipeline: PipelineConfig,
+}
+
+/// How the actor → learner pipeline of `arcrl up` runs.
+///
+/// Policy lag: an actor keeps acting with the newest weights it has while the learner steps, so a
+/// batch may come from version v − k of the policy when the learner is at v. Batches with
+/// k ≤ `max_policy_lag` are used, importance-corrected with the behaviour log-probabilities they
+/// carry (`trpo.max_importance_weight`); older ones are discarded and counted. An actor produces at
+/// most `batches_per_version` batches with one policy version, then waits for a newer one, so lag
+/// stays small and no work is wasted on batches that would be discarded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PipelineConfig {
+    /// Actor processes.
+    pub actors: usize,
+    /// Environments (= trajectories per batch) of each actor; 0 = ⌈trajectories_per_iteration / actors⌉,
+    /// so one batch from every actor makes an iteration.
+    pub envs_per_actor: usize,
+    /// Largest accepted policy lag (iterations); 0 = strictly on-policy.
+    pub max_policy_lag: u64,
+    /// Batches an actor may produce with one policy version before it waits for a newer one.
+    pub batches_per_version: usize,
+    /// Write a checkpoint every this many iterations (and at the end).
+    pub checkpoint_every: usize,
+    /// iceoryx2 file prefix of the run's services; empty = made unique per run by `arcrl up`.
+    pub prefix: String,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        Self {
+            actors: 2,
+            envs_per_actor: 0,
+            max_policy_lag: 1,
+            batches_per_version: 2,
+            checkpoint_every: 10,
+            prefix: String::new(),
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Environments of each actor, resolving the automatic 0.
+    pub fn envs_per_actor(&self) -> usize {
+        match self.pipeline.envs_per_actor {
+            0 => self.trajectories_per_iteration.div_ceil(self.pipeline.actors.max(1)),
+            n => n,
+        }
+    }
 }
 
 fn default_hidden() -> Vec<usize> {
@@ -143,6 +195,19 @@ pub fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
     }
     if cfg.value.minibatch == 0 {
         return bad("value.minibatch", "must be at least 1");
+    }
+    if cfg.pipeline.actors == 0 || cfg.pipeline.actors > 64 {
+        return bad("pipeline.actors", "must be between 1 and 64");
+    }
+    if cfg.pipeline.batches_per_version == 0 {
+        return bad("pipeline.batches_per_version", "must be at least 1");
+    }
+    if !cfg.pipeline.prefix.is_empty() {
+        arcrl_shared::ipc::check_prefix(&cfg.pipeline.prefix)
+            .map_err(|e| ConfigError(format!("`pipeline.prefix`: {e}")))?;
+    }
+    if cfg.trpo.max_importance_weight.is_nan() || cfg.trpo.max_importance_weight < 1.0 {
+        return bad("trpo.max_importance_weight", "must be ≥ 1");
     }
     Ok(())
 }

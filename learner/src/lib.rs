@@ -4,6 +4,8 @@
 pub mod cg;
 pub mod config;
 pub mod gae;
+pub mod pipeline;
 pub mod trainer;
 pub mod trpo;
+pub mod update;
 pub mod value;

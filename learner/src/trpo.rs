@@ -14,7 +14,7 @@
 
 use crate::cg::{conjugate_gradient, dot};
 use arcrl_shared::nn::gaussian::{entropy, kl, log_prob};
-use arcrl_shared::nn::{GaussianPolicy, MlpWork};
+use arcrl_shared::nn::{GaussianPolicy, MlpWork, Parts, Rows};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
@@ -35,6 +35,9 @@ pub struct TrpoConfig {
     pub backtrack_coef: f32,
     /// Line-search attempts before giving up (and restoring θ_old).
     pub backtrack_iters: usize,
+    /// Truncation ρ̄ of the importance weights π_old/π_behaviour applied to samples of an older
+    /// policy (policy lag): bounds their variance at the price of a small bias, as in V-trace.
+    pub max_importance_weight: f32,
 }
 
 impl Default for TrpoConfig {
@@ -46,20 +49,29 @@ impl Default for TrpoConfig {
             cg_damping: 0.1,
             backtrack_coef: 0.8,
             backtrack_iters: 10,
+            max_importance_weight: 2.0,
         }
     }
 }
 
-/// The samples one TRPO step learns from (`rows` of them).
+/// The samples one TRPO step learns from, read in place (e.g. from shared memory).
 pub struct PolicyBatch<'a> {
-    /// Policy inputs concat(s, g), `rows × input_dim`.
-    pub inputs: &'a [f32],
-    /// Actions taken, `rows × act_dim` (unclipped samples of the behaviour policy).
-    pub actions: &'a [f32],
-    /// Normalised advantages, `rows`.
+    /// Policy inputs concat(s, g), one row per sample.
+    pub inputs: &'a dyn Rows,
+    /// Actions taken, `act_dim` per row (unclipped samples of the behaviour policy).
+    pub actions: Parts<'a>,
+    /// Normalised advantages, one per row.
     pub advantages: &'a [f32],
+    /// log π_behaviour(a|x) per row when the samples may come from an older policy than the one
+    /// being improved; the surrogate is then importance-corrected (see `max_importance_weight`).
+    pub behaviour_log_prob: Option<Parts<'a>>,
+}
+
+impl PolicyBatch<'_> {
     /// Number of samples.
-    pub rows: usize,
+    pub fn rows(&self) -> usize {
+        self.inputs.len()
+    }
 }
 
 /// What a step did.
@@ -83,6 +95,10 @@ pub struct TrpoStats {
     pub candidate_kl: f32,
     /// Objective of the last line-search candidate tried.
     pub candidate_surrogate: f32,
+    /// Mean importance weight π_old/π_behaviour after truncation (1 for on-policy samples).
+    pub importance_mean: f32,
+    /// Fraction of samples whose importance weight was truncated.
+    pub importance_clipped: f32,
 }
 
 /// Reusable buffers for TRPO steps on one policy shape.
@@ -92,15 +108,16 @@ pub struct Trpo {
     mean_old: Vec<f32>,
     mean_new: Vec<f32>,
     logp_old: Vec<f32>,
+    advantages: Vec<f32>,
     grad_out: Vec<f32>,
     tangent: Vec<f32>,
 }
 
 impl Trpo {
     /// Caches the forward pass at `params` on `inputs`, so [`Trpo::fvp`] can run at `params`.
-    pub fn prime(&mut self, policy: &GaussianPolicy, params: &[f32], inputs: &[f32], rows: usize) {
-        self.mean_old.resize(rows * policy.act_dim, 0.0);
-        policy.forward(params, inputs, rows, &mut self.work, &mut self.mean_old);
+    pub fn prime(&mut self, policy: &GaussianPolicy, params: &[f32], inputs: &dyn Rows) {
+        self.mean_old.resize(inputs.len() * policy.act_dim, 0.0);
+        policy.forward_rows(params, inputs, &mut self.work, &mut self.mean_old);
     }
 
     /// Fisher-vector product `(F + damping·I) v` at the parameters of the last cached forward pass.
@@ -141,21 +158,18 @@ impl Trpo {
         beta: f32,
     ) -> (f32, f32) {
         let ad = policy.act_dim;
-        self.mean_new.resize(batch.rows * ad, 0.0);
-        policy.forward(params, batch.inputs, batch.rows, &mut self.work, &mut self.mean_new);
+        let rows = batch.rows();
+        self.mean_new.resize(rows * ad, 0.0);
+        policy.forward_rows(params, batch.inputs, &mut self.work, &mut self.mean_new);
         let (_, log_std) = policy.split(params);
         let (mut surr, mut kl_sum) = (0.0f64, 0.0f64);
-        for i in 0..batch.rows {
-            let (a, m_new, m_old) = (
-                &batch.actions[i * ad..(i + 1) * ad],
-                &self.mean_new[i * ad..(i + 1) * ad],
-                &self.mean_old[i * ad..(i + 1) * ad],
-            );
+        for (i, a) in batch.actions.iter().enumerate() {
+            let (m_new, m_old) = (&self.mean_new[i * ad..(i + 1) * ad], &self.mean_old[i * ad..(i + 1) * ad]);
             let ratio = (log_prob(a, m_new, log_std) - self.logp_old[i]).exp();
-            surr += (ratio * batch.advantages[i]) as f64;
+            surr += (ratio * self.advantages[i]) as f64;
             kl_sum += kl(m_old, log_std_old, m_new, log_std) as f64;
         }
-        let n = batch.rows as f64;
+        let n = rows as f64;
         ((surr / n) as f32 + beta * entropy(log_std), (kl_sum / n) as f32)
     }
 
@@ -168,9 +182,9 @@ impl Trpo {
         cfg: &TrpoConfig,
     ) -> TrpoStats {
         let ad = policy.act_dim;
-        let rows = batch.rows;
-        assert_eq!(batch.inputs.len(), rows * policy.input_dim(), "inputs length");
-        assert_eq!(batch.actions.len(), rows * ad, "actions length");
+        let rows = batch.rows();
+        assert_eq!(batch.inputs.width(), policy.input_dim(), "input width");
+        assert_eq!((batch.actions.len(), batch.actions.width()), (rows, ad), "actions shape");
         assert_eq!(batch.advantages.len(), rows, "advantages length");
         let old = params.to_vec();
         let (w_old, log_std_old) = policy.split(&old);
@@ -178,15 +192,33 @@ impl Trpo {
 
         // Forward at θ_old (cached for the gradient and every FVP).
         self.mean_old.resize(rows * ad, 0.0);
-        policy.mean.forward(w_old, batch.inputs, rows, &mut self.work, &mut self.mean_old);
+        policy.mean.forward_rows(w_old, batch.inputs, &mut self.work, &mut self.mean_old);
         self.logp_old.clear();
-        for i in 0..rows {
-            let lp = log_prob(
-                &batch.actions[i * ad..(i + 1) * ad],
-                &self.mean_old[i * ad..(i + 1) * ad],
-                &log_std_old,
-            );
-            self.logp_old.push(lp);
+        for (i, a) in batch.actions.iter().enumerate() {
+            self.logp_old.push(log_prob(a, &self.mean_old[i * ad..(i + 1) * ad], &log_std_old));
+        }
+
+        // Importance correction for lagged samples: L(θ) = mean[π_θ/π_old · min(π_old/β, ρ̄) · Â]
+        // keeps the trust region around π_old while estimating the surrogate under β's data.
+        self.advantages.clear();
+        self.advantages.extend_from_slice(batch.advantages);
+        let (mut w_sum, mut clipped) = (0.0f64, 0usize);
+        match &batch.behaviour_log_prob {
+            Some(b) => {
+                assert_eq!((b.len(), b.width()), (rows, 1), "behaviour_log_prob shape");
+                for (i, lb) in b.iter().enumerate() {
+                    let w = (self.logp_old[i] - lb[0]).exp();
+                    let w = if w > cfg.max_importance_weight {
+                        clipped += 1;
+                        cfg.max_importance_weight
+                    } else {
+                        w
+                    };
+                    w_sum += w as f64;
+                    self.advantages[i] *= w;
+                }
+            }
+            None => w_sum = rows as f64,
         }
 
         // Gradient of L at θ_old: ∇ log π · Â (ratio = 1), plus β for each log σ.
@@ -196,12 +228,12 @@ impl Trpo {
         let inv_n = 1.0 / rows as f32;
         let inv_var: Vec<f32> = log_std_old.iter().map(|ls| (-2.0 * ls).exp()).collect();
         let mut g_log_std = vec![0.0f64; ad];
-        for i in 0..rows {
+        for (i, a) in batch.actions.iter().enumerate() {
             for d in 0..ad {
                 let k = i * ad + d;
-                let diff = batch.actions[k] - self.mean_old[k];
-                self.grad_out[k] = batch.advantages[i] * diff * inv_var[d] * inv_n;
-                g_log_std[d] += (batch.advantages[i] * (diff * diff * inv_var[d] - 1.0)) as f64;
+                let diff = a[d] - self.mean_old[k];
+                self.grad_out[k] = self.advantages[i] * diff * inv_var[d] * inv_n;
+                g_log_std[d] += (self.advantages[i] * (diff * diff * inv_var[d] - 1.0)) as f64;
             }
         }
         policy.mean.backward(w_old, &mut self.work, &self.grad_out, &mut g[..nm], None);
@@ -227,8 +259,14 @@ impl Trpo {
         let step_len = (2.0 * cfg.max_kl / shs).sqrt();
 
         let surrogate_before =
-            batch.advantages.iter().sum::<f32>() * inv_n + cfg.entropy_coef * entropy(&log_std_old);
-        let mut stats = TrpoStats { surrogate_before, fvp_ms: fvp_time * 1e3, ..Default::default() };
+            self.advantages.iter().sum::<f32>() * inv_n + cfg.entropy_coef * entropy(&log_std_old);
+        let mut stats = TrpoStats {
+            surrogate_before,
+            fvp_ms: fvp_time * 1e3,
+            importance_mean: (w_sum / rows as f64) as f32,
+            importance_clipped: clipped as f32 / rows as f32,
+            ..Default::default()
+        };
         let mut frac = 1.0f32;
         for k in 0..cfg.backtrack_iters {
             for i in 0..params.len() {

@@ -1,6 +1,6 @@
 //! The value baseline: a tanh MLP V(s, g) regressed on λ-returns with Adam minibatches.
 
-use arcrl_shared::nn::{Activation, Adam, Mlp, MlpWork};
+use arcrl_shared::nn::{Activation, Adam, Mlp, MlpWork, Rows};
 use arcrl_shared::rng::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -62,16 +62,17 @@ impl ValueFunction {
         }
     }
 
-    /// Predictions for `rows` inputs.
-    pub fn predict(&mut self, inputs: &[f32], rows: usize) -> Vec<f32> {
-        let mut out = vec![0.0; rows];
-        self.mlp.forward(&self.params, inputs, rows, &mut self.work, &mut out);
+    /// Predictions, one per input row.
+    pub fn predict(&mut self, inputs: &dyn Rows) -> Vec<f32> {
+        let mut out = vec![0.0; inputs.len()];
+        self.mlp.forward_rows(&self.params, inputs, &mut self.work, &mut out);
         out
     }
 
     /// Minimises the mean squared error to `targets`; returns the final epoch's mean loss.
-    pub fn fit(&mut self, inputs: &[f32], targets: &[f32], rng: &mut Rng) -> f32 {
+    pub fn fit(&mut self, inputs: &dyn Rows, targets: &[f32], rng: &mut Rng) -> f32 {
         let rows = targets.len();
+        assert_eq!(inputs.len(), rows, "value targets per input row");
         let din = self.mlp.input_dim();
         let mut order: Vec<usize> = (0..rows).collect();
         let mb = self.cfg.minibatch.min(rows).max(1);
@@ -84,10 +85,10 @@ impl ValueFunction {
             let mut loss_sum = 0.0f64;
             for chunk in order.chunks(mb) {
                 let n = chunk.len();
-                self.xb.clear();
+                self.xb.resize(n * din, 0.0);
                 self.yb.clear();
-                for &r in chunk {
-                    self.xb.extend_from_slice(&inputs[r * din..(r + 1) * din]);
+                for (k, &r) in chunk.iter().enumerate() {
+                    inputs.copy_rows(r, &mut self.xb[k * din..(k + 1) * din]);
                     self.yb.push(targets[r]);
                 }
                 self.out.resize(n, 0.0);

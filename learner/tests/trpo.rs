@@ -5,7 +5,7 @@ use arcrl_learner::config;
 use arcrl_learner::trainer::Trainer;
 use arcrl_learner::trpo::{PolicyBatch, Trpo, TrpoConfig};
 use arcrl_shared::nn::gaussian::kl;
-use arcrl_shared::nn::{GaussianPolicy, MlpWork};
+use arcrl_shared::nn::{Dense, GaussianPolicy, MlpWork, Parts};
 use arcrl_shared::rng::Rng;
 
 struct Fixture {
@@ -69,7 +69,7 @@ fn fisher_vector_product_matches_the_kl_hessian() {
     let mut work_mean = MlpWork::default();
     f.policy.forward(&f.params, &f.inputs, f.rows, &mut work_mean, &mut mean);
     let mut fv = vec![0.0; n];
-    trpo.prime(&f.policy, &f.params, &f.inputs, f.rows);
+    trpo.prime(&f.policy, &f.params, &Dense::new(&f.inputs, 3));
     trpo.fvp(&f.policy, &f.params, f.rows, 0.0, &v, &mut fv);
     let ufv: f64 = u.iter().zip(&fv).map(|(a, b)| *a as f64 * *b as f64).sum();
     // uᵀ H v = ∂²/∂a∂b KL(θ, θ + a u + b v) at 0, by central differences in f64.
@@ -88,8 +88,12 @@ fn fisher_vector_product_matches_the_kl_hessian() {
 fn failed_line_search_restores_parameters_because_kl_is_checked() {
     let f = fixture();
     let mut params = f.params.clone();
-    let batch =
-        PolicyBatch { inputs: &f.inputs, actions: &f.actions, advantages: &f.advantages, rows: f.rows };
+    let batch = PolicyBatch {
+        inputs: &Dense::new(&f.inputs, 3),
+        actions: Parts::single(&f.actions, 2),
+        advantages: &f.advantages,
+        behaviour_log_prob: None,
+    };
     // With δ = 0.03 the quadratic model underestimates this batch's KL slightly: the full step
     // improves the objective but lands just outside the trust region. One line-search try only:
     // it must be refused on KL alone, and the parameters restored.
@@ -105,8 +109,12 @@ fn failed_line_search_restores_parameters_because_kl_is_checked() {
 fn accepted_steps_respect_the_kl_bound_and_move_the_log_std() {
     let f = fixture();
     let mut params = f.params.clone();
-    let batch =
-        PolicyBatch { inputs: &f.inputs, actions: &f.actions, advantages: &f.advantages, rows: f.rows };
+    let batch = PolicyBatch {
+        inputs: &Dense::new(&f.inputs, 3),
+        actions: Parts::single(&f.actions, 2),
+        advantages: &f.advantages,
+        behaviour_log_prob: None,
+    };
     let cfg = TrpoConfig::default();
     let stats = Trpo::default().step(&f.policy, &mut params, &batch, &cfg);
     assert!(stats.accepted && stats.surrogate_after > stats.surrogate_before, "{stats:?}");

@@ -2,6 +2,8 @@
 //! generator, and (in later modules) the neural-network core, messages and configuration.
 
 pub mod env;
+pub mod ipc;
 pub mod metrics;
 pub mod nn;
 pub mod rng;
+pub mod rollout;

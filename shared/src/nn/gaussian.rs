@@ -2,6 +2,7 @@
 //! state-independent diagonal log-std, Σ = I at the start.
 
 use super::mlp::{Activation, Mlp, MlpWork};
+use super::rows::Rows;
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -58,6 +59,12 @@ impl GaussianPolicy {
     ) {
         let (w, _) = self.split(params);
         self.mean.forward(w, inputs, rows, work, mean_out);
+    }
+
+    /// [`GaussianPolicy::forward`] on inputs from any [`Rows`] source.
+    pub fn forward_rows(&self, params: &[f32], inputs: &dyn Rows, work: &mut MlpWork, mean_out: &mut [f32]) {
+        let (w, _) = self.split(params);
+        self.mean.forward_rows(w, inputs, work, mean_out);
     }
 
     /// Samples `a = μ + σ ⊙ ξ`, ξ ~ N(0, I), for each row of `means`.

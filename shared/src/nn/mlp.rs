@@ -7,6 +7,7 @@
 //! activations so backward and Jacobian-vector products reuse the forward pass.
 
 use super::gemm::gemm;
+use super::rows::{Dense, Rows};
 use crate::rng::Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -164,17 +165,21 @@ impl Mlp {
     /// Forward pass of `rows` inputs (row-major `rows × input_dim`) into `out` (`rows × output_dim`),
     /// caching activations in `work` for [`Mlp::backward`] and [`Mlp::jvp`].
     pub fn forward(&self, params: &[f32], x: &[f32], rows: usize, work: &mut MlpWork, out: &mut [f32]) {
-        assert_eq!(params.len(), self.num_params(), "parameter vector length");
         assert_eq!(x.len(), rows * self.input_dim(), "input length");
+        self.forward_rows(params, &Dense::new(x, self.input_dim()), work, out);
+    }
+
+    /// [`Mlp::forward`] on inputs read from any [`Rows`] source (e.g. in place in shared memory).
+    pub fn forward_rows(&self, params: &[f32], x: &dyn Rows, work: &mut MlpWork, out: &mut [f32]) {
+        let rows = x.len();
+        assert_eq!(params.len(), self.num_params(), "parameter vector length");
+        assert_eq!(x.width(), self.input_dim(), "input width");
         assert_eq!(out.len(), rows * self.output_dim(), "output length");
         self.prepare(work, rows);
-        let (din, dout) = (self.input_dim(), self.output_dim());
-        work.chunks
-            .par_iter_mut()
-            .zip(x.par_chunks(CHUNK * din))
-            .zip(out.par_chunks_mut(CHUNK * dout))
-            .for_each(|((chunk, xc), oc)| {
-                chunk.acts[0].copy_from_slice(xc);
+        let dout = self.output_dim();
+        work.chunks.par_iter_mut().enumerate().zip(out.par_chunks_mut(CHUNK * dout)).for_each(
+            |((c, chunk), oc)| {
+                x.copy_rows(c * CHUNK, &mut chunk.acts[0]);
                 for l in 0..self.layers() {
                     let (i, o) = (self.sizes[l], self.sizes[l + 1]);
                     let off = self.offset(l);
@@ -190,7 +195,8 @@ impl Mlp {
                     }
                 }
                 oc.copy_from_slice(chunk.acts.last().unwrap());
-            });
+            },
+        );
     }
 
     /// Vector-Jacobian product on the cached forward pass: writes `Σ_rows (∂out/∂θ)ᵀ grad_out` into

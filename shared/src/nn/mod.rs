@@ -6,7 +6,9 @@ pub mod checkpoint;
 pub mod gaussian;
 pub mod gemm;
 pub mod mlp;
+pub mod rows;
 
 pub use adam::Adam;
 pub use gaussian::GaussianPolicy;
 pub use mlp::{Activation, Mlp, MlpWork};
+pub use rows::{Dense, Parts, Rows};

@@ -1,0 +1,222 @@
+//! One learner iteration on rollout batches read in place: value predictions, GAE, advantage
+//! normalisation, the TRPO step (importance-corrected for lagged batches), the value fit.
+//!
+//! The in-process trainer and the multi-process learner both call [`Learner::update`]; they differ
+//! only in where the batches come from (a `Vec` or shared-memory samples).
+
+use crate::config::TrainConfig;
+use crate::gae::{gae, normalize};
+use crate::trpo::{PolicyBatch, Trpo, TrpoStats};
+use crate::value::ValueFunction;
+use arcrl_shared::env::{make_env, EnvBatch, EnvSpec};
+use arcrl_shared::nn::{GaussianPolicy, Parts};
+use arcrl_shared::rng::Rng;
+use arcrl_shared::rollout::{collect, CollectWork, PolicyInputs, RolloutLayout, RolloutView};
+use serde_json::{json, Map, Value};
+use std::time::Instant;
+
+/// Policy lag of the batches of one iteration: learner version minus behaviour version.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Lag {
+    /// Smallest lag.
+    pub min: u64,
+    /// Mean lag over batches.
+    pub mean: f32,
+    /// Largest lag.
+    pub max: u64,
+}
+
+/// What one iteration did.
+#[derive(Debug, Clone)]
+pub struct UpdateReport {
+    /// Completed iterations after this one (= the new policy version).
+    pub iteration: u64,
+    /// Environment steps learned from so far.
+    pub env_steps: u64,
+    /// Mean undiscounted return per trajectory of the batch.
+    pub return_mean: f32,
+    /// Fraction of the batch's trajectories that reached their goal (None without goals).
+    pub success_rate: Option<f32>,
+    /// Trajectories in the batch.
+    pub trajectories: usize,
+    /// Policy lag of the batches.
+    pub lag: Lag,
+    /// The TRPO step.
+    pub trpo: TrpoStats,
+    /// Final-epoch mean squared error of the value fit.
+    pub value_loss: f32,
+    /// Wall time of the update (ms).
+    pub update_ms: f64,
+}
+
+impl UpdateReport {
+    /// The fields of a `metrics.jsonl` iteration record.
+    pub fn fields(&self) -> Map<String, Value> {
+        let mut f = json!({
+            "iteration": self.iteration, "env_steps": self.env_steps, "return_mean": self.return_mean,
+            "trajectories": self.trajectories, "kl": self.trpo.kl, "entropy": self.trpo.entropy,
+            "accepted": self.trpo.accepted, "backtracks": self.trpo.backtracks,
+            "lag_min": self.lag.min, "lag_mean": self.lag.mean, "lag_max": self.lag.max,
+            "importance_mean": self.trpo.importance_mean, "importance_clipped": self.trpo.importance_clipped,
+            "value_loss": self.value_loss, "update_ms": self.update_ms,
+        });
+        let obj = f.as_object_mut().unwrap();
+        if let Some(s) = self.success_rate {
+            obj.insert("success_rate".into(), s.into());
+        }
+        obj.clone()
+    }
+}
+
+/// Policy, value function and optimiser buffers of a learner.
+pub struct Learner {
+    /// The run's configuration.
+    pub cfg: TrainConfig,
+    /// Environment facts.
+    pub spec: EnvSpec,
+    /// Policy shape.
+    pub policy: GaussianPolicy,
+    /// Policy parameters.
+    pub params: Vec<f32>,
+    /// Value baseline.
+    pub value: ValueFunction,
+    /// Policy version = completed iterations.
+    pub version: u64,
+    /// Environment steps learned from.
+    pub env_steps: u64,
+    rng: Rng,
+    trpo: Trpo,
+    advantages: Vec<f32>,
+    returns: Vec<f32>,
+}
+
+impl Learner {
+    /// A fresh learner (policy at Σ = I, mean ≈ 0) for a validated config.
+    pub fn new(cfg: TrainConfig) -> anyhow::Result<Self> {
+        let spec = make_env(&cfg.env, &cfg.env_config)?.spec().clone();
+        let mut rng = Rng::stream(cfg.seed, u64::MAX);
+        let policy = GaussianPolicy::new(spec.state_dim + spec.goal_dim, spec.action_dim, &cfg.policy_hidden);
+        let params = policy.init(&mut rng);
+        let value = ValueFunction::new(policy.input_dim(), &cfg.value, &mut rng);
+        Ok(Self {
+            cfg,
+            spec,
+            policy,
+            params,
+            value,
+            version: 0,
+            env_steps: 0,
+            rng,
+            trpo: Trpo::default(),
+            advantages: vec![],
+            returns: vec![],
+        })
+    }
+
+    /// One iteration on `batches` (each read in place); the policy version advances by one.
+    pub fn update(&mut self, batches: &[RolloutView]) -> UpdateReport {
+        let start = Instant::now();
+        assert!(!batches.is_empty(), "an update needs at least one batch");
+        let inputs = PolicyInputs::acted(batches);
+        let last = PolicyInputs::last(batches);
+        let values = self.value.predict(&inputs);
+        let last_values = self.value.predict(&last);
+        let rows = values.len();
+        self.advantages.resize(rows, 0.0);
+        self.returns.resize(rows, 0.0);
+        let (mut a, mut l) = (0, 0);
+        for b in batches {
+            let (k, n) = (b.layout.steps(), b.layout.n_traj);
+            gae(
+                b.rewards(),
+                &values[a..a + k],
+                &last_values[l..l + n],
+                self.cfg.gamma,
+                self.cfg.lambda,
+                &mut self.advantages[a..a + k],
+                &mut self.returns[a..a + k],
+            );
+            a += k;
+            l += n;
+        }
+        normalize(&mut self.advantages);
+
+        let lags: Vec<u64> = batches.iter().map(|b| self.version.saturating_sub(b.policy_version)).collect();
+        let lag = Lag {
+            min: *lags.iter().min().unwrap(),
+            mean: lags.iter().sum::<u64>() as f32 / lags.len() as f32,
+            max: *lags.iter().max().unwrap(),
+        };
+        let ad = self.policy.act_dim;
+        let batch = PolicyBatch {
+            inputs: &inputs,
+            actions: Parts::new(batches.iter().map(|b| b.actions()).collect(), ad),
+            advantages: &self.advantages,
+            behaviour_log_prob: (lag.max > 0)
+                .then(|| Parts::new(batches.iter().map(|b| b.log_prob()).collect(), 1)),
+        };
+        let trpo = self.trpo.step(&self.policy, &mut self.params, &batch, &self.cfg.trpo);
+        let value_loss = self.value.fit(&inputs, &self.returns, &mut self.rng);
+
+        let trajectories: usize = batches.iter().map(|b| b.layout.n_traj).sum();
+        let reward_sum: f64 = batches.iter().flat_map(|b| b.rewards()).map(|&r| r as f64).sum();
+        let reached: usize =
+            batches.iter().map(|b| (0..b.layout.n_traj).filter(|&i| b.reached(i)).count()).sum();
+        self.version += 1;
+        self.env_steps += rows as u64;
+        UpdateReport {
+            iteration: self.version,
+            env_steps: self.env_steps,
+            return_mean: (reward_sum / trajectories as f64) as f32,
+            success_rate: (self.spec.goal_dim > 0).then(|| reached as f32 / trajectories as f32),
+            trajectories,
+            lag,
+            trpo,
+            value_loss,
+            update_ms: start.elapsed().as_secs_f64() * 1e3,
+        }
+    }
+}
+
+/// Deterministic-policy evaluation on its own environments (seeded apart from training).
+pub struct Evaluator {
+    envs: EnvBatch,
+    rng: Rng,
+    work: CollectWork,
+    buf: Vec<f32>,
+}
+
+/// Seed offset of evaluation environments, so they never replay training episodes.
+const EVAL_SEED_SALT: u64 = 0x5eed_e7a1;
+
+impl Evaluator {
+    /// `episodes` environments of the run's preset.
+    pub fn new(cfg: &TrainConfig, episodes: usize) -> anyhow::Result<Self> {
+        let envs = EnvBatch::new(episodes.max(1), cfg.seed ^ EVAL_SEED_SALT, || {
+            make_env(&cfg.env, &cfg.env_config)
+        })?;
+        Ok(Self {
+            envs,
+            rng: Rng::stream(cfg.seed ^ EVAL_SEED_SALT, u64::MAX),
+            work: CollectWork::default(),
+            buf: vec![],
+        })
+    }
+
+    /// Mean return and success rate (None without goals) of the mean action over fresh episodes.
+    pub fn evaluate(
+        &mut self,
+        policy: &GaussianPolicy,
+        params: &[f32],
+    ) -> anyhow::Result<(f32, Option<f32>)> {
+        let n = self.envs.len();
+        let layout = RolloutLayout::for_spec(self.envs.spec(), n);
+        let has_goal = layout.goal_dim > 0;
+        self.buf.resize(layout.len(), 0.0);
+        collect(&mut self.envs, policy, params, true, &mut self.rng, &mut self.work, &mut self.buf)?;
+        let view = RolloutView::new(layout, 0, &self.buf).map_err(anyhow::Error::msg)?;
+        let ret = view.rewards().iter().sum::<f32>() / n as f32;
+        let succ = has_goal.then(|| (0..n).filter(|&i| view.reached(i)).count() as f32 / n as f32);
+        Ok((ret, succ))
+    }
+}

@@ -1,0 +1,433 @@
+//! Message layouts and iceoryx2 services, defined once so every process opens each service with
+//! the same types and limits (opening with other limits or types fails in iceoryx2).
+//!
+//! Services of a run, all under the run's own iceoryx2 prefix so runs and tests never meet:
+//! - `arcrl/rollouts` (pub/sub `[f32]` + [`RolloutHeader`]): whole rollout batches, back-pressure
+//!   instead of loss, read in place by the learner and the representation server;
+//! - `arcrl/rollouts/ready` (event): an actor sent a batch;
+//! - `arcrl/policy` (pub/sub, history 1, + [`WeightsHeader`]): the newest policy parameters;
+//! - `arcrl/policy/ready` (event): a new policy version was published.
+
+use crate::rollout::RolloutLayout;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::port::BackpressureAction;
+use iceoryx2::prelude::*;
+use std::time::Duration;
+
+/// Version of the message layouts below; a process refuses messages of another schema.
+pub const SCHEMA_VERSION: u32 = 1;
+
+/// Header of a rollout message; the payload is a [`RolloutLayout`] batch.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct RolloutHeader {
+    /// [`SCHEMA_VERSION`] of the sender.
+    pub schema: u32,
+    /// Which actor sent it.
+    pub actor_id: u32,
+    /// Per-actor sequence number, from 0.
+    pub seq: u64,
+    /// Version of the policy that acted.
+    pub policy_version: u64,
+    /// Trajectories in the batch.
+    pub n_traj: u32,
+    /// Steps per trajectory.
+    pub n_steps: u32,
+    /// State dimension.
+    pub state_dim: u32,
+    /// Goal dimension.
+    pub goal_dim: u32,
+    /// Action dimension.
+    pub act_dim: u32,
+    /// Restart count of the sending actor process (0 for its first life).
+    pub incarnation: u32,
+    /// FNV-1a of the payload bytes as written (see [`crate::rollout::checksum`]).
+    pub checksum: u64,
+}
+
+impl RolloutHeader {
+    /// The header of a batch of `layout` shape.
+    pub fn new(actor_id: u32, seq: u64, policy_version: u64, layout: &RolloutLayout) -> Self {
+        Self {
+            schema: SCHEMA_VERSION,
+            actor_id,
+            seq,
+            policy_version,
+            n_traj: layout.n_traj as u32,
+            n_steps: layout.n_steps as u32,
+            state_dim: layout.state_dim as u32,
+            goal_dim: layout.goal_dim as u32,
+            act_dim: layout.act_dim as u32,
+            incarnation: 0,
+            checksum: 0,
+        }
+    }
+
+    /// The layout the header describes, checked against the payload length and schema.
+    pub fn layout(&self, payload_len: usize) -> Result<RolloutLayout, String> {
+        if self.schema != SCHEMA_VERSION {
+            return Err(format!("rollout schema {} (this build speaks {SCHEMA_VERSION})", self.schema));
+        }
+        let layout = RolloutLayout {
+            n_traj: self.n_traj as usize,
+            n_steps: self.n_steps as usize,
+            state_dim: self.state_dim as usize,
+            goal_dim: self.goal_dim as usize,
+            act_dim: self.act_dim as usize,
+        };
+        if layout.len() != payload_len {
+            return Err(format!(
+                "rollout from actor {} seq {}: payload {payload_len} floats, header implies {}",
+                self.actor_id,
+                self.seq,
+                layout.len()
+            ));
+        }
+        Ok(layout)
+    }
+}
+
+/// Header of a weights message; the payload is the flat parameter vector.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct WeightsHeader {
+    /// [`SCHEMA_VERSION`] of the sender.
+    pub schema: u32,
+    /// [`WeightsHeader::FINISHED`] when the run is over.
+    pub flags: u32,
+    /// Version of the parameters (the policy: completed TRPO iterations).
+    pub version: u64,
+    /// Length of the parameter vector.
+    pub n_params: u64,
+}
+
+impl WeightsHeader {
+    /// Flag: training is over, consumers may stop.
+    pub const FINISHED: u32 = 1;
+}
+
+/// Process-count limits every process of a run opens the services with.
+#[derive(Debug, Clone, Copy)]
+pub struct Limits {
+    /// Most actors that may be connected at once (restarts reuse slots after cleanup).
+    pub actors: usize,
+}
+
+impl Limits {
+    fn publishers(&self) -> usize {
+        // Room for a restarted actor before the dead one's port is cleaned up.
+        2 * self.actors + 2
+    }
+    /// Rollout samples a subscriber may hold at once: an iteration's worth plus the next one.
+    pub fn borrowed(&self) -> usize {
+        2 * self.actors + 2
+    }
+}
+
+/// Rollout subscriber buffer: samples queued but not yet taken.
+const ROLLOUT_BUFFER: usize = 4;
+/// Learner, representation server, and one spare (monitoring, tests).
+const ROLLOUT_SUBSCRIBERS: usize = 3;
+/// A publisher blocked this long on a full subscriber drops that subscriber's copy: a dead or
+/// stuck consumer must not stall the actors forever (bounded back-pressure).
+pub const BACKPRESSURE_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// The iceoryx2 node of one process of a run, and the run's services.
+pub struct Transport {
+    /// The node; its `wait` is how loops notice a termination request.
+    pub node: Node<ipc::Service>,
+    limits: Limits,
+}
+
+/// Errors of the transport, with the service they concern.
+#[derive(Debug, thiserror::Error)]
+#[error("iceoryx2 {what}: {detail}")]
+pub struct TransportError {
+    what: String,
+    detail: String,
+}
+
+fn err(what: impl Into<String>) -> impl FnOnce(String) -> TransportError {
+    let what = what.into();
+    move |detail| TransportError { what, detail }
+}
+
+macro_rules! tr {
+    ($e:expr, $what:expr) => {
+        $e.map_err(|e| format!("{e:?}")).map_err(err($what))
+    };
+}
+
+/// Rollout publisher type.
+pub type RolloutPublisher = Publisher<ipc::Service, [f32], RolloutHeader>;
+/// Rollout subscriber type.
+pub type RolloutSubscriber = Subscriber<ipc::Service, [f32], RolloutHeader>;
+/// Weights publisher type.
+pub type WeightsPublisher = Publisher<ipc::Service, [f32], WeightsHeader>;
+/// Weights subscriber type.
+pub type WeightsSubscriber = Subscriber<ipc::Service, [f32], WeightsHeader>;
+
+/// A run prefix usable as an iceoryx2 file-name prefix: letters, digits, `_`, `-`, `.`.
+pub fn check_prefix(prefix: &str) -> Result<(), String> {
+    if prefix.is_empty() || prefix.len() > 64 {
+        return Err(format!("iceoryx2 prefix `{prefix}` must have 1 to 64 characters"));
+    }
+    if !prefix.chars().all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c)) {
+        return Err(format!("iceoryx2 prefix `{prefix}` may only contain letters, digits, `_`, `-`, `.`"));
+    }
+    Ok(())
+}
+
+impl Transport {
+    /// A node named `name` in the run with iceoryx2 file prefix `prefix`.
+    pub fn new(prefix: &str, name: &str, limits: Limits) -> Result<Self, TransportError> {
+        check_prefix(prefix).map_err(err("prefix"))?;
+        // Built in code, never looked up relative to the working directory (notes, pitfall 8).
+        let mut cfg = Config::default();
+        cfg.global.prefix = tr!(FileName::new(prefix.as_bytes()), "prefix")?;
+        let node_name = tr!(NodeName::new(name), "node name")?;
+        let node = tr!(NodeBuilder::new().name(&node_name).config(&cfg).create::<ipc::Service>(), "node")?;
+        Ok(Self { node, limits })
+    }
+
+    /// Whether a termination signal (SIGINT/SIGTERM) has arrived.
+    pub fn terminating(&self) -> bool {
+        self.node.wait(Duration::ZERO).is_err()
+    }
+
+    fn service_name(name: &str) -> Result<ServiceName, TransportError> {
+        tr!(ServiceName::new(name), "service name")
+    }
+
+    fn rollouts(
+        &self,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [f32], RolloutHeader>,
+        TransportError,
+    > {
+        tr!(
+            self.node
+                .service_builder(&Self::service_name("arcrl/rollouts")?)
+                .publish_subscribe::<[f32]>()
+                .user_header::<RolloutHeader>()
+                .enable_safe_overflow(false)
+                .subscriber_max_buffer_size(ROLLOUT_BUFFER)
+                .subscriber_max_borrowed_samples(self.limits.borrowed())
+                .history_size(0)
+                .max_publishers(self.limits.publishers())
+                .max_subscribers(ROLLOUT_SUBSCRIBERS)
+                .max_nodes(self.limits.publishers() + 8)
+                .open_or_create(),
+            "service arcrl/rollouts"
+        )
+    }
+
+    /// An actor's rollout publisher for batches of `len` floats. It waits while a subscriber's
+    /// buffer is full, for at most [`BACKPRESSURE_TIMEOUT`], then drops that subscriber's copy.
+    pub fn rollout_publisher(&self, len: usize) -> Result<RolloutPublisher, TransportError> {
+        tr!(
+            self.rollouts()?
+                .publisher_builder()
+                .initial_max_slice_len(len)
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .max_loaned_samples(1)
+                .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+                .set_backpressure_handler(|info: &iceoryx2::port::BackpressureInfo| {
+                    if info.elapsed_time < BACKPRESSURE_TIMEOUT {
+                        BackpressureAction::Retry
+                    } else {
+                        BackpressureAction::DiscardData
+                    }
+                })
+                .create(),
+            "rollout publisher"
+        )
+    }
+
+    /// A rollout subscriber (learner, representation server).
+    pub fn rollout_subscriber(&self) -> Result<RolloutSubscriber, TransportError> {
+        tr!(self.rollouts()?.subscriber_builder().create(), "rollout subscriber")
+    }
+
+    fn event(
+        &self,
+        name: &str,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, TransportError> {
+        tr!(
+            self.node
+                .service_builder(&Self::service_name(name)?)
+                .event()
+                .max_notifiers(self.limits.publishers() + 4)
+                .max_listeners(2 * self.limits.actors + 4)
+                .max_nodes(self.limits.publishers() + 8)
+                .open_or_create(),
+            format!("event service {name}")
+        )
+    }
+
+    /// Notifier of the event service `name` (e.g. `arcrl/rollouts/ready`).
+    pub fn notifier(&self, name: &str) -> Result<Notifier<ipc::Service>, TransportError> {
+        tr!(self.event(name)?.notifier_builder().create(), format!("notifier {name}"))
+    }
+
+    /// Listener of the event service `name`.
+    pub fn listener(&self, name: &str) -> Result<Listener<ipc::Service>, TransportError> {
+        tr!(self.event(name)?.listener_builder().create(), format!("listener {name}"))
+    }
+
+    fn weights(
+        &self,
+        name: &str,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [f32], WeightsHeader>,
+        TransportError,
+    > {
+        tr!(
+            self.node
+                .service_builder(&Self::service_name(name)?)
+                .publish_subscribe::<[f32]>()
+                .user_header::<WeightsHeader>()
+                .enable_safe_overflow(true)
+                .history_size(1)
+                .subscriber_max_buffer_size(1)
+                .subscriber_max_borrowed_samples(2)
+                .max_publishers(2)
+                .max_subscribers(2 * self.limits.actors + 8)
+                .max_nodes(self.limits.publishers() + 8)
+                .open_or_create(),
+            format!("service {name}")
+        )
+    }
+
+    /// Publisher of the newest parameters on `name` (e.g. `arcrl/policy`).
+    pub fn weights_publisher(&self, name: &str, n_params: usize) -> Result<WeightsPublisher, TransportError> {
+        tr!(
+            self.weights(name)?
+                .publisher_builder()
+                .initial_max_slice_len(n_params)
+                .max_loaned_samples(1)
+                .create(),
+            format!("publisher {name}")
+        )
+    }
+
+    /// Subscriber of the newest parameters on `name`.
+    pub fn weights_subscriber(&self, name: &str) -> Result<WeightsSubscriber, TransportError> {
+        tr!(self.weights(name)?.subscriber_builder().create(), format!("subscriber {name}"))
+    }
+}
+
+/// Publishes `params` as version `version` and makes late joiners see it at once.
+pub fn publish_weights(
+    publisher: &WeightsPublisher,
+    params: &[f32],
+    version: u64,
+    flags: u32,
+) -> Result<(), TransportError> {
+    let mut s = tr!(publisher.loan_slice_uninit(params.len()), "weights loan")?;
+    *s.user_header_mut() =
+        WeightsHeader { schema: SCHEMA_VERSION, flags, version, n_params: params.len() as u64 };
+    tr!(s.write_from_slice(params).send(), "weights send")?;
+    tr!(publisher.update_connections(), "weights update_connections")?;
+    Ok(())
+}
+
+/// The newest weights received since the last call, if any: `(header, params)`.
+pub fn receive_weights(
+    subscriber: &WeightsSubscriber,
+    expected_len: usize,
+) -> Result<Option<(WeightsHeader, Vec<f32>)>, TransportError> {
+    let mut newest = None;
+    while let Some(s) = tr!(subscriber.receive(), "weights receive")? {
+        let h = *s.user_header();
+        if h.schema != SCHEMA_VERSION || s.payload().len() != expected_len {
+            return Err(TransportError {
+                what: "weights".into(),
+                detail: format!(
+                    "schema {} with {} parameters; expected schema {SCHEMA_VERSION} with {expected_len}",
+                    h.schema,
+                    s.payload().len()
+                ),
+            });
+        }
+        newest = Some((h, s.payload().to_vec()));
+    }
+    Ok(newest)
+}
+
+/// A WaitSet on one listener: blocks without spinning until an event, a timeout, or a signal.
+pub struct Waiter {
+    waitset: WaitSet<ipc::Service>,
+    listener: Listener<ipc::Service>,
+}
+
+/// Why [`Waiter::wait`] returned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    /// At least one notification arrived (all drained).
+    Event,
+    /// Nothing arrived within the timeout.
+    Timeout,
+    /// SIGINT/SIGTERM: the process should stop.
+    Terminate,
+}
+
+impl Waiter {
+    /// Waits on notifications of `listener`.
+    pub fn new(listener: Listener<ipc::Service>) -> Result<Self, TransportError> {
+        let waitset = tr!(WaitSetBuilder::new().create::<ipc::Service>(), "waitset")?;
+        Ok(Self { waitset, listener })
+    }
+
+    /// Blocks until a notification, `timeout`, or a termination request.
+    pub fn wait(&self, timeout: Duration) -> Result<Wake, TransportError> {
+        // Drain first: a notification sent before we attach must not be lost (pitfall 4).
+        let mut got = false;
+        tr!(self.listener.try_wait(|_| got = true), "listener")?;
+        if got {
+            return Ok(Wake::Event);
+        }
+        let guard = tr!(self.waitset.attach_notification(&self.listener), "waitset attach")?;
+        let mut woke = false;
+        let result = tr!(
+            self.waitset.wait_and_process_once_with_timeout(
+                |id| {
+                    if id.has_event_from(&guard) {
+                        woke = true;
+                    }
+                    CallbackProgression::Continue
+                },
+                timeout,
+            ),
+            "waitset wait"
+        )?;
+        drop(guard);
+        // Always drain so the next wait does not return at once (pitfall 5).
+        tr!(self.listener.try_wait(|_| woke = true), "listener")?;
+        Ok(match result {
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => Wake::Terminate,
+            _ if woke => Wake::Event,
+            _ => Wake::Timeout,
+        })
+    }
+}
+
+pub use iceoryx2::waitset::WaitSetRunResult;
+
+/// The `/dev/shm` file whose mapping in this process contains `ptr`, if any: evidence that a
+/// slice is read in place in shared memory rather than from a private copy.
+pub fn shm_mapping_of(ptr: *const f32) -> Option<String> {
+    let addr = ptr as usize;
+    let maps = std::fs::read_to_string("/proc/self/maps").ok()?;
+    maps.lines().find_map(|line| {
+        let mut cols = line.split_whitespace();
+        let (lo, hi) = cols.next()?.split_once('-')?;
+        let (lo, hi) = (usize::from_str_radix(lo, 16).ok()?, usize::from_str_radix(hi, 16).ok()?);
+        let path = cols.nth(4)?;
+        (lo <= addr && addr < hi && path.starts_with("/dev/shm/")).then(|| path.to_string())
+    })
+}

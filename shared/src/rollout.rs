@@ -1,0 +1,325 @@
+//! The rollout batch: one flat `[f32]` in contiguous sections, the payload of a rollout message.
+//!
+//! Layout for `n` trajectories of `T` steps (time-major inside each section, so the rows a policy
+//! forward needs at step `t` are contiguous and environments write their next states in place):
+//!
+//! | section | shape | meaning |
+//! |---|---|---|
+//! | `states` | (T+1) × n × state_dim | s_0 … s_T (s_T bootstraps the time limit) |
+//! | `goals` | n × goal_dim | one goal per trajectory |
+//! | `actions` | T × n × act_dim | sampled actions, before the environment clips them |
+//! | `log_prob` | T × n | log π_behaviour(a_t \| s_t, g): the importance correction needs nothing else |
+//! | `rewards` | T × n | r_t |
+//! | `success` | T × n | 1.0 where the goal test held after step t |
+//!
+//! [`collect`] writes a batch straight into such a buffer (a loaned shared-memory sample or a
+//! `Vec`), and [`PolicyInputs`] reads concat(s_t, g) rows from any number of batches in place.
+
+use crate::env::{EnvBatch, EnvError, EnvSpec};
+use crate::nn::gaussian::log_prob;
+use crate::nn::{GaussianPolicy, MlpWork, Rows};
+use crate::rng::Rng;
+
+/// Shape of one rollout batch; everything else (section offsets, length) follows from it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RolloutLayout {
+    /// Trajectories (one per environment of the actor).
+    pub n_traj: usize,
+    /// Steps per trajectory (the horizon).
+    pub n_steps: usize,
+    /// State dimension.
+    pub state_dim: usize,
+    /// Goal dimension (0 for tasks without goals).
+    pub goal_dim: usize,
+    /// Action dimension.
+    pub act_dim: usize,
+}
+
+/// Offsets of each section in the flat buffer.
+#[derive(Debug, Clone, Copy)]
+struct Offsets {
+    goals: usize,
+    actions: usize,
+    log_prob: usize,
+    rewards: usize,
+    success: usize,
+    end: usize,
+}
+
+impl RolloutLayout {
+    /// The layout of `n_traj` full-horizon episodes of the environment `spec` describes.
+    pub fn for_spec(spec: &EnvSpec, n_traj: usize) -> Self {
+        Self {
+            n_traj,
+            n_steps: spec.horizon,
+            state_dim: spec.state_dim,
+            goal_dim: spec.goal_dim,
+            act_dim: spec.action_dim,
+        }
+    }
+
+    fn offsets(&self) -> Offsets {
+        let (n, t) = (self.n_traj, self.n_steps);
+        let goals = (t + 1) * n * self.state_dim;
+        let actions = goals + n * self.goal_dim;
+        let log_prob = actions + t * n * self.act_dim;
+        let rewards = log_prob + t * n;
+        let success = rewards + t * n;
+        Offsets { goals, actions, log_prob, rewards, success, end: success + t * n }
+    }
+
+    /// Floats in the flat buffer.
+    pub fn len(&self) -> usize {
+        self.offsets().end
+    }
+
+    /// Whether the layout holds no data.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Environment steps in the batch.
+    pub fn steps(&self) -> usize {
+        self.n_traj * self.n_steps
+    }
+
+    /// Policy input width, state + goal.
+    pub fn input_dim(&self) -> usize {
+        self.state_dim + self.goal_dim
+    }
+}
+
+/// A rollout batch read in place.
+#[derive(Clone, Copy)]
+pub struct RolloutView<'a> {
+    /// Its shape.
+    pub layout: RolloutLayout,
+    /// Version of the policy that produced it.
+    pub policy_version: u64,
+    data: &'a [f32],
+}
+
+impl<'a> RolloutView<'a> {
+    /// Views `data` with `layout`; fails if the lengths disagree.
+    pub fn new(layout: RolloutLayout, policy_version: u64, data: &'a [f32]) -> Result<Self, String> {
+        if data.len() != layout.len() {
+            return Err(format!(
+                "rollout payload has {} floats, its header implies {}",
+                data.len(),
+                layout.len()
+            ));
+        }
+        Ok(Self { layout, policy_version, data })
+    }
+
+    /// The whole payload.
+    pub fn data(&self) -> &'a [f32] {
+        self.data
+    }
+
+    /// States s_t of every trajectory at step `t` (0..=T), `n × state_dim`.
+    pub fn states_at(&self, t: usize) -> &'a [f32] {
+        let w = self.layout.n_traj * self.layout.state_dim;
+        &self.data[t * w..(t + 1) * w]
+    }
+
+    /// All states s_0..s_T, `(T+1) × n × state_dim`.
+    pub fn states(&self) -> &'a [f32] {
+        &self.data[..self.layout.offsets().goals]
+    }
+
+    /// Goals, `n × goal_dim`.
+    pub fn goals(&self) -> &'a [f32] {
+        let o = self.layout.offsets();
+        &self.data[o.goals..o.actions]
+    }
+
+    /// Actions, `T × n × act_dim`.
+    pub fn actions(&self) -> &'a [f32] {
+        let o = self.layout.offsets();
+        &self.data[o.actions..o.log_prob]
+    }
+
+    /// Behaviour log-probabilities, `T × n`.
+    pub fn log_prob(&self) -> &'a [f32] {
+        let o = self.layout.offsets();
+        &self.data[o.log_prob..o.rewards]
+    }
+
+    /// Rewards, `T × n`.
+    pub fn rewards(&self) -> &'a [f32] {
+        let o = self.layout.offsets();
+        &self.data[o.rewards..o.success]
+    }
+
+    /// Success flags, `T × n`.
+    pub fn success(&self) -> &'a [f32] {
+        let o = self.layout.offsets();
+        &self.data[o.success..o.end]
+    }
+
+    /// Whether trajectory `i` reached its goal at any step.
+    pub fn reached(&self, i: usize) -> bool {
+        let n = self.layout.n_traj;
+        self.success().iter().skip(i).step_by(n).any(|&s| s > 0.5)
+    }
+
+    /// FNV-1a hash of the payload bytes: lets two processes show they saw the same bytes.
+    pub fn checksum(&self) -> u64 {
+        checksum(self.data)
+    }
+}
+
+/// FNV-1a over the bytes of `data`.
+pub fn checksum(data: &[f32]) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for v in data {
+        for b in v.to_bits().to_le_bytes() {
+            h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    h
+}
+
+/// Reusable buffers of [`collect`].
+#[derive(Default)]
+pub struct CollectWork {
+    work: MlpWork,
+    means: Vec<f32>,
+}
+
+/// concat(s, g) rows of one step: `states` is `n × sd`, `goals` is `n × gd`.
+struct StepInputs<'a> {
+    states: &'a [f32],
+    goals: &'a [f32],
+    sd: usize,
+    gd: usize,
+}
+
+impl Rows for StepInputs<'_> {
+    fn width(&self) -> usize {
+        self.sd + self.gd
+    }
+    fn len(&self) -> usize {
+        self.states.len() / self.sd
+    }
+    fn copy_rows(&self, start: usize, out: &mut [f32]) {
+        let (sd, gd) = (self.sd, self.gd);
+        for (k, row) in out.chunks_exact_mut(sd + gd).enumerate() {
+            let i = start + k;
+            row[..sd].copy_from_slice(&self.states[i * sd..(i + 1) * sd]);
+            row[sd..].copy_from_slice(&self.goals[i * gd..(i + 1) * gd]);
+        }
+    }
+}
+
+/// Rolls out one episode in every environment of `envs` with the policy at `params`, writing the
+/// batch straight into `out` (length [`RolloutLayout::len`] for `envs.len()` trajectories of the
+/// horizon). `deterministic` takes the mean action (evaluation); `rng` draws the action noise.
+pub fn collect(
+    envs: &mut EnvBatch,
+    policy: &GaussianPolicy,
+    params: &[f32],
+    deterministic: bool,
+    rng: &mut Rng,
+    work: &mut CollectWork,
+    out: &mut [f32],
+) -> Result<RolloutLayout, EnvError> {
+    let layout = RolloutLayout::for_spec(envs.spec(), envs.len());
+    assert_eq!(out.len(), layout.len(), "rollout buffer length");
+    let (n, sd, gd, ad) = (layout.n_traj, layout.state_dim, layout.goal_dim, layout.act_dim);
+    let o = layout.offsets();
+    let (states, rest) = out.split_at_mut(o.goals);
+    let (goals, rest) = rest.split_at_mut(o.actions - o.goals);
+    let (actions, rest) = rest.split_at_mut(o.log_prob - o.actions);
+    let (log_probs, rest) = rest.split_at_mut(o.rewards - o.log_prob);
+    let (rewards, success) = rest.split_at_mut(o.success - o.rewards);
+    envs.reset_all(&mut states[..n * sd], goals);
+    work.means.resize(n * ad, 0.0);
+    let (_, log_std) = policy.split(params);
+    for t in 0..layout.n_steps {
+        let (now, next) = states[t * n * sd..(t + 2) * n * sd].split_at_mut(n * sd);
+        policy.forward_rows(
+            params,
+            &StepInputs { states: now, goals, sd, gd },
+            &mut work.work,
+            &mut work.means,
+        );
+        let a_t = &mut actions[t * n * ad..(t + 1) * n * ad];
+        if deterministic {
+            a_t.copy_from_slice(&work.means);
+        } else {
+            policy.sample(params, &work.means, rng, a_t);
+        }
+        for (i, lp) in log_probs[t * n..(t + 1) * n].iter_mut().enumerate() {
+            *lp = log_prob(&a_t[i * ad..(i + 1) * ad], &work.means[i * ad..(i + 1) * ad], log_std);
+        }
+        envs.step_all(a_t, goals, next, &mut rewards[t * n..(t + 1) * n], &mut success[t * n..(t + 1) * n])?;
+    }
+    Ok(layout)
+}
+
+/// concat(s_t, g) rows for steps `t0..t1` of several batches, in order: batch, then step, then
+/// trajectory. The TRPO step, the value fit and φ read their inputs through this, in place.
+pub struct PolicyInputs<'a> {
+    views: &'a [RolloutView<'a>],
+    t0: usize,
+    /// First row of each view, plus the total at the end.
+    starts: Vec<usize>,
+    width: usize,
+}
+
+impl<'a> PolicyInputs<'a> {
+    /// Rows of steps `t0..t1` (each in `0..=T`) of every view; all views must share state and goal dims.
+    pub fn new(views: &'a [RolloutView<'a>], t0: usize, t1: usize) -> Self {
+        let width = views.first().map_or(0, |v| v.layout.input_dim());
+        let mut starts = vec![0];
+        for v in views {
+            assert_eq!(v.layout.input_dim(), width, "batches of different input widths");
+            assert!(t0 <= t1 && t1 <= v.layout.n_steps + 1, "step range {t0}..{t1}");
+            starts.push(starts.last().unwrap() + (t1 - t0) * v.layout.n_traj);
+        }
+        Self { views, t0, starts, width }
+    }
+
+    /// The steps 0..T that were acted on.
+    pub fn acted(views: &'a [RolloutView<'a>]) -> Self {
+        let t = views.first().map_or(0, |v| v.layout.n_steps);
+        Self::new(views, 0, t)
+    }
+
+    /// The final states s_T (for bootstrapping the value at the time limit).
+    pub fn last(views: &'a [RolloutView<'a>]) -> Self {
+        let t = views.first().map_or(0, |v| v.layout.n_steps);
+        Self::new(views, t, t + 1)
+    }
+
+    /// First row of view `m`.
+    pub fn start_of(&self, m: usize) -> usize {
+        self.starts[m]
+    }
+
+    fn copy_row(&self, r: usize, out: &mut [f32]) {
+        let m = self.starts.partition_point(|&s| s <= r) - 1;
+        let v = &self.views[m];
+        let (n, sd, gd) = (v.layout.n_traj, v.layout.state_dim, v.layout.goal_dim);
+        let k = r - self.starts[m];
+        let (t, i) = (self.t0 + k / n, k % n);
+        out[..sd].copy_from_slice(&v.states_at(t)[i * sd..(i + 1) * sd]);
+        out[sd..].copy_from_slice(&v.goals()[i * gd..(i + 1) * gd]);
+    }
+}
+
+impl Rows for PolicyInputs<'_> {
+    fn width(&self) -> usize {
+        self.width
+    }
+    fn len(&self) -> usize {
+        *self.starts.last().unwrap()
+    }
+    fn copy_rows(&self, start: usize, out: &mut [f32]) {
+        for (k, row) in out.chunks_exact_mut(self.width).enumerate() {
+            self.copy_row(start + k, row);
+        }
+    }
+}
