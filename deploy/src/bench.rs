@@ -31,6 +31,42 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 5)]
         repeats: usize,
     },
+    /// Wall time of the full D_act matrix: 2048 goals × 256 states with the Ant's dimensions
+    /// (state 15, action 8) and the 150-100-50 policy: profile forward pass plus one GEMM.
+    Dact {
+        /// Print one JSON object instead of a sentence.
+        #[arg(long)]
+        json: bool,
+        /// Goal states N.
+        #[arg(long, default_value_t = 2048)]
+        goals: usize,
+        /// States M averaged over.
+        #[arg(long, default_value_t = 256)]
+        states: usize,
+        /// Timed repeats (median reported, after one warm-up).
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+    },
+    /// Environment steps per second of the whole actor → learner pipeline (`arcrl up`) and of the
+    /// in-process trainer on the same preset, network and machine, their ratio, and the traffic
+    /// through the rollout service. Evaluation is switched off in both.
+    Pipeline {
+        /// Print one JSON object instead of a sentence.
+        #[arg(long)]
+        json: bool,
+        /// Preset.
+        #[arg(long, default_value = "nav2d-wall")]
+        preset: String,
+        /// Actor processes.
+        #[arg(long, default_value_t = 2)]
+        actors: usize,
+        /// Iterations of each run.
+        #[arg(long, default_value_t = 40)]
+        iterations: usize,
+        /// Further config overrides for both runs.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+    },
 }
 
 /// Runs one benchmark command.
@@ -38,6 +74,10 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Envs { json, seconds, only } => bench_envs(json, seconds, &only),
         BenchCommand::Trpo { json, repeats } => bench_trpo(json, repeats),
+        BenchCommand::Dact { json, goals, states, repeats } => bench_dact(json, goals, states, repeats),
+        BenchCommand::Pipeline { json, preset, actors, iterations, overrides } => {
+            bench_pipeline(json, &preset, actors, iterations, overrides)
+        }
     }
 }
 
@@ -146,6 +186,111 @@ fn bench_trpo(json: bool, repeats: usize) -> Result<()> {
         } else {
             println!("{name:<6} {rows:>6} samples: iteration {it:.1} ms (TRPO {tr:.1}, value fit {va:.1}), FVP {fv:.2} ms");
         }
+    }
+    Ok(())
+}
+
+fn bench_pipeline(
+    json: bool,
+    preset: &str,
+    actors: usize,
+    iterations: usize,
+    mut overrides: Vec<String>,
+) -> Result<()> {
+    use arcrl_learner::trainer::Trainer;
+    use serde_json::Value;
+    overrides.extend([
+        format!("iterations={iterations}"),
+        "eval_every=0".into(),
+        format!("pipeline.actors={actors}"),
+    ]);
+    let tmp = tempfile::tempdir()?;
+
+    let cfg = arcrl_learner::config::load(preset, &overrides)?;
+    let t = Instant::now();
+    Trainer::new(cfg.clone())?.run(&tmp.path().join("inproc"), |_| {})?;
+    let inproc_s = t.elapsed().as_secs_f64();
+    let spec = make_env(&cfg.env, &cfg.env_config)?.spec().clone();
+    let steps = (iterations * cfg.trajectories_per_iteration * spec.horizon) as f64;
+
+    let args = crate::up::UpArgs {
+        preset: preset.into(),
+        actors: Some(actors),
+        overrides,
+        run_dir: Some(tmp.path().join("up")),
+        verify_zero_copy: false,
+        quiet: true,
+    };
+    let cfg_up = crate::up::resolve(&args)?;
+    let t = Instant::now();
+    crate::up::run_resolved(cfg_up, &tmp.path().join("up"), false, true)?;
+    let up_s = t.elapsed().as_secs_f64();
+    let text = std::fs::read_to_string(tmp.path().join("up/metrics.jsonl"))?;
+    let recs: Vec<Value> = text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
+    let last = recs.iter().rev().find(|r| r["process"] == "learner" && r["kind"] == "iteration");
+    let learner_s = last.and_then(|r| r["elapsed_s"].as_f64()).unwrap_or(f64::NAN);
+    let learned_steps = last.and_then(|r| r["env_steps"].as_f64()).unwrap_or(f64::NAN);
+    let batches: Vec<&Value> = recs.iter().filter(|r| r["kind"] == "batch").collect();
+    let layout = arcrl_shared::rollout::RolloutLayout::for_spec(&spec, cfg.envs_per_actor());
+    let bytes = batches.len() as f64 * (layout.len() * 4) as f64;
+    let inproc_sps = steps / inproc_s;
+    let pipe_sps = learned_steps / up_s;
+    let out = serde_json::json!({
+        "preset": preset, "actors": actors, "iterations": iterations,
+        "inprocess_steps_per_sec": inproc_sps, "pipeline_steps_per_sec": pipe_sps,
+        "ratio": pipe_sps / inproc_sps,
+        "pipeline_steps_per_sec_learner_clock": learned_steps / learner_s,
+        "inprocess_wall_s": inproc_s, "pipeline_wall_s": up_s,
+        "rollout_messages_per_sec": batches.len() as f64 / up_s, "rollout_bytes_per_sec": bytes / up_s,
+        "message_bytes": layout.len() * 4,
+    });
+    if json {
+        println!("{out}");
+    } else {
+        println!(
+            "{preset}: in-process {inproc_sps:.0} steps/s, pipeline ({actors} actors) {pipe_sps:.0} steps/s, ratio {:.3}; rollouts {:.1} msg/s, {:.1} MB/s",
+            pipe_sps / inproc_sps,
+            batches.len() as f64 / up_s,
+            bytes / up_s / 1e6
+        );
+    }
+    Ok(())
+}
+
+fn bench_dact(json: bool, n_goals: usize, n_states: usize, repeats: usize) -> Result<()> {
+    use arcrl_shared::nn::GaussianPolicy;
+    let (sd, ad) = (15, 8);
+    let mut rng = Rng::new(3);
+    let policy = GaussianPolicy::new(2 * sd, ad, &[150, 100, 50]);
+    let params = policy.init(&mut rng);
+    let goals: Vec<f32> = (0..n_goals * sd).map(|_| rng.range(-1.0, 1.0)).collect();
+    let states: Vec<f32> = (0..n_states * sd).map(|_| rng.range(-1.0, 1.0)).collect();
+    let mut times = vec![];
+    let mut profile_ms = vec![];
+    for r in 0..=repeats {
+        let t = Instant::now();
+        let p = arcrl_repserver::dact::action_profiles(&policy, &params, &states, &goals);
+        std::hint::black_box(&p);
+        let tp = t.elapsed().as_secs_f64() * 1e3;
+        let t = Instant::now();
+        let d = arcrl_repserver::dact::dact(&policy, &params, &states, &goals);
+        std::hint::black_box(&d);
+        if r > 0 {
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+            profile_ms.push(tp);
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    profile_ms.sort_by(f64::total_cmp);
+    let (ms, pms) = (times[times.len() / 2], profile_ms[profile_ms.len() / 2]);
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({"goals": n_goals, "states": n_states, "state_dim": sd, "act_dim": ad,
+                "dact_ms": ms, "profiles_ms": pms, "threads": rayon::current_num_threads(), "repeats": repeats})
+        );
+    } else {
+        println!("D_act {n_goals} × {n_goals} over {n_states} states: {ms:.0} ms (profiles {pms:.0} ms)");
     }
     Ok(())
 }

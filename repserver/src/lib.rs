@@ -1,1 +1,6 @@
-//! The representation server: refits ARC from fresh rollouts and serves φ(s) (the representation-server issue builds it).
+//! The representation server: keeps a sliding dataset of fresh rollouts, recomputes the
+//! actionable distance with the newest policy, refits the ARC embedding φ, publishes each φ as a
+//! new version, and answers φ(s) requests.
+
+pub mod arc;
+pub mod dact;

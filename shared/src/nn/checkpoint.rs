@@ -86,30 +86,36 @@ fn sizes_string(sizes: &[usize]) -> String {
     sizes.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(",")
 }
 
-/// Saves a Gaussian policy's flat parameters with its shape and a version number.
-pub fn save_policy(
+/// Saves an MLP's flat parameters (plus `extra` trailing values, e.g. a policy's log-stds) with
+/// its shape, a `kind` tag and a version number.
+pub fn save_mlp(
     path: &Path,
-    policy: &GaussianPolicy,
+    kind: &str,
+    mlp: &Mlp,
     params: &[f32],
     version: u64,
 ) -> Result<(), CheckpointError> {
     let meta = HashMap::from([
-        ("kind".to_string(), "gaussian_policy".to_string()),
-        ("sizes".to_string(), sizes_string(&policy.mean.sizes)),
-        ("activation".to_string(), policy.mean.activation.name().to_string()),
-        ("act_dim".to_string(), policy.act_dim.to_string()),
+        ("kind".to_string(), kind.to_string()),
+        ("sizes".to_string(), sizes_string(&mlp.sizes)),
+        ("activation".to_string(), mlp.activation.name().to_string()),
         ("version".to_string(), version.to_string()),
     ]);
     save(path, &[("params", params)], meta)
 }
 
-/// Loads a policy saved by [`save_policy`]: its shape, parameters and version.
-pub fn load_policy(path: &Path) -> Result<(GaussianPolicy, Vec<f32>, u64), CheckpointError> {
+/// Loads what [`save_mlp`] wrote, checking the kind, the shape, the length (`mlp` parameters +
+/// `extra(mlp)`) and that every value is finite.
+pub fn load_mlp(
+    path: &Path,
+    kind: &str,
+    extra: fn(&Mlp) -> usize,
+) -> Result<(Mlp, Vec<f32>, u64), CheckpointError> {
     let mut ck = load(path)?;
     let bad = |reason: String| CheckpointError::Mismatch { path: path.into(), reason };
     let get = |k: &str| ck.metadata.get(k).cloned().ok_or_else(|| bad(format!("metadata `{k}` missing")));
-    if get("kind")? != "gaussian_policy" {
-        return Err(bad(format!("kind is `{}`, expected `gaussian_policy`", get("kind")?)));
+    if get("kind")? != kind {
+        return Err(bad(format!("kind is `{}`, expected `{kind}`", get("kind")?)));
     }
     let sizes: Vec<usize> = get("sizes")?
         .split(',')
@@ -124,18 +130,36 @@ pub fn load_policy(path: &Path) -> Result<(GaussianPolicy, Vec<f32>, u64), Check
     if sizes.len() < 2 || sizes.contains(&0) {
         return Err(bad(format!("layer sizes {sizes:?} are not a network")));
     }
-    let act_dim = *sizes.last().unwrap();
-    let policy = GaussianPolicy { mean: Mlp::new(&sizes, activation), act_dim };
+    let mlp = Mlp::new(&sizes, activation);
+    let extra = extra(&mlp);
     let params = ck.tensors.remove("params").ok_or_else(|| bad("tensor `params` missing".into()))?;
-    if params.len() != policy.num_params() {
+    if params.len() != mlp.num_params() + extra {
         return Err(bad(format!(
             "`params` has {} values but layers {sizes:?} need {}",
             params.len(),
-            policy.num_params()
+            mlp.num_params() + extra
         )));
     }
     if let Some(i) = params.iter().position(|x| !x.is_finite()) {
         return Err(bad(format!("params[{i}] is not finite")));
     }
-    Ok((policy, params, version))
+    Ok((mlp, params, version))
+}
+
+/// Saves a Gaussian policy's flat parameters with its shape and a version number.
+pub fn save_policy(
+    path: &Path,
+    policy: &GaussianPolicy,
+    params: &[f32],
+    version: u64,
+) -> Result<(), CheckpointError> {
+    save_mlp(path, "gaussian_policy", &policy.mean, params, version)
+}
+
+/// Loads a policy saved by [`save_policy`]: its shape, parameters and version.
+pub fn load_policy(path: &Path) -> Result<(GaussianPolicy, Vec<f32>, u64), CheckpointError> {
+    // One log-std per action dimension follows the mean network's parameters.
+    let (mean, params, version) = load_mlp(path, "gaussian_policy", |m| m.output_dim())?;
+    let act_dim = mean.output_dim();
+    Ok((GaussianPolicy { mean, act_dim }, params, version))
 }
