@@ -1,13 +1,14 @@
 //! Conjugate gradient for `H x = b` with `H` symmetric positive definite, given only `v ↦ H v`.
 
 /// Runs at most `iters` CG iterations from x = 0, stopping when the squared residual drops below
-/// `tol`. `hvp(v, out)` writes `H v` into `out`.
+/// `tol`. `hvp(v, out)` writes `H v` into `out`. Returns `(x, r)` with the residual r = b − H x
+/// (CG's recursive one), so `xᵀ H x = xᵀ b − xᵀ r` costs no further product.
 pub fn conjugate_gradient(
     mut hvp: impl FnMut(&[f32], &mut [f32]),
     b: &[f32],
     iters: usize,
     tol: f32,
-) -> Vec<f32> {
+) -> (Vec<f32>, Vec<f32>) {
     let n = b.len();
     let mut x = vec![0.0; n];
     let mut r = b.to_vec();
@@ -31,7 +32,7 @@ pub fn conjugate_gradient(
         }
         rr = rr_new;
     }
-    x
+    (x, r)
 }
 
 /// Dot product accumulated in f64 (CG is sensitive to rounding in long sums).
@@ -57,18 +58,23 @@ mod tests {
         }
         let x_true: Vec<f32> = (0..n).map(|i| i as f32 - 2.5).collect();
         let b: Vec<f32> = (0..n).map(|i| (0..n).map(|j| h[i * n + j] * x_true[j]).sum()).collect();
-        let x = conjugate_gradient(
-            |v, out| {
-                for i in 0..n {
-                    out[i] = (0..n).map(|j| h[i * n + j] * v[j]).sum();
-                }
-            },
-            &b,
-            50,
-            1e-12,
-        );
+        let hv = |v: &[f32], out: &mut [f32]| {
+            for i in 0..n {
+                out[i] = (0..n).map(|j| h[i * n + j] * v[j]).sum();
+            }
+        };
+        let (x, r) = conjugate_gradient(hv, &b, 50, 1e-12);
         for (xi, ti) in x.iter().zip(&x_true) {
             assert!((xi - ti).abs() < 1e-3, "{x:?} vs {x_true:?}");
+        }
+        // The quadratic form from the residual equals the one from an explicit product, also
+        // when CG stops early.
+        let (x3, r3) = conjugate_gradient(hv, &b, 3, 0.0);
+        for (x, r) in [(&x, &r), (&x3, &r3)] {
+            let mut hx = vec![0.0; n];
+            hv(x, &mut hx);
+            let (direct, cheap) = (dot(x, &hx), dot(x, &b) - dot(x, r));
+            assert!((direct - cheap).abs() < 1e-3 * direct.abs(), "{direct} vs {cheap}");
         }
     }
 }

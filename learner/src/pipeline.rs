@@ -15,6 +15,7 @@ use arcrl_shared::metrics::MetricsWriter;
 use arcrl_shared::nn::checkpoint::save_policy;
 use arcrl_shared::rollout::{RolloutLayout, RolloutView};
 use clap::Args;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::ipc as ipc_service;
 use iceoryx2::sample::Sample;
 use serde_json::{json, Map, Value};
@@ -121,7 +122,10 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool) -> Res
         });
         let have: usize = held.iter().map(|s| s.user_header().n_traj as usize).sum();
         if have < want {
-            if rollouts_ready.wait(Duration::from_millis(500))? == Wake::Terminate {
+            // An actor that connected after the last publish gets the newest weights (history 1)
+            // only when the publisher updates its connections: do so while waiting (pitfall 3).
+            weights.update_connections().map_err(|e| anyhow::anyhow!("policy update_connections: {e:?}"))?;
+            if rollouts_ready.wait(Duration::from_millis(100))? == Wake::Terminate {
                 break;
             }
             continue;

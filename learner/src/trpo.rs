@@ -243,7 +243,7 @@ impl Trpo {
 
         // Natural direction and step length.
         let mut fvp_time = 0.0;
-        let s = conjugate_gradient(
+        let (s, residual) = conjugate_gradient(
             |v, out| {
                 let t = Instant::now();
                 self.fvp(policy, &old, rows, cfg.cg_damping, v, out);
@@ -253,9 +253,8 @@ impl Trpo {
             cfg.cg_iters,
             1e-10,
         );
-        let mut hs = vec![0.0; s.len()];
-        self.fvp(policy, &old, rows, cfg.cg_damping, &s, &mut hs);
-        let shs = dot(&s, &hs).max(1e-20);
+        // sᵀ(F + λI)s from CG's residual (b − H s), saving one Fisher-vector product.
+        let shs = (dot(&s, &g) - dot(&s, &residual)).max(1e-20);
         let step_len = (2.0 * cfg.max_kl / shs).sqrt();
 
         let surrogate_before =

@@ -77,8 +77,16 @@ pub struct Mlp {
     pub activation: Activation,
 }
 
-/// Samples per parallel chunk: large enough for GEMM efficiency, small enough to use both cores.
+/// Most samples per parallel chunk: large enough for GEMM efficiency, small enough to use both cores.
 pub const CHUNK: usize = 2500;
+/// Fewest samples per chunk: below this, splitting costs more than the second core gains.
+const MIN_CHUNK: usize = 64;
+
+/// Rows per chunk for a batch of `rows`: at most [`CHUNK`], but small batches (a value-fit
+/// minibatch of 256) are still split across the threads.
+fn chunk_rows(rows: usize) -> usize {
+    rows.div_ceil(rayon::current_num_threads().max(1)).clamp(MIN_CHUNK, CHUNK)
+}
 
 /// Cached activations of one chunk of a batch.
 #[derive(Default, Clone)]
@@ -96,6 +104,7 @@ struct Chunk {
 pub struct MlpWork {
     chunks: Vec<Chunk>,
     rows: usize,
+    chunk_rows: usize,
 }
 
 impl Mlp {
@@ -145,12 +154,14 @@ impl Mlp {
     }
 
     fn prepare(&self, work: &mut MlpWork, rows: usize) {
-        let n_chunks = rows.div_ceil(CHUNK).max(1);
+        let size = chunk_rows(rows);
+        work.chunk_rows = size;
+        let n_chunks = rows.div_ceil(size).max(1);
         work.chunks.resize_with(n_chunks, Chunk::default);
         work.rows = rows;
         let np = self.num_params();
         for (c, chunk) in work.chunks.iter_mut().enumerate() {
-            chunk.rows = rows.saturating_sub(c * CHUNK).min(CHUNK);
+            chunk.rows = rows.saturating_sub(c * size).min(size);
             chunk.acts.resize_with(self.sizes.len(), Vec::new);
             for (l, a) in chunk.acts.iter_mut().enumerate() {
                 a.resize(chunk.rows * self.sizes[l], 0.0);
@@ -177,9 +188,10 @@ impl Mlp {
         assert_eq!(out.len(), rows * self.output_dim(), "output length");
         self.prepare(work, rows);
         let dout = self.output_dim();
-        work.chunks.par_iter_mut().enumerate().zip(out.par_chunks_mut(CHUNK * dout)).for_each(
+        let size = work.chunk_rows;
+        work.chunks.par_iter_mut().enumerate().zip(out.par_chunks_mut(size * dout)).for_each(
             |((c, chunk), oc)| {
-                x.copy_rows(c * CHUNK, &mut chunk.acts[0]);
+                x.copy_rows(c * size, &mut chunk.acts[0]);
                 for l in 0..self.layers() {
                     let (i, o) = (self.sizes[l], self.sizes[l + 1]);
                     let off = self.offset(l);
@@ -222,12 +234,12 @@ impl Mlp {
             None => &mut dummy,
         };
         let gi_chunks: Vec<&mut [f32]> =
-            if want_input { gi.chunks_mut(CHUNK * din).collect() } else { Vec::new() };
+            if want_input { gi.chunks_mut(work.chunk_rows * din).collect() } else { Vec::new() };
         let mut gi_iter = gi_chunks.into_iter();
         // One job per chunk: its cache, its slice of grad_out, its slice of grad_input (if wanted).
         type Job<'a> = (&'a mut Chunk, &'a [f32], Option<&'a mut [f32]>);
         let mut jobs: Vec<Job> = Vec::new();
-        for (chunk, go) in work.chunks.iter_mut().zip(grad_out.chunks(CHUNK * dout)) {
+        for (chunk, go) in work.chunks.iter_mut().zip(grad_out.chunks(work.chunk_rows * dout)) {
             jobs.push((chunk, go, gi_iter.next()));
         }
         jobs.into_par_iter().for_each(|(chunk, go, gic)| {
@@ -294,7 +306,7 @@ impl Mlp {
         let dout = self.output_dim();
         assert_eq!(v.len(), self.num_params(), "tangent length");
         assert_eq!(out.len(), work.rows * dout, "jvp output length");
-        work.chunks.par_iter_mut().zip(out.par_chunks_mut(CHUNK * dout)).for_each(|(chunk, oc)| {
+        work.chunks.par_iter_mut().zip(out.par_chunks_mut(work.chunk_rows * dout)).for_each(|(chunk, oc)| {
             let n = chunk.rows;
             // Tangent of the input is zero; t_l = t_{l-1} W + a_{l-1} dW + db, then × act'.
             for l in 0..self.layers() {
