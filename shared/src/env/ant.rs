@@ -27,8 +27,10 @@ pub const START_HEIGHT: f32 = 0.75;
 pub const ARMATURE: f32 = 1.0;
 /// Joint damping (N·m·s/rad), ant.xml default.
 pub const DAMPING: f32 = 1.0;
-/// Half-side of the square goals are drawn from (m): a 2 × 2 m square.
-pub const GOAL_HALF: f32 = 1.0;
+/// Half-side of the square goal positions are drawn from (m): a 5 × 5 m square. With the paper's
+/// ε = 1 in ‖·‖∞ a ±1 m square made every goal reached from the start (measured: success 1.00 at
+/// iteration 1); at ±2.5 m about 16 % of goals are within ε of the start, like nav2d's share.
+pub const GOAL_HALF: f32 = 2.5;
 
 const CAPSULE_RADIUS: f32 = 0.08;
 const DEG: f32 = std::f32::consts::PI / 180.0;
