@@ -29,6 +29,9 @@ fn two_actor_processes_train_nav2d_wall_through_shared_memory() {
         .args(["up", "nav2d-wall", "--actors", "2", "--quiet", "--verify-zero-copy", "--run-dir"])
         .arg(&run_dir)
         .args(["--set", "iterations=30", "--set", "eval_every=30", "--set", "seed=3"])
+        // Lag 0 with one batch per actor and version makes the run independent of timing, so the
+        // learning threshold below is deterministic (a loaded CI machine changed lags before).
+        .args(["--set", "pipeline.max_policy_lag=0", "--set", "pipeline.batches_per_version=1"])
         .args(["--set", &format!("pipeline.prefix={prefix}")])
         .output()
         .unwrap();

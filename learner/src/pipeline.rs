@@ -140,6 +140,11 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool) -> Res
             got += s.user_header().n_traj as usize;
             taken.push(s);
         }
+        // A fixed order makes the update independent of arrival order (float sums).
+        taken.sort_by_key(|s| {
+            let h = s.user_header();
+            (h.policy_version, h.actor_id, h.incarnation, h.seq)
+        });
         let mut views = Vec::with_capacity(taken.len());
         let mut used = Vec::new();
         for s in &taken {
