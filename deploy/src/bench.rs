@@ -47,6 +47,23 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 5)]
         repeats: usize,
     },
+    /// Round trip of the `arcrl/phi` request-response service (server on its own thread and
+    /// node, client here) for batches of states, next to evaluating the same φ in this process
+    /// (the baseline: what the transport adds). φ has the Ant's state dimension by default.
+    Phi {
+        /// Print one JSON object per batch size instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Batch sizes (states per request).
+        #[arg(long, value_delimiter = ',', default_value = "1,16,256,4096,65536")]
+        batches: Vec<usize>,
+        /// State dimension.
+        #[arg(long, default_value_t = 15)]
+        state_dim: usize,
+        /// Seconds of timed requests per batch size.
+        #[arg(long, default_value_t = 1.0)]
+        seconds: f64,
+    },
     /// Environment steps per second of the whole actor → learner pipeline (`arcrl up`) and of the
     /// in-process trainer on the same preset, network and machine, their ratio, and the traffic
     /// through the rollout service. Evaluation is switched off in both.
@@ -75,6 +92,9 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         BenchCommand::Envs { json, seconds, only } => bench_envs(json, seconds, &only),
         BenchCommand::Trpo { json, repeats } => bench_trpo(json, repeats),
         BenchCommand::Dact { json, goals, states, repeats } => bench_dact(json, goals, states, repeats),
+        BenchCommand::Phi { json, batches, state_dim, seconds } => {
+            bench_phi(json, &batches, state_dim, seconds)
+        }
         BenchCommand::Pipeline { json, preset, actors, iterations, overrides } => {
             bench_pipeline(json, &preset, actors, iterations, overrides)
         }
@@ -253,6 +273,90 @@ fn bench_pipeline(
             batches.len() as f64 / up_s,
             bytes / up_s / 1e6
         );
+    }
+    Ok(())
+}
+
+/// Median and 99th percentile of `v` (sorted in place), in µs.
+fn percentiles_us(v: &mut [f64]) -> (f64, f64) {
+    v.sort_by(f64::total_cmp);
+    let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize] * 1e6;
+    (at(0.5), at(0.99))
+}
+
+fn bench_phi(json: bool, batches: &[usize], sd: usize, seconds: f64) -> Result<()> {
+    use arcrl_repserver::server::{PhiModel, PhiService};
+    use arcrl_shared::ipc::{Limits, Transport};
+    use arcrl_shared::nn::InferScratch;
+    use arcrl_shared::phi::PhiClient;
+    use arcrl_shared::repr::{phi_network, ReprConfig};
+    use std::time::Duration;
+    let cfg = ReprConfig { max_request_states: *batches.iter().max().unwrap_or(&1), ..ReprConfig::default() };
+    let net = phi_network(sd, &cfg);
+    let params = net.init(&mut Rng::new(5), 1.0);
+    let prefix = format!("arcrlbench{}_", std::process::id());
+    let limits = Limits { actors: 1 };
+    let model = PhiModel { version: 1, net: net.clone(), params: params.clone() };
+    let service = PhiService::start(&prefix, limits, sd, cfg.max_request_states, model)?;
+    let t = Transport::new(&prefix, "bench-client", limits)?;
+    let mut client = PhiClient::new(&t, sd, &cfg)?;
+    let timeout = Duration::from_secs(10);
+    // The server starts asynchronously: wait for its first answer.
+    let start = Instant::now();
+    while client.query(&vec![0.0; sd], Duration::from_millis(200)).is_err() {
+        anyhow::ensure!(start.elapsed() < Duration::from_secs(10), "the φ server did not come up");
+    }
+    if !json {
+        println!(
+            "{:>7} {:>10} {:>10} {:>14} {:>14} {:>8}",
+            "batch", "p50 µs", "p99 µs", "states/s", "local states/s", "ratio"
+        );
+    }
+    let mut rng = Rng::new(6);
+    for &b in batches {
+        let states: Vec<f32> = (0..b * sd).map(|_| rng.range(-1.0, 1.0)).collect();
+        let mut rtt = Vec::new();
+        let mut local = Vec::new();
+        let mut out = vec![0.0; b * net.output_dim()];
+        let mut scratch = InferScratch::default();
+        for _ in 0..20 {
+            client.query(&states, timeout)?; // warm-up: segments sized, caches hot
+        }
+        let t0 = Instant::now();
+        while t0.elapsed().as_secs_f64() < seconds || rtt.len() < 10 {
+            let t = Instant::now();
+            let e = client.query(&states, timeout)?;
+            rtt.push(t.elapsed().as_secs_f64());
+            std::hint::black_box(e);
+        }
+        let t0 = Instant::now();
+        while t0.elapsed().as_secs_f64() < seconds / 2.0 || local.len() < 10 {
+            let t = Instant::now();
+            net.infer(&params, &states, &mut out, &mut scratch);
+            local.push(t.elapsed().as_secs_f64());
+            std::hint::black_box(&out);
+        }
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let (sps, lsps) = (b as f64 / mean(&rtt), b as f64 / mean(&local));
+        let (p50, p99) = percentiles_us(&mut rtt);
+        let (lp50, _) = percentiles_us(&mut local);
+        if json {
+            println!(
+                "{}",
+                serde_json::json!({"bench": "phi", "batch": b, "state_dim": sd, "latent_dim": net.output_dim(),
+                    "hidden": cfg.hidden, "requests": rtt.len(), "p50_us": p50, "p99_us": p99,
+                    "states_per_sec": sps, "local_p50_us": lp50, "local_states_per_sec": lsps,
+                    "ratio_to_local": sps / lsps, "server": "own thread and node of this process"})
+            );
+        } else {
+            println!("{b:>7} {p50:>10.1} {p99:>10.1} {sps:>14.0} {lsps:>14.0} {:>8.2}", sps / lsps);
+        }
+    }
+    drop(client);
+    service.stop();
+    drop(t);
+    for f in crate::up::leftover_files(&prefix) {
+        let _ = std::fs::remove_file(f);
     }
     Ok(())
 }

@@ -4,6 +4,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod embed;
 mod train;
 mod up;
 
@@ -30,6 +31,10 @@ enum Command {
     Actor(arcrl_actor::ActorArgs),
     /// The learner process (what `arcrl up` starts; also installed as `arcrl-learner`).
     Learner(arcrl_learner::pipeline::LearnerArgs),
+    /// The representation server (what `arcrl up` starts with `repr.enabled`; also `arcrl-repserver`).
+    Repserver(arcrl_repserver::server::RepserverArgs),
+    /// Embed states (CSV on stdin, one state a line) with a run's newest φ checkpoint; CSV on stdout.
+    Embed(embed::EmbedArgs),
 }
 
 fn main() -> Result<()> {
@@ -39,5 +44,7 @@ fn main() -> Result<()> {
         Command::Up(args) => up::run(args),
         Command::Actor(args) => arcrl_actor::run(args),
         Command::Learner(args) => arcrl_learner::pipeline::run(args),
+        Command::Repserver(args) => arcrl_repserver::server::run(args),
+        Command::Embed(args) => embed::run(args),
     }
 }

@@ -82,6 +82,9 @@ impl Proc {
     }
 }
 
+/// Longest wait for the representation server's final refit once the learner is done.
+const FINAL_REFIT_TIMEOUT: Duration = Duration::from_secs(600);
+
 /// A per-run iceoryx2 prefix: unique across concurrent runs on the host.
 fn unique_prefix() -> String {
     let nanos =
@@ -218,6 +221,17 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
     for p in &mut procs {
         p.spawn(&exe, run_dir)?;
     }
+    let mut repserver = cfg.repr.enabled.then(|| Proc {
+        name: "repserver".into(),
+        args: common("repserver"),
+        child: None,
+        incarnation: 0,
+    });
+    if let Some(r) = &mut repserver {
+        r.spawn(&exe, run_dir)?;
+    }
+    // After the learner's last iteration the representation server runs its final refit.
+    let mut learner_done: Option<Instant> = None;
     if !quiet {
         eprintln!("arcrl up: {} with {actors} actors, run directory {}", cfg.env, run_dir.display());
     }
@@ -232,12 +246,68 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
         if transport.terminating() {
             break Err(anyhow::anyhow!("interrupted"));
         }
-        if let Some(st) = learner.poll()? {
-            break if st.success() {
-                Ok(())
-            } else {
-                Err(anyhow::anyhow!("the learner failed ({st}); see {}/logs/learner.log", run_dir.display()))
+        if learner_done.is_none() {
+            if let Some(st) = learner.poll()? {
+                if !st.success() {
+                    break Err(anyhow::anyhow!(
+                        "the learner failed ({st}); see {}/logs/learner.log",
+                        run_dir.display()
+                    ));
+                }
+                learner.child = None;
+                learner_done = Some(Instant::now());
+                if !quiet && repserver.as_ref().is_some_and(|r| r.child.is_some()) {
+                    eprintln!(
+                        "{}arcrl up: training done; waiting for the final φ refit",
+                        if tty { "\n" } else { "" }
+                    );
+                }
+            }
+        }
+        if let Some(done) = learner_done {
+            let rep_running = match &mut repserver {
+                Some(r) => r.poll()?.is_none() && r.child.is_some(),
+                None => false,
             };
+            if !rep_running {
+                break Ok(());
+            }
+            if done.elapsed() > FINAL_REFIT_TIMEOUT {
+                break Err(anyhow::anyhow!(
+                    "the representation server did not finish within {FINAL_REFIT_TIMEOUT:?} of the learner"
+                ));
+            }
+        }
+        if let Some(r) = &mut repserver {
+            if learner_done.is_none() {
+                if let Some(st) = r.poll()? {
+                    if st.success() {
+                        r.child = None;
+                    } else {
+                        restarts += 1;
+                        r.incarnation += 1;
+                        eprintln!(
+                            "{}arcrl up: repserver exited ({st}); restarting",
+                            if tty { "\n" } else { "" }
+                        );
+                        log.write(
+                            "restart",
+                            restarts as u64,
+                            json!({"name": r.name, "exit": st.to_string(), "incarnation": r.incarnation})
+                                .as_object()
+                                .cloned()
+                                .unwrap_or_default(),
+                        )?;
+                        if r.incarnation > 20 {
+                            break Err(anyhow::anyhow!(
+                                "the representation server keeps dying; see {}/logs/repserver.log",
+                                run_dir.display()
+                            ));
+                        }
+                        r.spawn(&exe, run_dir)?;
+                    }
+                }
+            }
         }
         for p in &mut procs {
             if let Some(st) = p.poll()? {
@@ -290,6 +360,9 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
     // Stop: SIGTERM, a grace period, then SIGKILL.
     let mut all: Vec<&mut Proc> = procs.iter_mut().collect();
     all.push(&mut learner);
+    if let Some(r) = &mut repserver {
+        all.push(r);
+    }
     for p in all.iter() {
         p.signal(libc::SIGTERM);
     }

@@ -4,6 +4,7 @@
 use crate::trpo::TrpoConfig;
 use crate::value::ValueConfig;
 use arcrl_shared::env::{make_env, EnvConfig};
+use arcrl_shared::repr::ReprConfig;
 use serde::{Deserialize, Serialize};
 
 /// Everything a training run needs; every field documented where it is declared.
@@ -46,6 +47,31 @@ pub struct TrainConfig {
     /// Multi-process settings (`arcrl up`).
     #[serde(default)]
     pub pipeline: PipelineConfig,
+    /// The representation server (ARC or a baseline), when `repr.enabled`.
+    #[serde(default)]
+    pub repr: ReprConfig,
+    /// Reward shaping of the GCP with the newest φ (interleaved GCP/ARC training).
+    #[serde(default)]
+    pub shaping: ShapingConfig,
+}
+
+/// Reward shaping with the representation: r = r_sparse − α ‖φ(s_{t+1}) − φ(g)‖, applied by the
+/// learner to every batch once `warmup_iterations` have passed and a φ has arrived (the paper's
+/// "recursive ARC": the GCP trains on the representation learned from its own earlier self).
+/// α = 0 (the default) switches shaping off.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ShapingConfig {
+    /// Weight α of the latent distance.
+    pub alpha: f32,
+    /// Iterations trained on the sparse reward alone before shaping starts.
+    pub warmup_iterations: u64,
+}
+
+impl Default for ShapingConfig {
+    fn default() -> Self {
+        Self { alpha: 0.0, warmup_iterations: 50 }
+    }
 }
 
 /// How the actor → learner pipeline of `arcrl up` runs.
@@ -122,6 +148,8 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("ant", include_str!("../../deploy/configs/ant.toml")),
     ("pusher", include_str!("../../deploy/configs/pusher.toml")),
     ("pendulum", include_str!("../../deploy/configs/pendulum.toml")),
+    ("nav2d-wall-shaped", include_str!("../../deploy/configs/nav2d-wall-shaped.toml")),
+    ("nav2d-rooms-shaped", include_str!("../../deploy/configs/nav2d-rooms-shaped.toml")),
 ];
 
 /// A configuration error naming the key and the reason.
@@ -129,7 +157,36 @@ pub const PRESETS: &[(&str, &str)] = &[
 #[error("config: {0}")]
 pub struct ConfigError(pub String);
 
-/// Loads a preset by name, or a TOML file by path, applies `key=value` overrides (dotted keys for
+/// Parses a config, resolving `extends = "<preset>"`: the preset's table with this one merged over it.
+fn read_table(name: &str, text: &str, depth: usize) -> Result<toml::Table, ConfigError> {
+    let mut table: toml::Table = text.parse().map_err(|e| ConfigError(format!("{name}: {e}")))?;
+    let Some(base) = table.remove("extends") else { return Ok(table) };
+    let base =
+        base.as_str().ok_or_else(|| ConfigError(format!("{name}: `extends` must be a preset name")))?;
+    let Some((_, base_text)) = PRESETS.iter().find(|(n, _)| *n == base) else {
+        return Err(ConfigError(format!("{name}: `extends = \"{base}\"` is not a preset")));
+    };
+    if depth > 4 {
+        return Err(ConfigError(format!("{name}: `extends` chain too deep")));
+    }
+    let mut merged = read_table(base, base_text, depth + 1)?;
+    merge(&mut merged, table);
+    Ok(merged)
+}
+
+/// Deep merge: tables merge key by key, anything else in `over` replaces.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+/// Loads a preset by name, or a TOML file by path (either may `extends` a preset), applies `key=value` overrides (dotted keys for
 /// tables, values parsed as TOML, bare words as strings), and validates.
 pub fn load(preset_or_path: &str, overrides: &[String]) -> Result<TrainConfig, ConfigError> {
     let text = match PRESETS.iter().find(|(n, _)| *n == preset_or_path) {
@@ -142,7 +199,7 @@ pub fn load(preset_or_path: &str, overrides: &[String]) -> Result<TrainConfig, C
             ))
         })?,
     };
-    let mut table: toml::Table = text.parse().map_err(|e| ConfigError(format!("{preset_or_path}: {e}")))?;
+    let mut table = read_table(preset_or_path, &text, 0)?;
     for o in overrides {
         let (key, raw) =
             o.split_once('=').ok_or_else(|| ConfigError(format!("override `{o}` is not key=value")))?;
@@ -171,7 +228,29 @@ pub fn load(preset_or_path: &str, overrides: &[String]) -> Result<TrainConfig, C
 /// Checks values that parse but are impossible.
 pub fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
     let bad = |k: &str, why: &str| Err(ConfigError(format!("`{k}` {why}")));
-    make_env(&cfg.env, &cfg.env_config).map_err(|e| ConfigError(format!("`env`/`env_config`: {e}")))?;
+    let env =
+        make_env(&cfg.env, &cfg.env_config).map_err(|e| ConfigError(format!("`env`/`env_config`: {e}")))?;
+    cfg.repr.validate().map_err(ConfigError)?;
+    let spec = env.spec();
+    let needs_goals = cfg.repr.enabled || cfg.shaping.alpha != 0.0;
+    if needs_goals && cfg.repr.method == arcrl_shared::repr::Method::Arc && spec.goal_dim != spec.state_dim {
+        return bad(
+            "repr.method",
+            &format!(
+                "`arc` needs goals in state space; {} has state {} and goal {}",
+                spec.name, spec.state_dim, spec.goal_dim
+            ),
+        );
+    }
+    if !(cfg.shaping.alpha.is_finite() && cfg.shaping.alpha >= 0.0) {
+        return bad("shaping.alpha", "must be a finite number ≥ 0");
+    }
+    if cfg.shaping.alpha > 0.0 && !cfg.repr.enabled {
+        return bad("shaping.alpha", "> 0 needs the representation server (`repr.enabled = true`)");
+    }
+    if cfg.shaping.alpha > 0.0 && spec.goal_dim != spec.state_dim {
+        return bad("shaping.alpha", "> 0 needs goals in state space (φ(g) is evaluated on the goal)");
+    }
     if cfg.iterations == 0 {
         return bad("iterations", "must be at least 1");
     }

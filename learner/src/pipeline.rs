@@ -73,6 +73,12 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool) -> Res
     let want = cfg.trajectories_per_iteration;
     let total = cfg.iterations as u64;
 
+    // Interleaved GCP/ARC: follow the newest φ and shape with it after the warm-up.
+    let mut phi = if cfg.shaping.alpha > 0.0 {
+        Some(arcrl_shared::phi::PhiClient::new(&t, learner.spec.state_dim, &cfg.repr)?)
+    } else {
+        None
+    };
     let publish = |learner: &Learner, flags: u32| -> Result<()> {
         ipc::publish_weights(&weights, &learner.params, learner.version, flags)?;
         weights_ready.notify().map_err(|e| anyhow::anyhow!("policy notify: {e:?}"))?;
@@ -160,6 +166,20 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool) -> Res
                 }));
             }
             views.push(view);
+        }
+        if let Some(client) = &mut phi {
+            client.follow()?;
+            let newer = client.local_version() != learner.shaping.as_ref().map(|s| s.version);
+            if newer && learner.version >= cfg.shaping.warmup_iterations {
+                let (net, params) = client.network();
+                if let Some(params) = params {
+                    learner.shaping = Some(crate::update::ShapingPhi {
+                        net: net.clone(),
+                        params: params.to_vec(),
+                        version: client.local_version().unwrap_or(0),
+                    });
+                }
+            }
         }
         let rep = learner.update(&views);
         drop(views);

@@ -9,7 +9,7 @@ use crate::gae::{gae, normalize};
 use crate::trpo::{PolicyBatch, Trpo, TrpoStats};
 use crate::value::ValueFunction;
 use arcrl_shared::env::{make_env, EnvBatch, EnvSpec};
-use arcrl_shared::nn::{GaussianPolicy, Parts};
+use arcrl_shared::nn::{GaussianPolicy, Mlp, MlpWork, Parts};
 use arcrl_shared::rng::Rng;
 use arcrl_shared::rollout::{collect, CollectWork, PolicyInputs, RolloutLayout, RolloutView};
 use serde_json::{json, Map, Value};
@@ -47,6 +47,8 @@ pub struct UpdateReport {
     pub value_loss: f32,
     /// Wall time of the update (ms).
     pub update_ms: f64,
+    /// Version of the φ the rewards were shaped with, if they were.
+    pub shaped_with: Option<u64>,
 }
 
 impl UpdateReport {
@@ -63,6 +65,9 @@ impl UpdateReport {
         let obj = f.as_object_mut().unwrap();
         if let Some(s) = self.success_rate {
             obj.insert("success_rate".into(), s.into());
+        }
+        if let Some(v) = self.shaped_with {
+            obj.insert("shaping_phi_version".into(), v.into());
         }
         obj.clone()
     }
@@ -84,6 +89,8 @@ pub struct Learner {
     pub version: u64,
     /// Environment steps learned from.
     pub env_steps: u64,
+    /// φ to shape rewards with (see [`crate::config::ShapingConfig`]); set by the caller.
+    pub shaping: Option<ShapingPhi>,
     rng: Rng,
     trpo: Trpo,
     advantages: Vec<f32>,
@@ -106,6 +113,7 @@ impl Learner {
             value,
             version: 0,
             env_steps: 0,
+            shaping: None,
             rng,
             trpo: Trpo::default(),
             advantages: vec![],
@@ -125,10 +133,14 @@ impl Learner {
         self.advantages.resize(rows, 0.0);
         self.returns.resize(rows, 0.0);
         let (mut a, mut l) = (0, 0);
-        for b in batches {
+        let shaped: Option<Vec<Vec<f32>>> = self
+            .shaping
+            .as_ref()
+            .map(|phi| batches.iter().map(|b| phi.shape(b, self.cfg.shaping.alpha)).collect());
+        for (bi, b) in batches.iter().enumerate() {
             let (k, n) = (b.layout.steps(), b.layout.n_traj);
             gae(
-                b.rewards(),
+                shaped.as_ref().map_or(b.rewards(), |s| &s[bi]),
                 &values[a..a + k],
                 &last_values[l..l + n],
                 self.cfg.gamma,
@@ -174,6 +186,7 @@ impl Learner {
             trpo,
             value_loss,
             update_ms: start.elapsed().as_secs_f64() * 1e3,
+            shaped_with: self.shaping.as_ref().map(|p| p.version),
         }
     }
 }
@@ -218,5 +231,41 @@ impl Evaluator {
         let ret = view.rewards().iter().sum::<f32>() / n as f32;
         let succ = has_goal.then(|| (0..n).filter(|&i| view.reached(i)).count() as f32 / n as f32);
         Ok((ret, succ))
+    }
+}
+
+/// The φ a learner shapes its rewards with: r_t − α ‖φ(s_{t+1}) − φ(g)‖.
+pub struct ShapingPhi {
+    /// φ's network.
+    pub net: Mlp,
+    /// φ's parameters.
+    pub params: Vec<f32>,
+    /// φ's version.
+    pub version: u64,
+}
+
+impl ShapingPhi {
+    /// The shaped rewards of `batch` (`T × n`), its sparse rewards left untouched in place.
+    pub fn shape(&self, batch: &RolloutView, alpha: f32) -> Vec<f32> {
+        let l = batch.layout;
+        let (n, sd, k) = (l.n_traj, l.state_dim, self.net.output_dim());
+        let mut work = MlpWork::default();
+        // s_1 … s_T follow s_0 contiguously (time-major layout).
+        let next = &batch.states()[n * sd..];
+        let mut z = vec![0.0; l.n_steps * n * k];
+        self.net.forward(&self.params, next, l.n_steps * n, &mut work, &mut z);
+        let mut zg = vec![0.0; n * k];
+        self.net.forward(&self.params, batch.goals(), n, &mut work, &mut zg);
+        let mut r = batch.rewards().to_vec();
+        for (row, r) in r.iter_mut().enumerate() {
+            let i = row % n;
+            let d: f32 = z[row * k..(row + 1) * k]
+                .iter()
+                .zip(&zg[i * k..(i + 1) * k])
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum();
+            *r -= alpha * d.sqrt();
+        }
+        r
     }
 }

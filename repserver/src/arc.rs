@@ -2,31 +2,9 @@
 //! D_act(s_i, s_j) by minimising E[(‖φ(s_i) − φ(s_j)‖ − D_act(s_i, s_j))²] over pairs of the
 //! D_act matrix with Adam (the paper: lr 1e-3). Each refit warm-starts from the previous φ.
 
-use arcrl_shared::nn::{Activation, Adam, Dense, Mlp, MlpWork, Rows};
+use arcrl_shared::nn::{Adam, Dense, Mlp, MlpWork, Rows};
+use arcrl_shared::repr::{phi_network, ReprConfig};
 use arcrl_shared::rng::Rng;
-use serde::{Deserialize, Serialize};
-
-/// φ's shape and optimiser settings.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct PhiConfig {
-    /// Latent dimension (2 for the 2-D maps of the paper's figure 4).
-    pub latent_dim: usize,
-    /// Hidden widths (ReLU).
-    pub hidden: Vec<usize>,
-    /// Adam learning rate (the paper: 1e-3).
-    pub lr: f32,
-    /// Adam steps per refit.
-    pub steps_per_refit: usize,
-    /// Pairs (i, j) of the D_act matrix per Adam step.
-    pub pairs_per_step: usize,
-}
-
-impl Default for PhiConfig {
-    fn default() -> Self {
-        Self { latent_dim: 2, hidden: vec![128, 128], lr: 1e-3, steps_per_refit: 500, pairs_per_step: 1024 }
-    }
-}
 
 /// φ: parameters, optimiser state and version.
 pub struct Phi {
@@ -46,11 +24,8 @@ pub struct Phi {
 
 impl Phi {
     /// A fresh φ for states of `state_dim`.
-    pub fn new(state_dim: usize, cfg: &PhiConfig, rng: &mut Rng) -> Self {
-        let mut sizes = vec![state_dim];
-        sizes.extend_from_slice(&cfg.hidden);
-        sizes.push(cfg.latent_dim);
-        let mlp = Mlp::new(&sizes, Activation::Relu);
+    pub fn new(state_dim: usize, cfg: &ReprConfig, rng: &mut Rng) -> Self {
+        let mlp = phi_network(state_dim, cfg);
         let params = mlp.init(rng, 1.0);
         let adam = Adam::new(params.len(), cfg.lr);
         Self {
@@ -89,7 +64,7 @@ impl Phi {
 
     /// `steps` Adam steps on random pairs of the N × N matrix `d` of `states`; returns the mean
     /// pair loss of the last step.
-    pub fn fit(&mut self, states: &[f32], d: &[f32], cfg: &PhiConfig, rng: &mut Rng) -> f32 {
+    pub fn fit(&mut self, states: &[f32], d: &[f32], cfg: &ReprConfig, rng: &mut Rng) -> f32 {
         let din = self.mlp.input_dim();
         let n = states.len() / din;
         assert_eq!(d.len(), n * n, "D_act matrix for {n} states");

@@ -1,8 +1,9 @@
 //! D_act by GEMM against the general closed form, and φ learning a known distance.
 
-use arcrl_repserver::arc::{Phi, PhiConfig};
+use arcrl_repserver::arc::Phi;
 use arcrl_repserver::dact::{dact, dact_general};
 use arcrl_shared::nn::GaussianPolicy;
+use arcrl_shared::repr::ReprConfig;
 use arcrl_shared::rng::Rng;
 
 #[test]
@@ -44,7 +45,7 @@ fn phi_fits_a_euclidean_distance() {
             d[i * n + j] = 3.0 * (dx * dx + dy * dy).sqrt();
         }
     }
-    let cfg = PhiConfig { steps_per_refit: 1500, pairs_per_step: 256, ..PhiConfig::default() };
+    let cfg = ReprConfig { steps_per_refit: 1500, pairs_per_step: 256, ..ReprConfig::default() };
     let mut phi = Phi::new(2, &cfg, &mut rng);
     let before = phi.loss(&states, &d);
     phi.fit(&states, &d, &cfg, &mut rng);

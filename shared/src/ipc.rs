@@ -6,7 +6,10 @@
 //!   instead of loss, read in place by the learner and the representation server;
 //! - `arcrl/rollouts/ready` (event): an actor sent a batch;
 //! - `arcrl/policy` (pub/sub, history 1, + [`WeightsHeader`]): the newest policy parameters;
-//! - `arcrl/policy/ready` (event): a new policy version was published.
+//! - `arcrl/policy/ready` (event): a new policy version was published;
+//! - `arcrl/phi` (request-response `[f32]` → `[f32]`, [`PhiRequest`] / [`PhiResponse`]): φ(s) queries;
+//! - `arcrl/phi/request` (event): a client woke the φ server;
+//! - `arcrl/phi/weights` (pub/sub, history 1, + [`WeightsHeader`]): the newest φ parameters.
 
 use crate::rollout::RolloutLayout;
 use iceoryx2::port::listener::Listener;
@@ -108,6 +111,104 @@ pub struct WeightsHeader {
 impl WeightsHeader {
     /// Flag: training is over, consumers may stop.
     pub const FINISHED: u32 = 1;
+}
+
+/// Header of a φ(s) request; the payload is `n_states × state_dim` floats.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct PhiRequest {
+    /// [`SCHEMA_VERSION`] of the sender.
+    pub schema: u32,
+    /// Width of each state row, as the client believes it.
+    pub state_dim: u32,
+    /// States in the payload.
+    pub n_states: u64,
+}
+
+/// Outcome of a φ(s) request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum PhiStatus {
+    /// Embeddings follow.
+    Ok = 0,
+    /// The state dimension or the payload length is not what φ takes.
+    WrongDimension = 1,
+    /// A state holds NaN or ±Inf.
+    NotFinite = 2,
+    /// More states than `repr.max_request_states`.
+    TooLarge = 3,
+    /// Another schema, or no φ yet.
+    Unavailable = 4,
+}
+
+impl PhiStatus {
+    /// The status a header's raw value encodes (unknown values read as `Unavailable`).
+    pub fn from_raw(v: u32) -> Self {
+        match v {
+            0 => Self::Ok,
+            1 => Self::WrongDimension,
+            2 => Self::NotFinite,
+            3 => Self::TooLarge,
+            _ => Self::Unavailable,
+        }
+    }
+}
+
+/// Bytes of the human-readable message in a [`PhiResponse`].
+pub const PHI_MESSAGE_LEN: usize = 120;
+
+/// Header of a φ(s) response; the payload is `n_states × latent_dim` floats when `status` is
+/// [`PhiStatus::Ok`], empty otherwise, with `message` naming the problem.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct PhiResponse {
+    /// [`SCHEMA_VERSION`] of the server.
+    pub schema: u32,
+    /// A [`PhiStatus`] as `u32`.
+    pub status: u32,
+    /// Width of each embedding row.
+    pub latent_dim: u32,
+    /// State width the server expects (lets a client report a mismatch precisely).
+    pub state_dim: u32,
+    /// Version of the φ that made the embeddings (0: the untrained initial φ).
+    pub version: u64,
+    /// Embeddings in the payload.
+    pub n_states: u64,
+    /// UTF-8 message, zero-padded (empty when `Ok`).
+    pub message: [u8; PHI_MESSAGE_LEN],
+}
+
+impl Default for PhiResponse {
+    fn default() -> Self {
+        Self {
+            schema: SCHEMA_VERSION,
+            status: PhiStatus::Ok as u32,
+            latent_dim: 0,
+            state_dim: 0,
+            version: 0,
+            n_states: 0,
+            message: [0; PHI_MESSAGE_LEN],
+        }
+    }
+}
+
+impl PhiResponse {
+    /// An error response with `message` (cut at a character boundary to fit).
+    pub fn error(status: PhiStatus, state_dim: usize, message: &str) -> Self {
+        let mut r = Self { status: status as u32, state_dim: state_dim as u32, ..Self::default() };
+        let mut end = message.len().min(PHI_MESSAGE_LEN);
+        while !message.is_char_boundary(end) {
+            end -= 1;
+        }
+        r.message[..end].copy_from_slice(&message.as_bytes()[..end]);
+        r
+    }
+
+    /// The message as text.
+    pub fn message(&self) -> String {
+        let end = self.message.iter().position(|&b| b == 0).unwrap_or(PHI_MESSAGE_LEN);
+        String::from_utf8_lossy(&self.message[..end]).into_owned()
+    }
 }
 
 /// Process-count limits every process of a run opens the services with.
@@ -318,6 +419,66 @@ impl Transport {
     /// Subscriber of the newest parameters on `name`.
     pub fn weights_subscriber(&self, name: &str) -> Result<WeightsSubscriber, TransportError> {
         tr!(self.weights(name)?.subscriber_builder().create(), format!("subscriber {name}"))
+    }
+}
+
+/// φ(s) client type.
+pub type PhiClientPort = iceoryx2::port::client::Client<ipc::Service, [f32], PhiRequest, [f32], PhiResponse>;
+/// φ(s) server type.
+pub type PhiServerPort = iceoryx2::port::server::Server<ipc::Service, [f32], PhiRequest, [f32], PhiResponse>;
+
+type PhiPortFactory = iceoryx2::service::port_factory::request_response::PortFactory<
+    ipc::Service,
+    [f32],
+    PhiRequest,
+    [f32],
+    PhiResponse,
+>;
+
+/// Most φ clients connected at once.
+const PHI_CLIENTS: usize = 32;
+
+impl Transport {
+    fn phi(&self) -> Result<PhiPortFactory, TransportError> {
+        tr!(
+            self.node
+                .service_builder(&Self::service_name("arcrl/phi")?)
+                .request_response::<[f32], [f32]>()
+                .request_user_header::<PhiRequest>()
+                .response_user_header::<PhiResponse>()
+                .max_servers(1)
+                .max_clients(PHI_CLIENTS)
+                .max_active_requests_per_client(2)
+                .max_response_buffer_size(2)
+                .max_nodes(PHI_CLIENTS + self.limits.publishers() + 8)
+                .open_or_create(),
+            "service arcrl/phi"
+        )
+    }
+
+    /// The φ(s) server port (one per run: the representation server).
+    /// Its response segment is sized for 1024 embeddings; PowerOfTwo lets a larger batch grow it.
+    pub fn phi_server(&self, state_dim: usize, latent_dim: usize) -> Result<PhiServerPort, TransportError> {
+        tr!(
+            self.phi()?
+                .server_builder()
+                .initial_max_slice_len(1024 * latent_dim.max(1))
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .create(),
+            format!("φ server (state {state_dim})")
+        )
+    }
+
+    /// A φ(s) client port.
+    pub fn phi_client(&self, state_dim: usize) -> Result<PhiClientPort, TransportError> {
+        tr!(
+            self.phi()?
+                .client_builder()
+                .initial_max_slice_len(1024 * state_dim.max(1))
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .create(),
+            "φ client"
+        )
     }
 }
 

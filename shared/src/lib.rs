@@ -5,5 +5,7 @@ pub mod env;
 pub mod ipc;
 pub mod metrics;
 pub mod nn;
+pub mod phi;
+pub mod repr;
 pub mod rng;
 pub mod rollout;

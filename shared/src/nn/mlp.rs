@@ -99,6 +99,19 @@ struct Chunk {
     d_next: Vec<f32>,
 }
 
+/// Batches of at most this many rows skip GEMM in [`Mlp::infer`].
+const SMALL_ROWS: usize = 1;
+
+/// Floats per activation buffer of [`Mlp::infer`] (256 KiB: L2-resident).
+const INFER_BLOCK_FLOATS: usize = 1 << 16;
+
+/// The two ping-pong activation buffers of [`Mlp::infer`].
+#[derive(Default, Clone)]
+pub struct InferScratch {
+    a: Vec<f32>,
+    b: Vec<f32>,
+}
+
 /// Reusable buffers for batched passes; sized once, reused without allocation afterwards.
 #[derive(Default, Clone)]
 pub struct MlpWork {
@@ -209,6 +222,50 @@ impl Mlp {
                 oc.copy_from_slice(chunk.acts.last().unwrap());
             },
         );
+    }
+
+    /// Forward pass on the calling thread only, without caching activations: for serving small
+    /// requests with low latency while the rayon pool is busy with a refit. `scratch` is resized
+    /// once and reused. Inputs `rows × input_dim`, outputs `rows × output_dim`.
+    pub fn infer(&self, params: &[f32], x: &[f32], out: &mut [f32], scratch: &mut InferScratch) {
+        let rows = x.len() / self.input_dim();
+        assert_eq!(x.len(), rows * self.input_dim(), "input length");
+        assert_eq!(out.len(), rows * self.output_dim(), "output length");
+        assert_eq!(params.len(), self.num_params(), "parameter vector length");
+        let widest = *self.sizes.iter().max().unwrap();
+        // Row blocks keep the two activation buffers in cache whatever the batch size.
+        let block = (INFER_BLOCK_FLOATS / widest).max(1);
+        scratch.a.resize(block * widest, 0.0);
+        scratch.b.resize(block * widest, 0.0);
+        let (din, dout) = (self.input_dim(), self.output_dim());
+        for (xb, ob) in x.chunks(block * din).zip(out.chunks_mut(block * dout)) {
+            let n = xb.len() / din;
+            scratch.a[..xb.len()].copy_from_slice(xb);
+            for l in 0..self.layers() {
+                let (i, o) = (self.sizes[l], self.sizes[l + 1]);
+                let off = self.offset(l);
+                let (w, b) = (&params[off..off + i * o], &params[off + i * o..off + (i + 1) * o]);
+                let z = &mut scratch.b[..n * o];
+                for row in z.chunks_mut(o) {
+                    row.copy_from_slice(b);
+                }
+                if n <= SMALL_ROWS {
+                    // A GEMM call packs its operands: for a few rows, z += a_r W row by row is faster.
+                    for (zr, ar) in z.chunks_exact_mut(o).zip(scratch.a[..n * i].chunks_exact(i)) {
+                        for (&x, wr) in ar.iter().zip(w.chunks_exact(o)) {
+                            zr.iter_mut().zip(wr).for_each(|(z, w)| *z += x * w);
+                        }
+                    }
+                } else {
+                    gemm(n, i, o, &scratch.a[..n * i], false, w, false, z, 1.0);
+                }
+                if l + 1 < self.layers() {
+                    self.activation.apply(z);
+                }
+                std::mem::swap(&mut scratch.a, &mut scratch.b);
+            }
+            ob.copy_from_slice(&scratch.a[..n * dout]);
+        }
     }
 
     /// Vector-Jacobian product on the cached forward pass: writes `Σ_rows (∂out/∂θ)ᵀ grad_out` into

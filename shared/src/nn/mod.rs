@@ -10,5 +10,5 @@ pub mod rows;
 
 pub use adam::Adam;
 pub use gaussian::GaussianPolicy;
-pub use mlp::{Activation, Mlp, MlpWork};
+pub use mlp::{Activation, InferScratch, Mlp, MlpWork};
 pub use rows::{Dense, Parts, Rows};

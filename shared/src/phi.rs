@@ -1,0 +1,197 @@
+//! The client every downstream consumer of φ uses. Two ways to get embeddings:
+//! - [`PhiClient::query`]: ask the representation server over the `arcrl/phi` request-response
+//!   service (a batch of states in, embeddings and the φ version out);
+//! - [`PhiClient::follow`] + [`PhiClient::embed_local`]: take the newest φ parameters from the
+//!   history-1 `arcrl/phi/weights` service and evaluate φ in this process, for whole batches.
+//!
+//! If the server goes away, a follower keeps the last φ it had and takes the next version when
+//! the server is back; a query fails with [`PhiError::Timeout`].
+
+use crate::ipc::{
+    self, PhiClientPort, PhiRequest, PhiResponse, PhiStatus, Transport, TransportError, SCHEMA_VERSION,
+};
+use crate::nn::checkpoint::{load_mlp, save_mlp, CheckpointError};
+use crate::nn::{InferScratch, Mlp};
+use crate::repr::{phi_network, ReprConfig};
+use iceoryx2::port::notifier::Notifier;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// Checkpoint kind tag of φ files.
+pub const PHI_KIND: &str = "phi";
+
+/// Saves φ atomically (see [`crate::nn::checkpoint::save`]).
+pub fn save_phi(path: &Path, mlp: &Mlp, params: &[f32], version: u64) -> Result<(), CheckpointError> {
+    save_mlp(path, PHI_KIND, mlp, params, version)
+}
+
+/// Loads φ saved by [`save_phi`]: network, parameters, version; damaged files are refused.
+pub fn load_phi(path: &Path) -> Result<(Mlp, Vec<f32>, u64), CheckpointError> {
+    load_mlp(path, PHI_KIND, |_| 0)
+}
+
+/// Why a φ request failed.
+#[derive(Debug, thiserror::Error)]
+pub enum PhiError {
+    /// The server answered with an error status.
+    #[error("φ server refused the request ({status:?}): {message}")]
+    Refused {
+        /// What kind of problem.
+        status: PhiStatus,
+        /// The server's explanation.
+        message: String,
+    },
+    /// No answer in time (no server, or it is busy or gone).
+    #[error("no answer from the φ server within {0:?}")]
+    Timeout(Duration),
+    /// The input was rejected before sending.
+    #[error("{0}")]
+    BadInput(String),
+    /// Transport failure.
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// iceoryx2 failure while sending or receiving.
+    #[error("φ request: {0}")]
+    Port(String),
+}
+
+/// Embeddings of a batch of states.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Embeddings {
+    /// φ version that made them.
+    pub version: u64,
+    /// Width of each row.
+    pub latent_dim: usize,
+    /// `n × latent_dim`.
+    pub data: Vec<f32>,
+}
+
+/// How long a client spins for an answer before it wakes a possibly sleeping server.
+const SPIN_BEFORE_WAKE: Duration = Duration::from_micros(20);
+
+/// A consumer of φ: queries the server and/or follows the newest weights.
+pub struct PhiClient {
+    port: PhiClientPort,
+    wake: Notifier<iceoryx2::prelude::ipc::Service>,
+    weights: ipc::WeightsSubscriber,
+    state_dim: usize,
+    net: Mlp,
+    latest: Option<(u64, Vec<f32>)>,
+    scratch: InferScratch,
+}
+
+impl PhiClient {
+    /// A client on `transport`'s node for states of `state_dim`, φ shaped by `cfg`.
+    pub fn new(transport: &Transport, state_dim: usize, cfg: &ReprConfig) -> Result<Self, TransportError> {
+        Ok(Self {
+            port: transport.phi_client(state_dim)?,
+            wake: transport.notifier("arcrl/phi/request")?,
+            weights: transport.weights_subscriber("arcrl/phi/weights")?,
+            state_dim,
+            net: phi_network(state_dim, cfg),
+            latest: None,
+            scratch: InferScratch::default(),
+        })
+    }
+
+    /// The state width this client sends.
+    pub fn state_dim(&self) -> usize {
+        self.state_dim
+    }
+
+    /// φ(s) of `states` (`n × state_dim`) from the server.
+    pub fn query(&mut self, states: &[f32], timeout: Duration) -> Result<Embeddings, PhiError> {
+        if !states.len().is_multiple_of(self.state_dim) {
+            return Err(PhiError::BadInput(format!(
+                "{} floats are not rows of the state dimension {}",
+                states.len(),
+                self.state_dim
+            )));
+        }
+        self.query_raw(self.state_dim as u32, states, timeout)
+    }
+
+    /// [`PhiClient::query`] with the header's state dimension given as is (tests send wrong ones).
+    pub fn query_raw(
+        &mut self,
+        state_dim: u32,
+        states: &[f32],
+        timeout: Duration,
+    ) -> Result<Embeddings, PhiError> {
+        let port = |e: &dyn std::fmt::Debug| PhiError::Port(format!("{e:?}"));
+        let mut req = self.port.loan_slice_uninit(states.len()).map_err(|e| port(&e))?;
+        *req.user_header_mut() = PhiRequest {
+            schema: SCHEMA_VERSION,
+            state_dim,
+            n_states: (states.len() / state_dim.max(1) as usize) as u64,
+        };
+        let pending = req.write_from_slice(states).send().map_err(|e| port(&e))?;
+        let start = Instant::now();
+        let mut woke = false;
+        loop {
+            if let Some(resp) = pending.receive().map_err(|e| port(&e))? {
+                let h: PhiResponse = *resp.user_header();
+                let status = PhiStatus::from_raw(h.status);
+                if h.schema != SCHEMA_VERSION {
+                    return Err(PhiError::Refused {
+                        status: PhiStatus::Unavailable,
+                        message: format!("server speaks schema {}, this client {SCHEMA_VERSION}", h.schema),
+                    });
+                }
+                if status != PhiStatus::Ok {
+                    return Err(PhiError::Refused { status, message: h.message() });
+                }
+                return Ok(Embeddings {
+                    version: h.version,
+                    latent_dim: h.latent_dim as usize,
+                    data: resp.payload().to_vec(),
+                });
+            }
+            let waited = start.elapsed();
+            if waited > timeout {
+                return Err(PhiError::Timeout(timeout));
+            }
+            if !woke && waited > SPIN_BEFORE_WAKE {
+                // The server blocks on this event when idle; an active server is spinning already.
+                self.wake.notify().map_err(|e| port(&e))?;
+                woke = true;
+            }
+            if waited < Duration::from_millis(1) {
+                std::hint::spin_loop();
+            } else {
+                std::thread::sleep(Duration::from_micros(50));
+            }
+        }
+    }
+
+    /// Takes the newest published φ, if a newer one arrived; returns its version.
+    pub fn follow(&mut self) -> Result<Option<u64>, TransportError> {
+        match ipc::receive_weights(&self.weights, self.net.num_params())? {
+            Some((h, params)) => {
+                self.latest = Some((h.version, params));
+                Ok(Some(h.version))
+            }
+            None => Ok(None),
+        }
+    }
+
+    /// The version of the φ [`PhiClient::embed_local`] uses, if any arrived yet.
+    pub fn local_version(&self) -> Option<u64> {
+        self.latest.as_ref().map(|(v, _)| *v)
+    }
+
+    /// φ of `states` evaluated in this process with the newest followed parameters; `None` before
+    /// the first φ arrived.
+    pub fn embed_local(&mut self, states: &[f32]) -> Option<Embeddings> {
+        let (version, params) = self.latest.as_ref()?;
+        let k = self.net.output_dim();
+        let mut data = vec![0.0; states.len() / self.state_dim * k];
+        self.net.infer(params, states, &mut data, &mut self.scratch);
+        Some(Embeddings { version: *version, latent_dim: k, data })
+    }
+
+    /// The φ network and newest parameters (for consumers that batch on their own).
+    pub fn network(&self) -> (&Mlp, Option<&[f32]>) {
+        (&self.net, self.latest.as_ref().map(|(_, p)| p.as_slice()))
+    }
+}

@@ -1,0 +1,196 @@
+//! The representation φ every process agrees on: which method learns it, its network shape, and
+//! how the representation server refits and serves it. Consumers rebuild the encoder network from
+//! this config ([`phi_network`]) and take its parameters from the `arcrl/phi/weights` service.
+
+use crate::nn::{Activation, Mlp};
+use serde::{Deserialize, Serialize};
+
+/// How φ is learned (the paper's ARC and the baselines of its appendix, on the same data).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// Actionable representation: ‖φ(s_i) − φ(s_j)‖ regressed onto D_act(s_i, s_j).
+    #[default]
+    Arc,
+    /// β-VAE on single states; φ is the encoder mean.
+    Vae,
+    /// Slowness: consecutive states close in φ, random pairs kept apart (hinge).
+    Slowness,
+    /// Predictive model: latent forward model plus reconstruction of the state from φ.
+    Predictive,
+    /// Inverse model: a_t predicted from (φ(s_t), φ(s_{t+1})) plus a β-weighted forward term.
+    Inverse,
+    /// The raw state (identity); the reference every other method is compared with.
+    State,
+}
+
+impl Method {
+    /// Its name in configs and file names.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Arc => "arc",
+            Method::Vae => "vae",
+            Method::Slowness => "slowness",
+            Method::Predictive => "predictive",
+            Method::Inverse => "inverse",
+            Method::State => "state",
+        }
+    }
+
+    /// Every method, ARC first.
+    pub const ALL: [Method; 6] =
+        [Method::Arc, Method::Vae, Method::Slowness, Method::Predictive, Method::Inverse, Method::State];
+
+    /// Parses a config name.
+    pub fn parse(name: &str) -> Result<Self, String> {
+        Self::ALL.into_iter().find(|m| m.name() == name).ok_or_else(|| {
+            let names: Vec<&str> = Self::ALL.iter().map(|m| m.name()).collect();
+            format!("unknown representation method `{name}` (one of {})", names.join(", "))
+        })
+    }
+}
+
+/// The `[repr]` table of a run config. Defaults are the paper's (appendix: 500 trajectories of
+/// fresh data, ReLU networks with linear outputs, Adam 1e-3) where it states them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReprConfig {
+    /// Start the representation server with the run (`arcrl up`).
+    pub enabled: bool,
+    /// Which objective learns φ.
+    pub method: Method,
+    /// Latent dimension (2 for the 2-D maps of the paper's figure 4).
+    pub latent_dim: usize,
+    /// Hidden widths of φ (ReLU; linear output).
+    pub hidden: Vec<usize>,
+    /// Adam learning rate (the paper: 1e-3).
+    pub lr: f32,
+    /// Trajectories kept in the sliding dataset (the paper: 500 × 100 steps).
+    pub dataset_trajectories: usize,
+    /// Fraction of arriving trajectories held out for the validation loss (every 5th: 0.2).
+    pub holdout: f32,
+    /// Goal states s_i, s_j of the D_act matrix per refit (N).
+    pub dact_goals: usize,
+    /// Intermediate states s the D_act expectation averages over (M).
+    pub dact_states: usize,
+    /// Adam steps per refit.
+    pub steps_per_refit: usize,
+    /// Pairs (ARC) or samples (baselines) per Adam step.
+    pub pairs_per_step: usize,
+    /// Refit after this many new policy versions …
+    pub refit_every_versions: u64,
+    /// … or after this many new training trajectories, whichever comes first.
+    pub refit_min_new_trajectories: usize,
+    /// Largest batch one φ(s) request may carry; larger requests get a `TooLarge` error.
+    pub max_request_states: usize,
+    /// VAE: weight β of the KL term.
+    pub vae_beta: f32,
+    /// Inverse model: weight β of the forward-model term.
+    pub inverse_forward_beta: f32,
+    /// Slowness: margin of the hinge that keeps random pairs apart.
+    pub slowness_margin: f32,
+}
+
+impl Default for ReprConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            method: Method::Arc,
+            latent_dim: 2,
+            hidden: vec![128, 128],
+            lr: 1e-3,
+            dataset_trajectories: 500,
+            holdout: 0.2,
+            dact_goals: 256,
+            dact_states: 128,
+            steps_per_refit: 500,
+            pairs_per_step: 1024,
+            refit_every_versions: 10,
+            refit_min_new_trajectories: 500,
+            max_request_states: 65_536,
+            vae_beta: 1.0,
+            inverse_forward_beta: 1.0,
+            slowness_margin: 1.0,
+        }
+    }
+}
+
+impl ReprConfig {
+    /// The latent dimension φ really has: the state dimension for [`Method::State`].
+    pub fn output_dim(&self, state_dim: usize) -> usize {
+        if self.method == Method::State {
+            state_dim
+        } else {
+            self.latent_dim
+        }
+    }
+
+    /// Checks values that parse but cannot work; the error names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        let bad = |k: &str, why: &str| Err(format!("`repr.{k}` {why}"));
+        if self.latent_dim == 0 {
+            return bad("latent_dim", "must be at least 1");
+        }
+        if self.hidden.contains(&0) {
+            return bad("hidden", "layer widths must be ≥ 1");
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad("lr", "must be a finite number > 0");
+        }
+        if self.dataset_trajectories < 5 {
+            return bad("dataset_trajectories", "must be at least 5");
+        }
+        if !(self.holdout > 0.0 && self.holdout < 0.5) {
+            return bad("holdout", "must be in (0, 0.5)");
+        }
+        if self.dact_goals < 2 || self.dact_states == 0 {
+            return bad("dact_goals/dact_states", "need at least 2 goals and 1 state");
+        }
+        if self.steps_per_refit == 0 || self.pairs_per_step == 0 {
+            return bad("steps_per_refit/pairs_per_step", "must be at least 1");
+        }
+        if self.refit_every_versions == 0 {
+            return bad("refit_every_versions", "must be at least 1");
+        }
+        if self.max_request_states == 0 || self.max_request_states > 1 << 24 {
+            return bad("max_request_states", "must be between 1 and 16777216");
+        }
+        for (k, v) in [
+            ("vae_beta", self.vae_beta),
+            ("inverse_forward_beta", self.inverse_forward_beta),
+            ("slowness_margin", self.slowness_margin),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(k, "must be a finite number ≥ 0");
+            }
+        }
+        Ok(())
+    }
+
+    /// Every held-out trajectory index: of each `round(1 / holdout)` arrivals, the last.
+    pub fn is_held_out(&self, arrival: u64) -> bool {
+        let every = (1.0 / self.holdout).round().max(2.0) as u64;
+        arrival % every == every - 1
+    }
+}
+
+/// The encoder network φ: state → latent, ReLU hidden layers, linear output. [`Method::State`]
+/// is a single linear layer initialised to the identity (so every method has one interface).
+pub fn phi_network(state_dim: usize, cfg: &ReprConfig) -> Mlp {
+    if cfg.method == Method::State {
+        return Mlp::new(&[state_dim, state_dim], Activation::Relu);
+    }
+    let mut sizes = vec![state_dim];
+    sizes.extend_from_slice(&cfg.hidden);
+    sizes.push(cfg.latent_dim);
+    Mlp::new(&sizes, Activation::Relu)
+}
+
+/// The identity parameters of [`phi_network`] for [`Method::State`].
+pub fn identity_params(state_dim: usize) -> Vec<f32> {
+    let mut p = vec![0.0; state_dim * state_dim + state_dim];
+    for i in 0..state_dim {
+        p[i * state_dim + i] = 1.0;
+    }
+    p
+}
