@@ -1,10 +1,16 @@
 #!/usr/bin/env bash
-# The README's run command: builds arcrl and trains the 2-D wall goal-conditioned policy with the
-# paper's settings (200 iterations × 100 trajectories × 50 steps) across processes: one learner and
-# two actor processes over iceoryx2 shared memory (`arcrl up`, ~45 s on 2 cores). metrics.jsonl,
-# config.toml, logs/ and checkpoints/ land in runs/nav2d-wall-<time>/.
+# The README's run command: builds arcrl, then trains the 2-D wall goal-conditioned policy with the
+# paper's settings (200 iterations × 100 trajectories × 50 steps) and ARC interleaved, across
+# processes: one learner, two actor processes and the representation server over iceoryx2 shared
+# memory (`arcrl up`, about a minute on 2 cores). Then draws the paper's figure 4 for the run
+# (`arcrl figures`: ARC, VAE and state latent maps with the wall-separation number).
+# Everything lands in runs/nav2d-wall-<time>/: config.toml, metrics.jsonl, logs/, checkpoints/
+# (policy and φ), repr/dataset.safetensors, plots/latent_maps.png and plots/figure4.json.
 # Extra arguments go to `arcrl up`, e.g. ./deploy/run.sh --actors 4 --set iterations=50
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release -q -p arcrl-deploy
-exec ./target/release/arcrl up nav2d-wall "$@"
+run_dir="runs/nav2d-wall-$(date +%s)"
+./target/release/arcrl up nav2d-wall --run-dir "$run_dir" "$@"
+./target/release/arcrl figures "$run_dir"
+echo "run directory: $run_dir (embed states with: ./target/release/arcrl embed $run_dir < states.csv)"

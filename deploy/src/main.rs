@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod embed;
+mod figures;
 mod train;
 mod up;
 
@@ -35,6 +36,8 @@ enum Command {
     Repserver(arcrl_repserver::server::RepserverArgs),
     /// Embed states (CSV on stdin, one state a line) with a run's newest φ checkpoint; CSV on stdout.
     Embed(embed::EmbedArgs),
+    /// The paper's figure 4 from a finished nav2d run: latent maps (ARC, VAE, state) and their numbers.
+    Figures(figures::FiguresArgs),
 }
 
 fn main() -> Result<()> {
@@ -46,5 +49,6 @@ fn main() -> Result<()> {
         Command::Learner(args) => arcrl_learner::pipeline::run(args),
         Command::Repserver(args) => arcrl_repserver::server::run(args),
         Command::Embed(args) => embed::run(args),
+        Command::Figures(args) => figures::run(args),
     }
 }

@@ -5,5 +5,6 @@
 pub mod arc;
 pub mod dact;
 pub mod dataset;
+pub mod figures;
 pub mod methods;
 pub mod server;

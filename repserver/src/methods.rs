@@ -6,7 +6,9 @@
 //! Objectives (means over a minibatch of `repr.pairs_per_step` samples; ‖·‖ is Euclidean):
 //! - `arc`: E[(‖φ(s_i) − φ(s_j)‖ − D_act(s_i, s_j))²] over pairs of the D_act matrix of
 //!   `dact_goals` states averaged over `dact_states` states, recomputed with the newest policy.
-//! - `vae`: ‖dec(z) − s‖² + β KL(q(z|s) ‖ N(0, I)), z = μ(s) + σ ⊙ ε. Choice: σ is a learned
+//! - `vae`: ‖dec(z) − ŝ‖² + β KL(q(z|s) ‖ N(0, I)), z = μ(s) + σ ⊙ ε, ŝ the standardised state
+//!   (reconstructions of `vae` and `predictive` target states standardised with the training
+//!   statistics of the first refit). Choice: σ is a learned
 //!   state-independent vector (the paper does not give the encoder's variance head), so φ = μ is
 //!   one network like every other method's.
 //! - `slowness`: ‖φ(s_t) − φ(s_{t+1})‖² + max(0, m − ‖φ(s_a) − φ(s_b)‖)² for random pairs (a, b):
@@ -52,6 +54,8 @@ pub trait Representation: Send {
     fn set_params(&mut self, params: Vec<f32>);
     /// One refit, warm-started from the current parameters.
     fn refit(&mut self, data: &Dataset, policy: Option<PolicyRef>, rng: &mut Rng) -> RefitReport;
+    /// The objective on held-out trajectories, parameters unchanged (NaN when none are held out).
+    fn held_out_loss(&mut self, data: &Dataset, policy: Option<PolicyRef>, rng: &mut Rng) -> f32;
 }
 
 /// A fresh representation of `cfg.method` for states of `state_dim` and actions of `act_dim`.
@@ -98,15 +102,15 @@ impl Representation for ArcRepr {
         let d = dact(p.policy, p.params, &states, &goals);
         self.phi.fit(&goals, &d, c, rng);
         let train_loss = self.phi.loss(&goals, &d);
-        let val_loss = if data.has(Split::HeldOut) {
-            let n = (c.dact_goals / 2).max(2);
-            let goals = data.sample_states(Split::HeldOut, n, rng);
-            let states = data.sample_states(Split::HeldOut, c.dact_states, rng);
-            self.phi.loss(&goals, &dact(p.policy, p.params, &states, &goals))
-        } else {
-            f32::NAN
-        };
+        let val_loss = self.held_out_loss(data, Some(p), rng);
         RefitReport { train_loss, val_loss }
+    }
+    fn held_out_loss(&mut self, data: &Dataset, policy: Option<PolicyRef>, rng: &mut Rng) -> f32 {
+        let (Some(p), true) = (policy, data.has(Split::HeldOut)) else { return f32::NAN };
+        let c = &self.cfg;
+        let goals = data.sample_states(Split::HeldOut, (c.dact_goals / 2).max(2), rng);
+        let states = data.sample_states(Split::HeldOut, c.dact_states, rng);
+        self.phi.loss(&goals, &dact(p.policy, p.params, &states, &goals))
     }
 }
 
@@ -131,6 +135,9 @@ impl Representation for StateRepr {
     }
     fn refit(&mut self, _: &Dataset, _: Option<PolicyRef>, _: &mut Rng) -> RefitReport {
         RefitReport { train_loss: 0.0, val_loss: 0.0 }
+    }
+    fn held_out_loss(&mut self, _: &Dataset, _: Option<PolicyRef>, _: &mut Rng) -> f32 {
+        0.0
     }
 }
 
@@ -233,6 +240,10 @@ struct Baseline {
     forward_model: Option<Net>,
     /// VAE: log σ² of q(z|s), state-independent.
     log_var: Vec<f32>,
+    /// Per-dimension mean and standard deviation of the training states at the first refit:
+    /// reconstructions target standardised states, so no state dimension's scale dominates and
+    /// a small-variance state space does not make the VAE collapse to its prior.
+    norm: Option<(Vec<f32>, Vec<f32>)>,
     log_var_adam: Adam,
 }
 
@@ -258,14 +269,38 @@ impl Baseline {
             aux,
             forward_model,
             log_var: vec![0.0; k],
+            norm: None,
             log_var_adam: Adam::new(k, cfg.lr),
         }
+    }
+
+    /// `states` standardised with the stored statistics.
+    fn standardised(&self, states: &[f32]) -> Vec<f32> {
+        let (mean, std) = self.norm.as_ref().expect("statistics taken at the first refit");
+        states.iter().enumerate().map(|(i, s)| (s - mean[i % self.sd]) / std[i % self.sd]).collect()
+    }
+
+    fn take_statistics(&mut self, data: &Dataset) {
+        if self.norm.is_some() {
+            return;
+        }
+        let all = data.all_states(Split::Train);
+        let (sd, n) = (self.sd, (all.len() / self.sd).max(1) as f64);
+        let mut mean = vec![0.0f64; sd];
+        let mut sq = vec![0.0f64; sd];
+        for (i, &s) in all.iter().enumerate() {
+            mean[i % sd] += s as f64 / n;
+            sq[i % sd] += (s as f64).powi(2) / n;
+        }
+        let std = (0..sd).map(|d| ((sq[d] - mean[d] * mean[d]).max(0.0).sqrt() as f32).max(1e-3)).collect();
+        self.norm = Some((mean.iter().map(|&m| m as f32).collect(), std));
     }
 
     /// The objective on one minibatch, with gradients accumulated in every network.
     fn loss_and_grad(&mut self, tr: &Transitions, pairs: &[f32], rng: &mut Rng) -> (f32, Vec<f32>) {
         let (sd, ad, k) = (self.sd, self.ad, self.k);
         let n = tr.states.len() / sd;
+        let target = self.standardised(&tr.states);
         let mut log_var_grad = vec![0.0; k];
         let loss = match self.method {
             Method::Vae => {
@@ -274,7 +309,7 @@ impl Baseline {
                 let sigma: Vec<f32> = self.log_var.iter().map(|lv| (0.5 * lv).exp()).collect();
                 let z: Vec<f32> = (0..n * k).map(|i| mu[i] + sigma[i % k] * eps[i]).collect();
                 let dec = self.aux.as_mut().unwrap();
-                let (recon, g) = mse(&dec.forward(&z), &tr.states, n, 1.0);
+                let (recon, g) = mse(&dec.forward(&z), &target, n, 1.0);
                 let dz = dec.backward(&g);
                 let beta = self.cfg.vae_beta;
                 let kl: f32 = (0..n * k)
@@ -343,7 +378,7 @@ impl Baseline {
                 }
                 let aux = self.aux.as_mut().unwrap();
                 let first = if self.method == Method::Predictive {
-                    let (recon, g) = mse(&aux.forward(z0), &tr.states, n, 1.0);
+                    let (recon, g) = mse(&aux.forward(z0), &target, n, 1.0);
                     let d = aux.backward(&g);
                     dz[..n * k].iter_mut().zip(&d).for_each(|(a, b)| *a += b);
                     recon
@@ -389,6 +424,7 @@ impl Representation for Baseline {
         self.enc.params = params;
     }
     fn refit(&mut self, data: &Dataset, _: Option<PolicyRef>, rng: &mut Rng) -> RefitReport {
+        self.take_statistics(data);
         let mut train_loss = f32::NAN;
         for _ in 0..self.cfg.steps_per_refit {
             let (tr, pairs) = self.batch(data, Split::Train, rng);
@@ -399,14 +435,17 @@ impl Representation for Baseline {
                 self.log_var_adam.step(&mut self.log_var, &lv_grad);
             }
         }
-        let val_loss = if data.has(Split::HeldOut) {
-            let (tr, pairs) = self.batch(data, Split::HeldOut, rng);
-            let (loss, _) = self.loss_and_grad(&tr, &pairs, rng);
-            self.nets().for_each(Net::discard);
-            loss
-        } else {
-            f32::NAN
-        };
+        let val_loss = self.held_out_loss(data, None, rng);
         RefitReport { train_loss, val_loss }
+    }
+    fn held_out_loss(&mut self, data: &Dataset, _: Option<PolicyRef>, rng: &mut Rng) -> f32 {
+        if !data.has(Split::HeldOut) {
+            return f32::NAN;
+        }
+        self.take_statistics(data);
+        let (tr, pairs) = self.batch(data, Split::HeldOut, rng);
+        let (loss, _) = self.loss_and_grad(&tr, &pairs, rng);
+        self.nets().for_each(Net::discard);
+        loss
     }
 }
