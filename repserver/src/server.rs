@@ -20,7 +20,7 @@ use anyhow::{bail, Context, Result};
 use arcrl_learner::config::{self, TrainConfig};
 use arcrl_shared::env::make_env;
 use arcrl_shared::ipc::{
-    self, Limits, PhiResponse, PhiServerPort, PhiStatus, Transport, Wake, WeightsHeader, SCHEMA_VERSION,
+    self, Limits, PhiResponse, PhiStatus, Transport, Wake, WeightsHeader, SCHEMA_VERSION,
 };
 use arcrl_shared::metrics::MetricsWriter;
 use arcrl_shared::nn::{GaussianPolicy, InferScratch, Mlp};
@@ -370,7 +370,7 @@ fn serve_loop(prefix: &str, limits: Limits, state_dim: usize, max_states: usize,
                 };
                 any = true;
                 let model = shared.current.lock().expect("φ lock").clone();
-                match answer(&server, &active, &model, state_dim, max_states, &mut scratch) {
+                match answer(&active, &model, state_dim, max_states, &mut scratch) {
                     Ok(true) => shared.served.fetch_add(1, Ordering::Relaxed),
                     Ok(false) => shared.refused.fetch_add(1, Ordering::Relaxed),
                     Err(e) => {
@@ -442,7 +442,6 @@ fn check(h: &ipc::PhiRequest, x: &[f32], state_dim: usize, max_states: usize) ->
 
 /// Sends the response to one request; `Ok(false)` when it was an error response.
 fn answer(
-    _server: &PhiServerPort,
     active: &ActiveRequest,
     model: &PhiModel,
     state_dim: usize,
