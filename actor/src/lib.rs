@@ -68,6 +68,7 @@ pub fn run_with(cfg: TrainConfig, actor_id: u32, incarnation: u32, run_dir: &std
     let weights = t.weights_subscriber("arcrl/policy")?;
     let policy_ready = Waiter::new(t.listener("arcrl/policy/ready")?)?;
     let mut metrics = MetricsWriter::open(run_dir, &format!("actor-{actor_id}"))?;
+    metrics.go_live(&t)?;
     let mut rng = Rng::stream(seed, u64::MAX);
     let mut work = CollectWork::default();
 
@@ -75,13 +76,14 @@ pub fn run_with(cfg: TrainConfig, actor_id: u32, incarnation: u32, run_dir: &std
     let (mut seq, mut same_version, mut env_steps) = (0u64, 0usize, 0u64);
     let start = Instant::now();
     loop {
+        metrics.beat();
         if t.terminating() {
             break;
         }
         if let Some(w) = ipc::receive_weights(&weights, policy.num_params())? {
-            if params.as_ref().is_none_or(|(h, _)| h.version != w.0.version) {
-                same_version = 0;
-            }
+            // Every published sample asks for fresh batches, a republished version too: a
+            // restarted learner republishes the version it resumed at and needs new batches of it.
+            same_version = 0;
             params = Some(w);
         }
         let Some((header, theta)) = &params else {

@@ -234,7 +234,8 @@ fn bench_pipeline(
     let steps = (iterations * cfg.trajectories_per_iteration * spec.horizon) as f64;
 
     let args = crate::up::UpArgs {
-        preset: preset.into(),
+        preset: Some(preset.into()),
+        resume: None,
         actors: Some(actors),
         overrides,
         run_dir: Some(tmp.path().join("up")),

@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 mod bench;
 mod embed;
 mod figures;
+mod monitor;
 mod train;
 mod up;
 
@@ -36,6 +37,8 @@ enum Command {
     Repserver(arcrl_repserver::server::RepserverArgs),
     /// Embed states (CSV on stdin, one state a line) with a run's newest φ checkpoint; CSV on stdout.
     Embed(embed::EmbedArgs),
+    /// Live terminal dashboard of a run (attaches to a running one, replays a finished one).
+    Monitor(monitor::MonitorArgs),
     /// The paper's figure 4 from a finished nav2d run: latent maps (ARC, VAE, state) and their numbers.
     Figures(figures::FiguresArgs),
 }
@@ -50,5 +53,6 @@ fn main() -> Result<()> {
         Command::Repserver(args) => arcrl_repserver::server::run(args),
         Command::Embed(args) => embed::run(args),
         Command::Figures(args) => figures::run(args),
+        Command::Monitor(args) => monitor::run(args),
     }
 }

@@ -18,7 +18,13 @@ use std::time::{Duration, Instant};
 #[derive(Args, Debug, Clone)]
 pub struct UpArgs {
     /// Preset name (nav2d-wall, nav2d-rooms, wheeled, wheeled-rooms, ant, pusher) or a TOML file.
-    pub preset: String,
+    #[arg(required_unless_present = "resume", conflicts_with = "resume")]
+    pub preset: Option<String>,
+    /// Continue a stopped or killed run in its directory: its config.toml (plus any `--set`, e.g.
+    /// a larger `iterations`), the learner from its last checkpoint, φ from its last version; the
+    /// metrics continue in the same files.
+    #[arg(long, value_name = "RUN_DIR", conflicts_with = "run_dir")]
+    pub resume: Option<PathBuf>,
     /// Actor processes (overrides `pipeline.actors`).
     #[arg(long)]
     pub actors: Option<usize>,
@@ -36,6 +42,15 @@ pub struct UpArgs {
     pub quiet: bool,
 }
 
+/// What starting and restarting a run's processes needs.
+struct Ctx {
+    exe: PathBuf,
+    run_dir: PathBuf,
+    log: MetricsWriter,
+    restarts: u32,
+    tty: bool,
+}
+
 /// A child process of the run and how to start it again.
 struct Proc {
     name: String,
@@ -45,8 +60,9 @@ struct Proc {
 }
 
 impl Proc {
-    fn spawn(&mut self, exe: &Path, run_dir: &Path) -> Result<()> {
-        let log = File::options()
+    fn spawn(&mut self, ctx: &mut Ctx) -> Result<()> {
+        let (exe, run_dir) = (ctx.exe.as_path(), ctx.run_dir.as_path());
+        let out = File::options()
             .create(true)
             .append(true)
             .open(run_dir.join("logs").join(format!("{}.log", self.name)))?;
@@ -54,15 +70,53 @@ impl Proc {
         if self.name.starts_with("actor") {
             args.extend(["--incarnation".into(), self.incarnation.to_string()]);
         }
+        // The learner continues from its checkpoint whenever there is one: `--resume`, or a
+        // restart after it died (a fresh run refuses a directory that already has one).
+        if self.name == "learner" && arcrl_learner::checkpoint::path(run_dir).exists() {
+            args.push("--resume".into());
+        }
         let child = Command::new(exe)
             .args(&args)
             .stdin(Stdio::null())
-            .stdout(log.try_clone()?)
-            .stderr(log)
+            .stdout(out.try_clone()?)
+            .stderr(out)
             .spawn()
             .with_context(|| format!("starting {} ({})", self.name, exe.display()))?;
+        ctx.log.write(
+            "spawn",
+            self.incarnation as u64,
+            json!({"name": self.name, "pid": child.id(), "incarnation": self.incarnation})
+                .as_object()
+                .cloned()
+                .unwrap_or_default(),
+        )?;
         self.child = Some(child);
         Ok(())
+    }
+
+    /// Counts a death, records it, and starts the process again; false once it died too often.
+    fn restart(&mut self, status: ExitStatus, max: u32, ctx: &mut Ctx) -> Result<bool> {
+        ctx.restarts += 1;
+        self.incarnation += 1;
+        eprintln!(
+            "{}arcrl up: {} exited ({status}); restarting (incarnation {})",
+            if ctx.tty { "\n" } else { "" },
+            self.name,
+            self.incarnation
+        );
+        ctx.log.write(
+            "restart",
+            ctx.restarts as u64,
+            json!({"name": self.name, "exit": status.to_string(), "incarnation": self.incarnation})
+                .as_object()
+                .cloned()
+                .unwrap_or_default(),
+        )?;
+        if self.incarnation > max {
+            return Ok(false);
+        }
+        self.spawn(ctx)?;
+        Ok(true)
     }
 
     fn poll(&mut self) -> Result<Option<ExitStatus>> {
@@ -81,6 +135,14 @@ impl Proc {
         }
     }
 }
+
+/// Restarts of one process before `arcrl up` gives up on the run: a process that keeps dying
+/// has a bug or a broken config, not bad luck.
+const MAX_ACTOR_RESTARTS: u32 = 100;
+/// See [`MAX_ACTOR_RESTARTS`]; the learner resumes from its checkpoint each time.
+const MAX_LEARNER_RESTARTS: u32 = 20;
+/// See [`MAX_ACTOR_RESTARTS`].
+const MAX_REPSERVER_RESTARTS: u32 = 20;
 
 /// Longest wait for the representation server's final refit once the learner is done.
 const FINAL_REFIT_TIMEOUT: Duration = Duration::from_secs(600);
@@ -112,13 +174,43 @@ pub fn leftover_files(prefix: &str) -> Vec<PathBuf> {
     out
 }
 
-/// Resolves the config of `arcrl up` (preset, `--actors`, `--set`, unique prefix).
+/// Makes every file of the run's prefix owner-only. iceoryx2 creates its node-counter segment
+/// (`<prefix>…global_mgmt`) readable and writable by everyone (`enable_global_access(true)`, so
+/// that several users can share a domain); a run's domain is its own, and `arcrl up` creates
+/// that segment before any other process of the run exists, so narrowing it here covers the run.
+/// Everything else iceoryx2 creates is already owner-only.
+fn restrict_to_user(prefix: &str) -> Result<()> {
+    use std::os::unix::fs::PermissionsExt;
+    for f in leftover_files(prefix) {
+        let meta = std::fs::metadata(&f).with_context(|| format!("reading {}", f.display()))?;
+        let mode = meta.permissions().mode();
+        if mode & 0o077 != 0 {
+            std::fs::set_permissions(&f, std::fs::Permissions::from_mode(mode & 0o700))
+                .with_context(|| format!("making {} owner-only", f.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// Resolves the config of `arcrl up` (preset or resumed run, `--actors`, `--set`, unique prefix).
 pub fn resolve(args: &UpArgs) -> Result<TrainConfig> {
     let mut overrides = args.overrides.clone();
     if let Some(n) = args.actors {
         overrides.push(format!("pipeline.actors={n}"));
     }
-    let mut cfg = config::load(&args.preset, &overrides)?;
+    if let Some(dir) = &args.resume {
+        let path = dir.join("config.toml");
+        if !path.exists() {
+            anyhow::bail!("--resume {}: no config.toml there; is it a run directory?", dir.display());
+        }
+        // The old processes are gone: a fresh prefix keeps clear of anything they left.
+        overrides.push("pipeline.prefix=\"\"".into());
+        let mut cfg = config::load(&path.display().to_string(), &overrides)?;
+        cfg.pipeline.prefix = unique_prefix();
+        return Ok(cfg);
+    }
+    let preset = args.preset.as_deref().context("a preset (or --resume <run-dir>) is needed")?;
+    let mut cfg = config::load(preset, &overrides)?;
     if cfg.pipeline.prefix.is_empty() {
         cfg.pipeline.prefix = unique_prefix();
     }
@@ -175,6 +267,9 @@ impl Status {
 /// Runs `arcrl up`: returns when training ends, a process fails for good, or on Ctrl-C.
 pub fn run(args: UpArgs) -> Result<()> {
     let cfg = resolve(&args)?;
+    if let Some(dir) = &args.resume {
+        return run_resolved(cfg, dir, args.verify_zero_copy, args.quiet);
+    }
     let run_dir = args.run_dir.clone().unwrap_or_else(|| {
         let t = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -182,6 +277,13 @@ pub fn run(args: UpArgs) -> Result<()> {
             .unwrap_or(0);
         PathBuf::from(format!("runs/{}-{t}", cfg.env))
     });
+    if arcrl_learner::checkpoint::path(&run_dir).exists() {
+        anyhow::bail!(
+            "{} already holds a run; continue it with `arcrl up --resume {}` or choose another --run-dir",
+            run_dir.display(),
+            run_dir.display()
+        );
+    }
     run_resolved(cfg, &run_dir, args.verify_zero_copy, args.quiet)
 }
 
@@ -195,7 +297,16 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
     let actors = cfg.pipeline.actors;
     // Our own node: installs the SIGINT/SIGTERM handler that `terminating` reads.
     let transport = Transport::new(&prefix, "up", Limits { actors })?;
-    let mut log = MetricsWriter::open(run_dir, "up")?;
+    restrict_to_user(&prefix)?;
+    let mut ctx = Ctx {
+        exe,
+        run_dir: run_dir.to_path_buf(),
+        log: MetricsWriter::open(run_dir, "up")?,
+        restarts: 0,
+        tty: std::io::stderr().is_terminal(),
+    };
+    ctx.log.go_live(&transport)?;
+    let tty = ctx.tty;
     let common = |role: &str| {
         vec![
             role.to_string(),
@@ -210,7 +321,7 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
         learner_args.push("--verify-zero-copy".into());
     }
     let mut learner = Proc { name: "learner".into(), args: learner_args, child: None, incarnation: 0 };
-    learner.spawn(&exe, run_dir)?;
+    learner.spawn(&mut ctx)?;
     let mut procs: Vec<Proc> = (0..actors)
         .map(|i| {
             let mut a = common("actor");
@@ -219,7 +330,7 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
         })
         .collect();
     for p in &mut procs {
-        p.spawn(&exe, run_dir)?;
+        p.spawn(&mut ctx)?;
     }
     let mut repserver = cfg.repr.enabled.then(|| Proc {
         name: "repserver".into(),
@@ -228,7 +339,7 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
         incarnation: 0,
     });
     if let Some(r) = &mut repserver {
-        r.spawn(&exe, run_dir)?;
+        r.spawn(&mut ctx)?;
     }
     // After the learner's last iteration the representation server runs its final refit.
     let mut learner_done: Option<Instant> = None;
@@ -237,30 +348,30 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
     }
 
     let start = Instant::now();
-    let tty = std::io::stderr().is_terminal();
     let mut status = Status::default();
     let mut last_print = Instant::now() - Duration::from_secs(60);
-    let mut restarts = 0u32;
     let outcome: Result<()> = loop {
         std::thread::sleep(Duration::from_millis(100));
+        ctx.log.beat();
         if transport.terminating() {
             break Err(anyhow::anyhow!("interrupted"));
         }
         if learner_done.is_none() {
             if let Some(st) = learner.poll()? {
-                if !st.success() {
+                if st.success() {
+                    learner.child = None;
+                    learner_done = Some(Instant::now());
+                    if !quiet && repserver.as_ref().is_some_and(|r| r.child.is_some()) {
+                        eprintln!(
+                            "{}arcrl up: training done; waiting for the final φ refit",
+                            if tty { "\n" } else { "" }
+                        );
+                    }
+                } else if !learner.restart(st, MAX_LEARNER_RESTARTS, &mut ctx)? {
                     break Err(anyhow::anyhow!(
-                        "the learner failed ({st}); see {}/logs/learner.log",
+                        "the learner keeps failing ({st}); see {}/logs/learner.log",
                         run_dir.display()
                     ));
-                }
-                learner.child = None;
-                learner_done = Some(Instant::now());
-                if !quiet && repserver.as_ref().is_some_and(|r| r.child.is_some()) {
-                    eprintln!(
-                        "{}arcrl up: training done; waiting for the final φ refit",
-                        if tty { "\n" } else { "" }
-                    );
                 }
             }
         }
@@ -283,67 +394,34 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
                 if let Some(st) = r.poll()? {
                     if st.success() {
                         r.child = None;
-                    } else {
-                        restarts += 1;
-                        r.incarnation += 1;
-                        eprintln!(
-                            "{}arcrl up: repserver exited ({st}); restarting",
-                            if tty { "\n" } else { "" }
-                        );
-                        log.write(
-                            "restart",
-                            restarts as u64,
-                            json!({"name": r.name, "exit": st.to_string(), "incarnation": r.incarnation})
-                                .as_object()
-                                .cloned()
-                                .unwrap_or_default(),
-                        )?;
-                        if r.incarnation > 20 {
-                            break Err(anyhow::anyhow!(
-                                "the representation server keeps dying; see {}/logs/repserver.log",
-                                run_dir.display()
-                            ));
-                        }
-                        r.spawn(&exe, run_dir)?;
+                    } else if !r.restart(st, MAX_REPSERVER_RESTARTS, &mut ctx)? {
+                        break Err(anyhow::anyhow!(
+                            "the representation server keeps dying; see {}/logs/repserver.log",
+                            run_dir.display()
+                        ));
                     }
                 }
             }
         }
+        let mut gave_up = None;
         for p in &mut procs {
             if let Some(st) = p.poll()? {
                 if st.success() {
                     p.child = None; // finished with the run
-                    continue;
-                }
-                restarts += 1;
-                p.incarnation += 1;
-                eprintln!(
-                    "{}arcrl up: {} exited ({st}); restarting (incarnation {})",
-                    if tty { "\n" } else { "" },
-                    p.name,
-                    p.incarnation
-                );
-                log.write(
-                    "restart",
-                    restarts as u64,
-                    json!({"name": p.name, "exit": st.to_string(), "incarnation": p.incarnation})
-                        .as_object()
-                        .cloned()
-                        .unwrap_or_default(),
-                )?;
-                if p.incarnation > 100 {
+                } else if !p.restart(st, MAX_ACTOR_RESTARTS, &mut ctx)? {
+                    gave_up = Some(p.name.clone());
                     break;
                 }
-                p.spawn(&exe, run_dir)?;
             }
         }
-        if procs.iter().any(|p| p.incarnation > 100) {
-            break Err(anyhow::anyhow!("an actor keeps dying; see {}/logs/", run_dir.display()));
+        if let Some(name) = gave_up {
+            break Err(anyhow::anyhow!("{name} keeps dying; see {}/logs/{name}.log", run_dir.display()));
         }
         if !quiet && last_print.elapsed() > Duration::from_secs(if tty { 1 } else { 5 }) {
             status.update(&run_dir.join("metrics.jsonl"));
             let alive = procs.iter().filter(|p| p.child.is_some()).count();
-            let line = status.line(cfg.iterations, alive, actors, restarts, start.elapsed().as_secs_f64());
+            let line =
+                status.line(cfg.iterations, alive, actors, ctx.restarts, start.elapsed().as_secs_f64());
             if tty {
                 eprint!("\r\x1b[2K{line}");
                 let _ = std::io::stderr().flush();
@@ -378,7 +456,18 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
             }
         }
     }
-    // Dead-node cleanup for any process that did not exit cleanly, then drop our own node.
+    let how = match &outcome {
+        Ok(()) => "finished".to_string(),
+        Err(e) => e.to_string(),
+    };
+    ctx.log.write(
+        "exit",
+        ctx.restarts as u64,
+        json!({"outcome": how}).as_object().cloned().unwrap_or_default(),
+    )?;
+    let restarts = ctx.restarts;
+    drop(ctx); // its metrics publisher goes before the node
+               // Dead-node cleanup for any process that did not exit cleanly, then drop our own node.
     transport.node.try_cleanup_dead_nodes();
     drop(transport);
     // iceoryx2 keeps its node-registry segment after the last node; every process of the run is

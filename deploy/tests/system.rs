@@ -65,6 +65,32 @@ fn two_actor_processes_train_nav2d_wall_through_shared_memory() {
     }
     assert_eq!(actors_seen.len(), 2, "both actors contributed");
     assert!(shm_files(&prefix).is_empty(), "left behind: {:?}", shm_files(&prefix));
+
+    // The same numbers in TensorBoard event files: one per process, every record's CRCs valid,
+    // one `iteration/return_mean` scalar per iteration.
+    let tb = run_dir.join("tensorboard/learner");
+    let file = std::fs::read_dir(&tb).unwrap().next().expect("a learner event file").unwrap().path();
+    assert!(file.file_name().unwrap().to_string_lossy().starts_with("events.out.tfevents."));
+    let events = arcrl_shared::tensorboard::read_records(&file).unwrap();
+    let tag = b"iteration/return_mean";
+    let with_tag = events.iter().filter(|e| e.windows(tag.len()).any(|w| w == tag)).count();
+    assert_eq!(with_tag, 30, "return scalars in {}", file.display());
+    for p in ["actor-0", "actor-1", "up"] {
+        assert!(run_dir.join("tensorboard").join(p).is_dir(), "no event file of {p}");
+    }
+
+    // The dashboard replays the finished run: final iteration, every process, finished.
+    let out = Command::new(env!("CARGO_BIN_EXE_arcrl"))
+        .args(["monitor", "--snapshot"])
+        .arg(&run_dir)
+        .output()
+        .unwrap();
+    let frame = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    for want in ["iteration 30/30", "finished", "actor-0", "actor-1", "learner", "eval"] {
+        assert!(frame.contains(want), "`{want}` not in the monitor frame:\n{frame}");
+    }
+    assert!(shm_files(&prefix).is_empty(), "the monitor of a finished run created {:?}", shm_files(&prefix));
 }
 
 #[test]

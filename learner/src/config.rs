@@ -94,7 +94,8 @@ pub struct PipelineConfig {
     pub max_policy_lag: u64,
     /// Batches an actor may produce with one policy version before it waits for a newer one.
     pub batches_per_version: usize,
-    /// Write a checkpoint every this many iterations (and at the end).
+    /// Write the policy snapshot `checkpoints/policy.safetensors` (what consumers load) every this
+    /// many iterations and at the end; the learner's whole state is checkpointed every iteration.
     pub checkpoint_every: usize,
     /// iceoryx2 file prefix of the run's services; empty = made unique per run by `arcrl up`.
     pub prefix: String,

@@ -2,6 +2,7 @@
 //! value baseline, run configuration, and the in-process trainer.
 
 pub mod cg;
+pub mod checkpoint;
 pub mod config;
 pub mod gae;
 pub mod pipeline;

@@ -6,6 +6,7 @@
 //! `max_policy_lag` versions old are used with importance correction, older ones are discarded and
 //! counted; both show in `metrics.jsonl` (`lag_*`, `discarded`).
 
+use crate::checkpoint;
 use crate::config::{self, TrainConfig};
 use crate::trainer::{insert_eval, is_eval_iteration};
 use crate::update::{Evaluator, Learner};
@@ -39,6 +40,10 @@ pub struct LearnerArgs {
     /// checksum of the bytes used (the zero-copy evidence the system test checks).
     #[arg(long)]
     pub verify_zero_copy: bool,
+    /// Continue from the run directory's `checkpoints/learner.safetensors` (policy, value
+    /// function, optimiser, random streams, counters) instead of starting fresh.
+    #[arg(long)]
+    pub resume: bool,
 }
 
 type RolloutSample = Sample<ipc_service::Service, [f32], RolloutHeader>;
@@ -49,26 +54,60 @@ pub fn run(args: LearnerArgs) -> Result<()> {
     if cfg.pipeline.prefix.is_empty() {
         bail!("`pipeline.prefix` is empty: start the learner with `arcrl up`, or set it with --set pipeline.prefix=...");
     }
-    run_with(cfg, &args.run_dir, args.verify_zero_copy)
+    run_with(cfg, &args.run_dir, args.verify_zero_copy, args.resume)
 }
 
 fn fields(v: Value) -> Map<String, Value> {
     v.as_object().cloned().unwrap_or_default()
 }
 
-/// [`run`] on an already loaded config.
-pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool) -> Result<()> {
+/// The newest learner iteration recorded in `metrics.jsonl` (0 if none).
+fn last_logged_iteration(run_dir: &Path) -> u64 {
+    let Ok(text) = std::fs::read_to_string(run_dir.join("metrics.jsonl")) else { return 0 };
+    text.lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .filter(|r| r["process"] == "learner" && r["kind"] == "iteration")
+        .filter_map(|r| r["step"].as_u64())
+        .max()
+        .unwrap_or(0)
+}
+
+/// [`run`] on an already loaded config; `resume` continues from the run's learner checkpoint.
+pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume: bool) -> Result<()> {
     std::fs::create_dir_all(run_dir.join("checkpoints"))?;
-    let mut learner = Learner::new(cfg.clone())?;
-    let mut evaluator = Evaluator::new(&cfg, cfg.eval_episodes)?;
+    let state_path = checkpoint::path(run_dir);
+    let mut metrics = MetricsWriter::open(run_dir, "learner")?;
+    let (mut learner, mut evaluator, counters) = if resume {
+        let (l, e, c) = checkpoint::load_learner(&state_path, &cfg)
+            .with_context(|| format!("resuming from {}", state_path.display()))?;
+        // A crash between the checkpoint and its metrics line: write the line it kept.
+        if last_logged_iteration(run_dir) < l.version {
+            if let Some(rec) = c.last_record.as_deref().and_then(|r| serde_json::from_str::<Value>(r).ok()) {
+                metrics.write("iteration", l.version, fields(rec))?;
+            }
+        }
+        metrics.write(
+            "resume",
+            l.version,
+            fields(json!({"version": l.version, "env_steps": l.env_steps})),
+        )?;
+        eprintln!("learner: resumed at version {} ({} env steps)", l.version, l.env_steps);
+        (l, e, c)
+    } else {
+        (
+            Learner::new(cfg.clone())?,
+            Evaluator::new(&cfg, cfg.eval_episodes)?,
+            checkpoint::Counters::default(),
+        )
+    };
     let limits = Limits { actors: cfg.pipeline.actors };
     let t = Transport::new(&cfg.pipeline.prefix, "learner", limits)?;
+    metrics.go_live(&t)?;
     let rollouts = t.rollout_subscriber()?;
     let rollouts_ready = Waiter::new(t.listener("arcrl/rollouts/ready")?)?;
     let n_params = learner.params.len();
     let weights = t.weights_publisher("arcrl/policy", n_params)?;
     let weights_ready = t.notifier("arcrl/policy/ready")?;
-    let mut metrics = MetricsWriter::open(run_dir, "learner")?;
     let spec = learner.spec.clone();
     let want = cfg.trajectories_per_iteration;
     let total = cfg.iterations as u64;
@@ -87,10 +126,11 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool) -> Res
     publish(&learner, 0)?;
 
     let mut held: VecDeque<RolloutSample> = VecDeque::new();
-    let (mut discarded, mut rejected) = (0u64, 0u64);
-    let start = Instant::now();
+    let (mut discarded, mut rejected) = (counters.discarded, counters.rejected);
+    let start = Instant::now() - Duration::from_secs_f64(counters.elapsed_s.max(0.0));
     let mut last_update = Instant::now();
     while learner.version < total {
+        metrics.beat();
         // Take everything that has arrived, keeping at most what the service lets us borrow.
         while held.len() < limits.borrowed() {
             let Some(s) = rollouts.receive().map_err(|e| anyhow::anyhow!("rollout receive: {e:?}"))? else {
@@ -185,9 +225,6 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool) -> Res
         drop(views);
         drop(taken); // release the samples to the actors' publishers
         let finished = learner.version >= total;
-        publish(&learner, if finished { WeightsHeader::FINISHED } else { 0 })?;
-        last_update = Instant::now();
-
         let eval = if is_eval_iteration(&cfg, rep.iteration) {
             Some(evaluator.evaluate(&learner.policy, &learner.params)?)
         } else {
@@ -199,7 +236,19 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool) -> Res
         f.insert("rejected".into(), rejected.into());
         f.insert("batches".into(), used.len().max(1).into());
         f.insert("wait_ms".into(), wait_ms.into());
-        f.insert("elapsed_s".into(), start.elapsed().as_secs_f64().into());
+        let elapsed_s = start.elapsed().as_secs_f64();
+        f.insert("elapsed_s".into(), elapsed_s.into());
+        // Checkpoint before anyone sees the new version: a resumed learner never lags its actors.
+        let counters = checkpoint::Counters {
+            discarded,
+            rejected,
+            elapsed_s,
+            last_record: Some(Value::Object(f.clone()).to_string()),
+        };
+        checkpoint::save_learner(&state_path, &learner, &evaluator, &counters)
+            .with_context(|| format!("checkpoint {}", state_path.display()))?;
+        publish(&learner, if finished { WeightsHeader::FINISHED } else { 0 })?;
+        last_update = Instant::now();
         if verify_zero_copy {
             f.insert("used".into(), Value::Array(used));
         }

@@ -91,7 +91,8 @@ pub struct Learner {
     pub env_steps: u64,
     /// φ to shape rewards with (see [`crate::config::ShapingConfig`]); set by the caller.
     pub shaping: Option<ShapingPhi>,
-    rng: Rng,
+    /// The value fit's minibatch stream (checkpointed).
+    pub rng: Rng,
     trpo: Trpo,
     advantages: Vec<f32>,
     returns: Vec<f32>,
@@ -193,8 +194,10 @@ impl Learner {
 
 /// Deterministic-policy evaluation on its own environments (seeded apart from training).
 pub struct Evaluator {
-    envs: EnvBatch,
-    rng: Rng,
+    /// The evaluation environments (their random streams are checkpointed).
+    pub envs: EnvBatch,
+    /// Noise stream (unused by the mean action, kept so the collect code is shared).
+    pub rng: Rng,
     work: CollectWork,
     buf: Vec<f32>,
 }

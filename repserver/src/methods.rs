@@ -24,6 +24,7 @@ use crate::dataset::{Dataset, Split, Transitions};
 use arcrl_shared::nn::{Adam, GaussianPolicy, Mlp, MlpWork};
 use arcrl_shared::repr::{identity_params, phi_network, Method, ReprConfig};
 use arcrl_shared::rng::Rng;
+use std::collections::HashMap;
 
 /// Losses of one refit.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -50,12 +51,50 @@ pub trait Representation: Send {
     fn encoder(&self) -> &Mlp;
     /// The encoder's flat parameters.
     fn params(&self) -> &[f32];
-    /// Replaces the encoder's parameters (a restarted server resumes from its checkpoint).
+    /// Replaces the encoder's parameters (a φ checkpoint without the rest of the state).
     fn set_params(&mut self, params: Vec<f32>);
+    /// Everything a refit continues from, as named tensors: the encoder, any decoder or model,
+    /// every optimiser's moments and step count, data statistics. A restarted server restores it.
+    fn state(&self) -> Vec<(String, Vec<f32>)>;
+    /// Restores [`Representation::state`]; refuses a missing or mis-sized tensor by name.
+    fn restore(&mut self, tensors: &mut HashMap<String, Vec<f32>>) -> Result<(), String>;
     /// One refit, warm-started from the current parameters.
     fn refit(&mut self, data: &Dataset, policy: Option<PolicyRef>, rng: &mut Rng) -> RefitReport;
     /// The objective on held-out trajectories, parameters unchanged (NaN when none are held out).
     fn held_out_loss(&mut self, data: &Dataset, policy: Option<PolicyRef>, rng: &mut Rng) -> f32;
+}
+
+/// An optimiser's moments and step count as tensors `<name>.adam_m`, `.adam_v`, `.adam_t`.
+fn adam_state(name: &str, adam: &Adam) -> Vec<(String, Vec<f32>)> {
+    vec![
+        (format!("{name}.adam_m"), adam.m.clone()),
+        (format!("{name}.adam_v"), adam.v.clone()),
+        // Exact as f32 up to 2^24 steps (33 000 refits of 500 steps).
+        (format!("{name}.adam_t"), vec![adam.t as f32]),
+    ]
+}
+
+fn restore_adam(t: &mut HashMap<String, Vec<f32>>, name: &str, adam: &mut Adam) -> Result<(), String> {
+    adam.m = take(t, &format!("{name}.adam_m"), adam.m.len())?;
+    adam.v = take(t, &format!("{name}.adam_v"), adam.v.len())?;
+    let steps = take(t, &format!("{name}.adam_t"), 1)?[0];
+    if steps < 0.0 || steps.fract() != 0.0 {
+        return Err(format!("`{name}.adam_t` = {steps} is not a step count"));
+    }
+    adam.t = steps as u64;
+    Ok(())
+}
+
+/// Removes tensor `name`, checking its length and that it is finite.
+fn take(t: &mut HashMap<String, Vec<f32>>, name: &str, len: usize) -> Result<Vec<f32>, String> {
+    let v = t.remove(name).ok_or_else(|| format!("tensor `{name}` missing"))?;
+    if v.len() != len {
+        return Err(format!("`{name}` has {} values, this config needs {len}", v.len()));
+    }
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return Err(format!("{name}[{i}] is not finite"));
+    }
+    Ok(v)
 }
 
 /// A fresh representation of `cfg.method` for states of `state_dim` and actions of `act_dim`.
@@ -93,6 +132,15 @@ impl Representation for ArcRepr {
     }
     fn set_params(&mut self, params: Vec<f32>) {
         self.phi.params = params;
+    }
+    fn state(&self) -> Vec<(String, Vec<f32>)> {
+        let mut s = vec![("encoder".to_string(), self.phi.params.clone())];
+        s.extend(adam_state("encoder", &self.phi.adam));
+        s
+    }
+    fn restore(&mut self, t: &mut HashMap<String, Vec<f32>>) -> Result<(), String> {
+        self.phi.params = take(t, "encoder", self.phi.params.len())?;
+        restore_adam(t, "encoder", &mut self.phi.adam)
     }
     fn refit(&mut self, data: &Dataset, policy: Option<PolicyRef>, rng: &mut Rng) -> RefitReport {
         let p = policy.expect("ARC needs the policy: the caller waits for its first version");
@@ -132,6 +180,13 @@ impl Representation for StateRepr {
     }
     fn set_params(&mut self, params: Vec<f32>) {
         self.params = params;
+    }
+    fn state(&self) -> Vec<(String, Vec<f32>)> {
+        vec![("encoder".to_string(), self.params.clone())]
+    }
+    fn restore(&mut self, t: &mut HashMap<String, Vec<f32>>) -> Result<(), String> {
+        self.params = take(t, "encoder", self.params.len())?;
+        Ok(())
     }
     fn refit(&mut self, _: &Dataset, _: Option<PolicyRef>, _: &mut Rng) -> RefitReport {
         RefitReport { train_loss: 0.0, val_loss: 0.0 }
@@ -192,6 +247,17 @@ impl Net {
     fn step(&mut self) {
         self.adam.step(&mut self.params, &self.acc);
         self.acc.iter_mut().for_each(|a| *a = 0.0);
+    }
+
+    fn state(&self, name: &str) -> Vec<(String, Vec<f32>)> {
+        let mut s = vec![(name.to_string(), self.params.clone())];
+        s.extend(adam_state(name, &self.adam));
+        s
+    }
+
+    fn restore(&mut self, t: &mut HashMap<String, Vec<f32>>, name: &str) -> Result<(), String> {
+        self.params = take(t, name, self.params.len())?;
+        restore_adam(t, name, &mut self.adam)
     }
 
     fn discard(&mut self) {
@@ -422,6 +488,38 @@ impl Representation for Baseline {
     }
     fn set_params(&mut self, params: Vec<f32>) {
         self.enc.params = params;
+    }
+    fn state(&self) -> Vec<(String, Vec<f32>)> {
+        let mut s = self.enc.state("encoder");
+        if let Some(n) = &self.aux {
+            s.extend(n.state("aux"));
+        }
+        if let Some(n) = &self.forward_model {
+            s.extend(n.state("forward_model"));
+        }
+        s.push(("log_var".into(), self.log_var.clone()));
+        s.extend(adam_state("log_var", &self.log_var_adam));
+        if let Some((mean, std)) = &self.norm {
+            s.push(("norm_mean".into(), mean.clone()));
+            s.push(("norm_std".into(), std.clone()));
+        }
+        s
+    }
+    fn restore(&mut self, t: &mut HashMap<String, Vec<f32>>) -> Result<(), String> {
+        self.enc.restore(t, "encoder")?;
+        if let Some(n) = &mut self.aux {
+            n.restore(t, "aux")?;
+        }
+        if let Some(n) = &mut self.forward_model {
+            n.restore(t, "forward_model")?;
+        }
+        self.log_var = take(t, "log_var", self.k)?;
+        restore_adam(t, "log_var", &mut self.log_var_adam)?;
+        self.norm = match (t.contains_key("norm_mean"), t.contains_key("norm_std")) {
+            (true, true) => Some((take(t, "norm_mean", self.sd)?, take(t, "norm_std", self.sd)?)),
+            _ => None,
+        };
+        Ok(())
     }
     fn refit(&mut self, data: &Dataset, _: Option<PolicyRef>, rng: &mut Rng) -> RefitReport {
         self.take_statistics(data);

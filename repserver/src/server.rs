@@ -109,14 +109,25 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path) -> Result<()> {
     let mut rng = Rng::stream(cfg.seed, 0x5eed_0ff1);
     let mut repr = methods::make(sd, ad, &rc, &mut rng);
     let mut version = 0u64;
-    // A restarted server continues from its last φ (same shape) and keeps the version counter.
-    let mut resumed = None;
-    if ck_path.exists() {
+    let state_path = run_dir.join("checkpoints/repserver.safetensors");
+    let data_path = run_dir.join("repr/dataset.safetensors");
+    let mut data = Dataset::new(sd, ad, &rc);
+    // A restarted server continues from its whole state (φ, optimisers, random stream, dataset)
+    // and keeps the version counter; from a φ checkpoint alone when that is all there is.
+    if state_path.exists() {
+        let (v, r) = load_state(&state_path, repr.as_mut())?;
+        (version, rng) = (v, r);
+        if data_path.exists() {
+            data = crate::dataset::load(&data_path, sd, ad, &rc)?;
+        }
+        eprintln!(
+            "repserver: resumed at φ v{version} with {} + {} trajectories",
+            data.train.len(),
+            data.held_out.len()
+        );
+    } else if ck_path.exists() {
         let (net, params, v) = load_phi(&ck_path)?;
-        if net == *repr.encoder() {
-            resumed = Some(params);
-            version = v;
-        } else {
+        if net != *repr.encoder() {
             bail!(
                 "{} holds a φ of layers {:?}, the config asks for {:?}",
                 ck_path.display(),
@@ -124,6 +135,8 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path) -> Result<()> {
                 repr.encoder().sizes
             );
         }
+        repr.set_params(params);
+        version = v;
     }
     let n_params = repr.params().len();
 
@@ -134,16 +147,10 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path) -> Result<()> {
     let policy_sub = t.weights_subscriber("arcrl/policy")?;
     let phi_pub = t.weights_publisher("arcrl/phi/weights", n_params)?;
     let mut metrics = MetricsWriter::open(run_dir, "repserver")?;
+    metrics.go_live(&t)?;
     let policy_shape = GaussianPolicy::new(spec.state_dim + spec.goal_dim, ad, &cfg.policy_hidden);
 
-    let initial = PhiModel {
-        version,
-        net: repr.encoder().clone(),
-        params: resumed.clone().unwrap_or_else(|| repr.params().to_vec()),
-    };
-    if let Some(p) = resumed {
-        repr.set_params(p);
-    }
+    let initial = PhiModel { version, net: repr.encoder().clone(), params: repr.params().to_vec() };
     ipc::publish_weights(&phi_pub, &initial.params, version, 0)?;
     let service = PhiService::start(&cfg.pipeline.prefix, limits, sd, rc.max_request_states, initial)?;
     let (job_tx, job_rx) = mpsc::channel::<Job>();
@@ -173,13 +180,13 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path) -> Result<()> {
         repr.encoder().output_dim()
     );
 
-    let mut data = Dataset::new(sd, ad, &rc);
     let mut policy: Option<Arc<(GaussianPolicy, Vec<f32>, u64)>> = None;
     let mut parked: Option<(Box<dyn Representation>, Rng)> = Some((repr, rng));
     let (mut new_train, mut versions_at_refit, mut finished, mut final_started) =
         (0usize, 0u64, false, false);
     let mut rejected = 0u64;
     let outcome: Result<()> = loop {
+        metrics.beat();
         // Copy out what arrived, releasing every sample at once (the actors wait for it).
         while let Some(s) = rollouts.receive().map_err(|e| anyhow::anyhow!("rollout receive: {e:?}"))? {
             let h = *s.user_header();
@@ -223,6 +230,10 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path) -> Result<()> {
             )?;
             save_phi(&ck_path, &model.net, &model.params, version)
                 .with_context(|| format!("checkpoint {}", ck_path.display()))?;
+            save_state(&state_path, done.repr.as_ref(), version, &done.rng)
+                .with_context(|| format!("checkpoint {}", state_path.display()))?;
+            crate::dataset::save(&data, &data_path)
+                .with_context(|| format!("checkpoint {}", data_path.display()))?;
             service.publish(model);
             let r = done.report;
             metrics.write(
@@ -277,13 +288,54 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path) -> Result<()> {
         }
     };
     drop(job_tx);
-    let save = crate::dataset::save(&data, &run_dir.join("repr/dataset.safetensors"));
+    let save = crate::dataset::save(&data, &data_path);
     let (served, refused) = (service.served(), service.refused());
     service.stop();
     let _ = worker.join();
     save?;
     eprintln!("repserver: done at φ v{version}; served {served} requests, refused {refused}");
     outcome
+}
+
+/// Writes the representation's whole state, its version and the refit random stream atomically.
+fn save_state(path: &Path, repr: &dyn Representation, version: u64, rng: &Rng) -> Result<()> {
+    let tensors = repr.state();
+    let views: Vec<(&str, &[f32])> = tensors.iter().map(|(n, t)| (n.as_str(), t.as_slice())).collect();
+    let rng_hex: String = rng.state().iter().map(|w| format!("{w:016x}")).collect();
+    let meta = std::collections::HashMap::from([
+        ("kind".to_string(), "repserver".to_string()),
+        ("method".to_string(), repr.method().name().to_string()),
+        ("version".to_string(), version.to_string()),
+        ("rng".to_string(), rng_hex),
+    ]);
+    arcrl_shared::nn::checkpoint::save(path, &views, meta)?;
+    Ok(())
+}
+
+/// Restores what [`save_state`] wrote into `repr`; returns the φ version and random stream.
+fn load_state(path: &Path, repr: &mut dyn Representation) -> Result<(u64, Rng)> {
+    let mut ck = arcrl_shared::nn::checkpoint::load(path)?;
+    let bad = |why: String| anyhow::anyhow!("checkpoint {}: {why}", path.display());
+    let get = |k: &str| ck.metadata.get(k).cloned().ok_or_else(|| bad(format!("metadata `{k}` missing")));
+    if get("kind")? != "repserver" {
+        return Err(bad(format!("kind is `{}`, expected `repserver`", get("kind")?)));
+    }
+    if get("method")? != repr.method().name() {
+        return Err(bad(format!(
+            "holds method `{}`, the config asks for `{}`",
+            get("method")?,
+            repr.method().name()
+        )));
+    }
+    let version = get("version")?.parse().map_err(|_| bad("version is not an integer".into()))?;
+    let hex = get("rng")?;
+    let words: Option<Vec<u64>> =
+        (0..4).map(|i| hex.get(i * 16..(i + 1) * 16).and_then(|w| u64::from_str_radix(w, 16).ok())).collect();
+    let rng = words
+        .and_then(|w| Rng::from_state([w[0], w[1], w[2], w[3]]))
+        .ok_or_else(|| bad("`rng` is not a random state".into()))?;
+    repr.restore(&mut ck.tensors).map_err(bad)?;
+    Ok((version, rng))
 }
 
 /// The `arcrl/phi` server running on its own thread (and node) of this process.

@@ -107,3 +107,39 @@ fn dataset_round_trips_and_a_truncated_file_is_refused() {
     let err = dataset::load(&path, 2, 2, &cfg).unwrap_err().to_string();
     assert!(err.contains("truncated"), "{err}");
 }
+
+/// A restored representation continues exactly where the saved one would have: the next refit
+/// of both gives bitwise the same parameters (optimiser moments and statistics included).
+#[test]
+fn restored_state_continues_the_refit_exactly() {
+    for method in Method::ALL {
+        let cfg = ReprConfig {
+            method,
+            steps_per_refit: 20,
+            pairs_per_step: 64,
+            dact_goals: 32,
+            dact_states: 8,
+            ..ReprConfig::default()
+        };
+        let data = walks(&cfg, 20, 10, 2);
+        let mut rng = Rng::new(3);
+        let policy = GaussianPolicy::new(4, 2, &[16]);
+        let params = policy.init(&mut rng);
+        let p = || Some(PolicyRef { policy: &policy, params: &params });
+        let mut a = make(2, 2, &cfg, &mut rng);
+        a.refit(&data, p(), &mut rng);
+        let mut tensors: std::collections::HashMap<_, _> = a.state().into_iter().collect();
+        let mut b = make(2, 2, &cfg, &mut Rng::new(99));
+        b.restore(&mut tensors).unwrap_or_else(|e| panic!("{method:?}: {e}"));
+        let (mut ra, mut rb) = (rng.clone(), rng.clone());
+        a.refit(&data, p(), &mut ra);
+        b.refit(&data, p(), &mut rb);
+        assert_eq!(a.params(), b.params(), "{method:?} diverged after restore");
+
+        // A tensor of the wrong size is refused by name.
+        let mut broken: std::collections::HashMap<_, _> = a.state().into_iter().collect();
+        broken.insert("encoder".into(), vec![0.0; 3]);
+        let err = b.restore(&mut broken).unwrap_err();
+        assert!(err.contains("encoder"), "{method:?}: {err}");
+    }
+}

@@ -9,7 +9,9 @@
 //! - `arcrl/policy/ready` (event): a new policy version was published;
 //! - `arcrl/phi` (request-response `[f32]` → `[f32]`, [`PhiRequest`] / [`PhiResponse`]): φ(s) queries;
 //! - `arcrl/phi/request` (event): a client woke the φ server;
-//! - `arcrl/phi/weights` (pub/sub, history 1, + [`WeightsHeader`]): the newest φ parameters.
+//! - `arcrl/phi/weights` (pub/sub, history 1, + [`WeightsHeader`]): the newest φ parameters;
+//! - `arcrl/metrics` (pub/sub `[u8]` + [`MetricsHeader`], lossy): every process's metric records
+//!   (the `metrics.jsonl` line) and heartbeats, for live monitors.
 
 use crate::rollout::RolloutLayout;
 use iceoryx2::port::listener::Listener;
@@ -112,6 +114,40 @@ impl WeightsHeader {
     /// Flag: training is over, consumers may stop.
     pub const FINISHED: u32 = 1;
 }
+
+/// Header of an `arcrl/metrics` message. The payload is the record's JSON line
+/// ([`MetricsHeader::RECORD`]) or the process name ([`MetricsHeader::HEARTBEAT`]).
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct MetricsHeader {
+    /// [`SCHEMA_VERSION`] of the sender.
+    pub schema: u32,
+    /// [`MetricsHeader::RECORD`] or [`MetricsHeader::HEARTBEAT`].
+    pub kind: u32,
+    /// Operating-system process id of the sender.
+    pub pid: u32,
+    /// Reserved (keeps the layout free of padding).
+    pub reserved: u32,
+    /// Sender's wall clock (s since the Unix epoch).
+    pub time: f64,
+}
+
+impl MetricsHeader {
+    /// The payload is a metric record (JSON).
+    pub const RECORD: u32 = 1;
+    /// The payload is the sender's process name; it is alive.
+    pub const HEARTBEAT: u32 = 2;
+}
+
+/// Largest metrics payload sent live; longer records are only in `metrics.jsonl`.
+pub const METRICS_MAX_BYTES: usize = 8192;
+/// Monitors that can attach to one run at once.
+const METRICS_SUBSCRIBERS: usize = 2;
+
+/// Publisher of metric records and heartbeats.
+pub type MetricsPublisher = Publisher<ipc::Service, [u8], MetricsHeader>;
+/// Subscriber to metric records and heartbeats.
+pub type MetricsSubscriber = Subscriber<ipc::Service, [u8], MetricsHeader>;
 
 /// Header of a φ(s) request; the payload is `n_states × state_dim` floats.
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
@@ -327,6 +363,47 @@ impl Transport {
         )
     }
 
+    fn metrics(
+        &self,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], MetricsHeader>,
+        TransportError,
+    > {
+        tr!(
+            self.node
+                .service_builder(&Self::service_name("arcrl/metrics")?)
+                .publish_subscribe::<[u8]>()
+                .user_header::<MetricsHeader>()
+                // Monitoring must never slow the run: a slow monitor loses the oldest messages.
+                .enable_safe_overflow(true)
+                .subscriber_max_buffer_size(64)
+                .subscriber_max_borrowed_samples(2)
+                .history_size(0)
+                .max_publishers(self.limits.publishers() + 8)
+                .max_subscribers(METRICS_SUBSCRIBERS)
+                .max_nodes(self.limits.publishers() + 16)
+                .open_or_create(),
+            "service arcrl/metrics"
+        )
+    }
+
+    /// This process's publisher of metric records and heartbeats.
+    pub fn metrics_publisher(&self) -> Result<MetricsPublisher, TransportError> {
+        tr!(
+            self.metrics()?
+                .publisher_builder()
+                .initial_max_slice_len(METRICS_MAX_BYTES)
+                .max_loaned_samples(1)
+                .create(),
+            "publisher arcrl/metrics"
+        )
+    }
+
+    /// A monitor's subscriber to every process's records and heartbeats.
+    pub fn metrics_subscriber(&self) -> Result<MetricsSubscriber, TransportError> {
+        tr!(self.metrics()?.subscriber_builder().create(), "subscriber arcrl/metrics")
+    }
+
     /// An actor's rollout publisher for batches of `len` floats. It waits while a subscriber's
     /// buffer is full, for at most [`BACKPRESSURE_TIMEOUT`], then drops that subscriber's copy.
     pub fn rollout_publisher(&self, len: usize) -> Result<RolloutPublisher, TransportError> {
@@ -480,6 +557,22 @@ impl Transport {
             "φ client"
         )
     }
+}
+
+/// Sends one metrics message (never blocks: the service overwrites what a monitor did not take).
+/// A payload over [`METRICS_MAX_BYTES`] is not sent (the record is in `metrics.jsonl` anyway).
+pub fn send_metrics(publisher: &MetricsPublisher, kind: u32, payload: &[u8]) -> Result<(), TransportError> {
+    if payload.len() > METRICS_MAX_BYTES {
+        return Ok(());
+    }
+    let sample = tr!(publisher.loan_slice_uninit(payload.len()), "metrics loan")?;
+    let mut sample = sample.write_from_slice(payload);
+    let time =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64());
+    *sample.user_header_mut() =
+        MetricsHeader { schema: SCHEMA_VERSION, kind, pid: std::process::id(), reserved: 0, time };
+    tr!(sample.send(), "metrics send")?;
+    Ok(())
 }
 
 /// Publishes `params` as version `version` and makes late joiners see it at once.

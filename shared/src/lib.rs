@@ -9,3 +9,4 @@ pub mod phi;
 pub mod repr;
 pub mod rng;
 pub mod rollout;
+pub mod tensorboard;

@@ -1,37 +1,95 @@
-//! `metrics.jsonl`: one JSON object a line with `process`, `kind`, `step`, `time` and named scalars.
+//! `metrics.jsonl`: one JSON object a line with `process`, `kind`, `step`, `time` and named scalars;
+//! the same scalars go to TensorBoard event files under `tensorboard/<process>/`.
 
+use crate::ipc::{send_metrics, MetricsHeader, MetricsPublisher, Transport, TransportError};
+use crate::tensorboard::EventWriter;
 use serde_json::{Map, Value};
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::path::Path;
-use std::time::{SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// Appends metric records to a run's `metrics.jsonl`, flushing each line so a crash loses nothing
-/// already reported and a live viewer sees every record at once.
+/// already reported and a live viewer sees every record at once. Every numeric field of a record
+/// also becomes a TensorBoard scalar `<kind>/<field>` at the record's step, in this process's own
+/// event file (a restarted process starts a new file; TensorBoard reads them as one run).
 pub struct MetricsWriter {
     out: BufWriter<File>,
+    events: EventWriter,
     process: String,
+    live: Option<Live>,
+}
+
+/// The live side: records and heartbeats on `arcrl/metrics`.
+struct Live {
+    publisher: MetricsPublisher,
+    last_sent: Instant,
+}
+
+/// A process that sent nothing for this long sends a heartbeat at its next [`MetricsWriter::beat`].
+pub const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
+
+fn now() -> f64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
 }
 
 impl MetricsWriter {
-    /// Opens (appending) `<run_dir>/metrics.jsonl` for records of `process`.
+    /// Opens (appending) `<run_dir>/metrics.jsonl` for records of `process`, and a new event file
+    /// in `<run_dir>/tensorboard/<process>/`.
     pub fn open(run_dir: &Path, process: &str) -> std::io::Result<Self> {
         std::fs::create_dir_all(run_dir)?;
         let f = OpenOptions::new().create(true).append(true).open(run_dir.join("metrics.jsonl"))?;
-        Ok(Self { out: BufWriter::new(f), process: process.to_string() })
+        let events = EventWriter::create(&run_dir.join("tensorboard").join(process), now())?;
+        Ok(Self { out: BufWriter::new(f), events, process: process.to_string(), live: None })
+    }
+
+    /// Also sends every record, and heartbeats, on the run's `arcrl/metrics` service.
+    pub fn go_live(&mut self, transport: &Transport) -> Result<(), TransportError> {
+        let publisher = transport.metrics_publisher()?;
+        send_metrics(&publisher, MetricsHeader::HEARTBEAT, self.process.as_bytes())?;
+        self.live = Some(Live { publisher, last_sent: Instant::now() });
+        Ok(())
+    }
+
+    /// Sends a heartbeat if nothing was sent for [`HEARTBEAT_PERIOD`]; cheap to call every loop.
+    pub fn beat(&mut self) {
+        if let Some(l) = &mut self.live {
+            if l.last_sent.elapsed() >= HEARTBEAT_PERIOD {
+                // Monitoring is best effort: a failed send must not stop the process.
+                let _ = send_metrics(&l.publisher, MetricsHeader::HEARTBEAT, self.process.as_bytes());
+                l.last_sent = Instant::now();
+            }
+        }
     }
 
     /// Writes one record; `fields` are the named scalars (non-finite floats become null).
     pub fn write(&mut self, kind: &str, step: u64, fields: Map<String, Value>) -> std::io::Result<()> {
-        let time = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0);
+        let time = now();
+        for (name, v) in &fields {
+            let x = match v {
+                Value::Number(n) => n.as_f64(),
+                Value::Bool(b) => Some(*b as u8 as f64),
+                _ => None,
+            };
+            if let Some(x) = x.filter(|x| x.is_finite()) {
+                self.events.scalar(&format!("{kind}/{name}"), step, x as f32, time)?;
+            }
+        }
+        self.events.flush()?;
         let mut rec = Map::new();
         rec.insert("process".into(), self.process.clone().into());
         rec.insert("kind".into(), kind.into());
         rec.insert("step".into(), step.into());
         rec.insert("time".into(), time.into());
         rec.extend(fields);
-        serde_json::to_writer(&mut self.out, &Value::Object(rec))?;
+        let line = serde_json::to_vec(&Value::Object(rec))?;
+        self.out.write_all(&line)?;
         self.out.write_all(b"\n")?;
-        self.out.flush()
+        self.out.flush()?;
+        if let Some(l) = &mut self.live {
+            let _ = send_metrics(&l.publisher, MetricsHeader::RECORD, &line);
+            l.last_sent = Instant::now();
+        }
+        Ok(())
     }
 }

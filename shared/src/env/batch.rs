@@ -52,6 +52,23 @@ impl EnvBatch {
         self.slots.is_empty()
     }
 
+    /// Each environment's random-stream state (for checkpoints: episodes follow from it).
+    pub fn rng_states(&self) -> Vec<[u64; 4]> {
+        self.slots.iter().map(|s| s.rng.state()).collect()
+    }
+
+    /// Continues every environment's random stream from [`EnvBatch::rng_states`]; refused when
+    /// the count differs or a state is invalid.
+    pub fn set_rng_states(&mut self, states: &[[u64; 4]]) -> Result<(), String> {
+        if states.len() != self.slots.len() {
+            return Err(format!("{} random states for {} environments", states.len(), self.slots.len()));
+        }
+        for (slot, &s) in self.slots.iter_mut().zip(states) {
+            slot.rng = Rng::from_state(s).ok_or("an all-zero random state")?;
+        }
+        Ok(())
+    }
+
     /// Resets every environment to a sampled start state and samples a goal for each.
     pub fn reset_all(&mut self, states: &mut [f32], goals: &mut [f32]) {
         let (sd, gd) = (self.spec.state_dim, self.spec.goal_dim);

@@ -1,0 +1,534 @@
+//! `arcrl monitor <run-dir>`: a live terminal dashboard of a run, or a replay of a finished one.
+//!
+//! Records come from the run's `metrics.jsonl` (each process flushes every line) and, while the
+//! run is live, from the `arcrl/metrics` service, which also carries every process's heartbeat.
+//! A record is applied once: per process, only records newer than the last applied one count, so
+//! the file and the service can both feed the view. A process is *alive* while it was heard from
+//! within [`SILENT_AFTER`], *silent* after that, and *restarted* when `arcrl up` recorded it.
+
+use anyhow::{Context, Result};
+use arcrl_shared::ipc::{Limits, MetricsHeader, MetricsSubscriber, Transport};
+use clap::Args;
+use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind};
+use ratatui::layout::{Constraint, Layout, Rect};
+use ratatui::style::{Color, Style, Stylize};
+use ratatui::symbols::Marker;
+use ratatui::text::Line;
+use ratatui::widgets::{Axis, Block, Cell, Chart, Dataset, GraphType, Paragraph, Row, Table};
+use ratatui::Frame;
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::io::{Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// Arguments of `arcrl monitor`.
+#[derive(Args, Debug, Clone)]
+pub struct MonitorArgs {
+    /// The run directory (as `arcrl up` made it: config.toml, metrics.jsonl).
+    pub run_dir: PathBuf,
+    /// Print one frame as text and exit (for scripts, logs and tests) instead of the live view.
+    #[arg(long)]
+    pub snapshot: bool,
+    /// Replay a finished run at this many times its real speed (0: show its final state).
+    #[arg(long, default_value_t = 0.0)]
+    pub replay_speed: f64,
+    /// Frame width for --snapshot.
+    #[arg(long, default_value_t = 140)]
+    pub width: u16,
+    /// Frame height for --snapshot.
+    #[arg(long, default_value_t = 42)]
+    pub height: u16,
+}
+
+/// A process not heard from for this long is shown as silent.
+pub const SILENT_AFTER: f64 = 5.0;
+
+/// One learner iteration.
+#[derive(Debug, Clone, Default)]
+struct IterationRow {
+    iteration: u64,
+    return_mean: f64,
+    success: Option<f64>,
+    eval_success: Option<f64>,
+    kl: f64,
+    entropy: f64,
+    accepted: bool,
+    backtracks: u64,
+    lag: (u64, f64, u64),
+    steps_per_sec: f64,
+}
+
+/// What is known of one process.
+#[derive(Debug, Clone, Default)]
+struct ProcessRow {
+    pid: Option<u64>,
+    incarnation: u64,
+    restarts: u64,
+    last_heard: f64,
+    policy_version: Option<u64>,
+    steps_per_sec: Option<f64>,
+    batches: u64,
+}
+
+/// The newest φ refit.
+#[derive(Debug, Clone, Default)]
+struct PhiRow {
+    version: u64,
+    method: String,
+    val_loss: Option<f64>,
+    train_loss: Option<f64>,
+    refit_s: f64,
+    policy_version: u64,
+    served: u64,
+    refused: u64,
+}
+
+/// Everything the dashboard shows, built from records.
+#[derive(Debug, Default)]
+struct RunView {
+    env: String,
+    total_iterations: u64,
+    iterations: Vec<IterationRow>,
+    processes: BTreeMap<String, ProcessRow>,
+    phi: Option<PhiRow>,
+    exit: Option<String>,
+    first_time: Option<f64>,
+    last_applied: BTreeMap<String, f64>,
+    resumes: u64,
+}
+
+fn f(v: &Value, k: &str) -> Option<f64> {
+    v[k].as_f64()
+}
+
+impl RunView {
+    fn process(&mut self, name: &str) -> &mut ProcessRow {
+        self.processes.entry(name.to_string()).or_default()
+    }
+
+    /// Applies a record unless it is not newer than the last one applied for its process.
+    fn apply(&mut self, r: &Value) {
+        let (Some(process), Some(time)) = (r["process"].as_str(), f(r, "time")) else { return };
+        if self.last_applied.get(process).is_some_and(|&t| time <= t) {
+            return;
+        }
+        self.last_applied.insert(process.to_string(), time);
+        self.first_time.get_or_insert(time);
+        self.heard(process, time);
+        match (process, r["kind"].as_str().unwrap_or("")) {
+            ("learner", "iteration") => {
+                let elapsed = f(r, "elapsed_s").unwrap_or(f64::NAN);
+                self.iterations.push(IterationRow {
+                    iteration: r["step"].as_u64().unwrap_or(0),
+                    return_mean: f(r, "return_mean").unwrap_or(f64::NAN),
+                    success: f(r, "success_rate"),
+                    eval_success: f(r, "eval_success_rate"),
+                    kl: f(r, "kl").unwrap_or(f64::NAN),
+                    entropy: f(r, "entropy").unwrap_or(f64::NAN),
+                    accepted: r["accepted"].as_bool().unwrap_or(false),
+                    backtracks: r["backtracks"].as_u64().unwrap_or(0),
+                    lag: (
+                        r["lag_min"].as_u64().unwrap_or(0),
+                        f(r, "lag_mean").unwrap_or(0.0),
+                        r["lag_max"].as_u64().unwrap_or(0),
+                    ),
+                    steps_per_sec: f(r, "env_steps").unwrap_or(0.0) / elapsed.max(1e-9),
+                });
+            }
+            ("learner", "resume") => self.resumes += 1,
+            ("repserver", "refit") => {
+                self.phi = Some(PhiRow {
+                    version: r["version"].as_u64().unwrap_or(0),
+                    method: r["method"].as_str().unwrap_or("").to_string(),
+                    val_loss: f(r, "val_loss"),
+                    train_loss: f(r, "train_loss"),
+                    refit_s: f(r, "refit_s").unwrap_or(f64::NAN),
+                    policy_version: r["policy_version"].as_u64().unwrap_or(0),
+                    served: r["served"].as_u64().unwrap_or(0),
+                    refused: r["refused"].as_u64().unwrap_or(0),
+                });
+            }
+            ("up", "spawn") => {
+                let name = r["name"].as_str().unwrap_or("?").to_string();
+                let p = self.process(&name);
+                p.pid = r["pid"].as_u64();
+                p.incarnation = r["incarnation"].as_u64().unwrap_or(0);
+            }
+            ("up", "restart") => {
+                let name = r["name"].as_str().unwrap_or("?").to_string();
+                self.process(&name).restarts += 1;
+            }
+            ("up", "exit") => self.exit = Some(r["outcome"].as_str().unwrap_or("stopped").to_string()),
+            (actor, "batch") => {
+                let p = self.process(actor);
+                p.policy_version = r["policy_version"].as_u64();
+                p.steps_per_sec = f(r, "steps_per_sec");
+                p.batches += 1;
+            }
+            _ => {}
+        }
+    }
+
+    fn heard(&mut self, process: &str, time: f64) {
+        let p = self.process(process);
+        p.last_heard = p.last_heard.max(time);
+    }
+
+    fn state_of(&self, p: &ProcessRow, now: f64) -> (String, Color) {
+        if self.exit.is_some() {
+            return ("done".into(), Color::Gray);
+        }
+        let quiet = now - p.last_heard;
+        match (quiet < SILENT_AFTER, p.restarts) {
+            (true, 0) => ("alive".into(), Color::Green),
+            (true, n) => (format!("alive, restarted {n}×"), Color::Yellow),
+            (false, _) => (format!("silent {quiet:.0} s"), Color::Red),
+        }
+    }
+}
+
+/// Incremental reader of `metrics.jsonl` (whole lines only).
+#[derive(Default)]
+struct Tail {
+    offset: u64,
+    partial: String,
+}
+
+impl Tail {
+    fn read(&mut self, path: &Path) -> Vec<Value> {
+        let Ok(mut file) = std::fs::File::open(path) else { return vec![] };
+        if file.seek(SeekFrom::Start(self.offset)).is_err() {
+            return vec![];
+        }
+        let mut buf = String::new();
+        if let Ok(n) = file.read_to_string(&mut buf) {
+            self.offset += n as u64;
+        }
+        self.partial.push_str(&buf);
+        let mut out = vec![];
+        while let Some(i) = self.partial.find('\n') {
+            let line: String = self.partial.drain(..=i).collect();
+            if let Ok(v) = serde_json::from_str(&line) {
+                out.push(v);
+            }
+        }
+        out
+    }
+}
+
+fn now() -> f64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// The live connection: the run's metrics service.
+struct LiveFeed {
+    subscriber: MetricsSubscriber,
+    _transport: Transport,
+}
+
+impl LiveFeed {
+    fn drain(&self, view: &mut RunView) {
+        while let Ok(Some(s)) = self.subscriber.receive() {
+            let h = *s.user_header();
+            let text = String::from_utf8_lossy(s.payload());
+            match h.kind {
+                MetricsHeader::HEARTBEAT => view.heard(&text, h.time),
+                MetricsHeader::RECORD => {
+                    if let Ok(v) = serde_json::from_str::<Value>(&text) {
+                        view.apply(&v);
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+}
+
+/// Runs the dashboard until `q`/Esc (or prints one frame with `--snapshot`).
+pub fn run(args: MonitorArgs) -> Result<()> {
+    let dir = &args.run_dir;
+    let config_text = std::fs::read_to_string(dir.join("config.toml"))
+        .with_context(|| format!("{}: no config.toml; is it a run directory?", dir.display()))?;
+    let config: toml::Value = toml::from_str(&config_text).context("reading config.toml")?;
+    let prefix = config["pipeline"]["prefix"].as_str().unwrap_or("").to_string();
+    let actors = config["pipeline"]["actors"].as_integer().unwrap_or(1).max(1) as usize;
+    let mut view = RunView {
+        env: config["env"].as_str().unwrap_or("?").to_string(),
+        total_iterations: config["iterations"].as_integer().unwrap_or(0) as u64,
+        ..RunView::default()
+    };
+    let metrics_path = dir.join("metrics.jsonl");
+    let mut tail = Tail::default();
+    let mut pending: Vec<Value> = tail.read(&metrics_path);
+    let finished = pending.iter().any(|r| r["process"] == "up" && r["kind"] == "exit");
+    // Live only while the run's processes exist: attaching to a finished run's prefix would
+    // create iceoryx2 files for nothing.
+    let live = !finished && !prefix.is_empty() && !crate::up::leftover_files(&prefix).is_empty();
+    let feed = if live {
+        let t = Transport::new(&prefix, "monitor", Limits { actors })?;
+        Some(LiveFeed { subscriber: t.metrics_subscriber()?, _transport: t })
+    } else {
+        None
+    };
+    let replay = feed.is_none() && args.replay_speed > 0.0;
+    let replay_start = Instant::now();
+    let replay_t0 = pending.first().and_then(|r| f(r, "time")).unwrap_or(0.0);
+    let mut feed_records = |view: &mut RunView, pending: &mut Vec<Value>| {
+        if replay {
+            let until = replay_t0 + replay_start.elapsed().as_secs_f64() * args.replay_speed;
+            let n = pending.iter().take_while(|r| f(r, "time").unwrap_or(0.0) <= until).count();
+            pending.drain(..n).for_each(|r| view.apply(&r));
+        } else {
+            pending.drain(..).for_each(|r| view.apply(&r));
+            pending.extend(tail.read(&metrics_path));
+            pending.drain(..).for_each(|r| view.apply(&r));
+        }
+        if let Some(f) = &feed {
+            f.drain(view);
+        }
+    };
+    let clock = |pending: &Vec<Value>| {
+        if replay {
+            (replay_t0 + replay_start.elapsed().as_secs_f64() * args.replay_speed)
+                .min(pending.last().and_then(|r| f(r, "time")).unwrap_or(f64::INFINITY))
+        } else {
+            now()
+        }
+    };
+
+    if args.snapshot {
+        feed_records(&mut view, &mut pending);
+        if feed.is_some() {
+            // Hear every process's heartbeat once before drawing.
+            let until = Instant::now() + arcrl_shared::metrics::HEARTBEAT_PERIOD + Duration::from_millis(500);
+            while Instant::now() < until {
+                std::thread::sleep(Duration::from_millis(50));
+                feed_records(&mut view, &mut pending);
+            }
+        }
+        let backend = ratatui::backend::TestBackend::new(args.width, args.height);
+        let mut terminal = ratatui::Terminal::new(backend)?;
+        let t = clock(&pending);
+        terminal.draw(|frame| draw(frame, &view, dir, feed.is_some(), t))?;
+        let buffer = terminal.backend().buffer();
+        for y in 0..buffer.area.height {
+            let line: String = (0..buffer.area.width).map(|x| buffer[(x, y)].symbol()).collect();
+            println!("{}", line.trim_end());
+        }
+        return Ok(());
+    }
+
+    let mut terminal = ratatui::init();
+    let result = (|| -> Result<()> {
+        loop {
+            feed_records(&mut view, &mut pending);
+            let t = clock(&pending);
+            terminal.draw(|frame| draw(frame, &view, dir, feed.is_some(), t))?;
+            if event::poll(Duration::from_millis(250))? {
+                if let Event::Key(k) = event::read()? {
+                    if k.kind == KeyEventKind::Press && matches!(k.code, KeyCode::Char('q') | KeyCode::Esc) {
+                        return Ok(());
+                    }
+                }
+            }
+        }
+    })();
+    ratatui::restore();
+    result
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.filter(|x| x.is_finite()).map_or("–".into(), |x| format!("{x:.digits$}"))
+}
+
+fn draw(frame: &mut Frame, view: &RunView, dir: &Path, live: bool, now: f64) {
+    let [head, charts, tables, foot] = Layout::vertical([
+        Constraint::Length(3),
+        Constraint::Min(10),
+        Constraint::Length(14),
+        Constraint::Length(4),
+    ])
+    .areas(frame.area());
+    let last = view.iterations.last();
+    let state = match (&view.exit, live) {
+        (Some(how), _) => format!("finished ({how})"),
+        (None, true) => "LIVE".into(),
+        (None, false) => "not running".into(),
+    };
+    let elapsed = view.first_time.map_or(0.0, |t0| now - t0);
+    let header = format!(
+        "{}  |  {}  |  iteration {}/{}  |  {:.0} steps/s  |  {:.0} s  |  {}{}",
+        dir.display(),
+        view.env,
+        last.map_or(0, |r| r.iteration),
+        view.total_iterations,
+        last.map_or(0.0, |r| r.steps_per_sec),
+        elapsed.max(0.0),
+        state,
+        if view.resumes > 0 { format!("  |  resumed {}×", view.resumes) } else { String::new() }
+    );
+    frame.render_widget(
+        Paragraph::new(header).block(Block::bordered().title(" arcrl monitor (q to quit) ")),
+        head,
+    );
+
+    let [left, right] =
+        Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)]).areas(charts);
+    let series = |pick: &dyn Fn(&IterationRow) -> Option<f64>| -> Vec<(f64, f64)> {
+        view.iterations
+            .iter()
+            .filter_map(|r| pick(r).filter(|v| v.is_finite()).map(|v| (r.iteration as f64, v)))
+            .collect()
+    };
+    let success = series(&|r| r.success);
+    let eval = series(&|r| r.eval_success);
+    let x_max = last.map_or(1.0, |r| r.iteration as f64).max(1.0);
+    draw_chart(
+        frame,
+        left,
+        " success rate (train · eval) ",
+        &[("train", &success, Color::Cyan), ("eval", &eval, Color::Yellow)],
+        x_max,
+    );
+    let ret = series(&|r| Some(r.return_mean));
+    draw_chart(frame, right, " return per trajectory ", &[("return", &ret, Color::Green)], x_max);
+
+    let [iters, procs] =
+        Layout::horizontal([Constraint::Percentage(55), Constraint::Percentage(45)]).areas(tables);
+    let rows: Vec<Row> = view
+        .iterations
+        .iter()
+        .rev()
+        .take(iters.height.saturating_sub(3) as usize)
+        .map(|r| {
+            Row::new(vec![
+                Cell::from(r.iteration.to_string()),
+                Cell::from(format!("{:.3}", r.return_mean)),
+                Cell::from(opt(r.success, 2)),
+                Cell::from(opt(r.eval_success, 2)),
+                Cell::from(format!("{:.4}", r.kl)),
+                Cell::from(format!("{:.2}", r.entropy)),
+                Cell::from(if r.accepted {
+                    format!("ok/{}", r.backtracks)
+                } else {
+                    format!("rejected/{}", r.backtracks)
+                }),
+                Cell::from(format!("{}/{:.1}/{}", r.lag.0, r.lag.1, r.lag.2)),
+            ])
+        })
+        .collect();
+    frame.render_widget(
+        Table::new(
+            rows,
+            [
+                Constraint::Length(6),
+                Constraint::Length(9),
+                Constraint::Length(7),
+                Constraint::Length(6),
+                Constraint::Length(8),
+                Constraint::Length(8),
+                Constraint::Length(11),
+                Constraint::Length(9),
+            ],
+        )
+        .header(Row::new(["iter", "return", "success", "eval", "KL", "entropy", "line search", "lag"]).bold())
+        .block(Block::bordered().title(" iterations (newest first) ")),
+        iters,
+    );
+    let prows: Vec<Row> = view
+        .processes
+        .iter()
+        .filter(|(name, _)| name.as_str() != "monitor")
+        .map(|(name, p)| {
+            let (state, color) = view.state_of(p, now);
+            Row::new(vec![
+                Cell::from(name.clone()),
+                Cell::from(state).style(Style::new().fg(color)),
+                Cell::from(p.pid.map_or("–".into(), |v| v.to_string())),
+                Cell::from(p.incarnation.to_string()),
+                Cell::from(p.policy_version.map_or("–".into(), |v| format!("v{v}"))),
+                Cell::from(opt(p.steps_per_sec, 0)),
+            ])
+        })
+        .collect();
+    frame.render_widget(
+        Table::new(
+            prows,
+            [
+                Constraint::Length(10),
+                Constraint::Length(20),
+                Constraint::Length(8),
+                Constraint::Length(5),
+                Constraint::Length(8),
+                Constraint::Length(9),
+            ],
+        )
+        .header(Row::new(["process", "state", "pid", "life", "policy", "steps/s"]).bold())
+        .block(Block::bordered().title(" processes ")),
+        procs,
+    );
+
+    let lag = if view.iterations.is_empty() {
+        "policy lag –".to_string()
+    } else {
+        let recent = &view.iterations[view.iterations.len().saturating_sub(20)..];
+        let min = recent.iter().map(|r| r.lag.0).min().unwrap_or(0);
+        let max = recent.iter().map(|r| r.lag.2).max().unwrap_or(0);
+        let mean = recent.iter().map(|r| r.lag.1).sum::<f64>() / recent.len() as f64;
+        format!("policy lag over the last {} iterations: min {min}, mean {mean:.2}, max {max}", recent.len())
+    };
+    let phi = match &view.phi {
+        None => "φ: no refit yet".to_string(),
+        Some(p) => format!(
+            "φ ({}) v{} from policy v{}: validation loss {}, train loss {}, refit {:.1} s, served {}, refused {}",
+            p.method,
+            p.version,
+            p.policy_version,
+            opt(p.val_loss, 4),
+            opt(p.train_loss, 4),
+            p.refit_s,
+            p.served,
+            p.refused
+        ),
+    };
+    frame.render_widget(
+        Paragraph::new(vec![Line::from(lag), Line::from(phi)]).block(Block::bordered().title(" lag and φ ")),
+        foot,
+    );
+}
+
+/// A named, coloured line of (iteration, value) points.
+type Series<'a> = (&'a str, &'a [(f64, f64)], Color);
+
+fn draw_chart(frame: &mut Frame, area: Rect, title: &str, series: &[Series], x_max: f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for (_, s, _) in series {
+        for &(_, y) in s.iter() {
+            lo = lo.min(y);
+            hi = hi.max(y);
+        }
+    }
+    if !lo.is_finite() {
+        (lo, hi) = (0.0, 1.0);
+    }
+    if hi - lo < 1e-9 {
+        hi = lo + 1.0;
+    }
+    let datasets: Vec<Dataset> = series
+        .iter()
+        .map(|(name, s, color)| {
+            Dataset::default()
+                .name(*name)
+                .marker(Marker::Braille)
+                .graph_type(GraphType::Line)
+                .style(Style::new().fg(*color))
+                .data(s)
+        })
+        .collect();
+    let chart = Chart::new(datasets)
+        .block(Block::bordered().title(title.to_string()))
+        .x_axis(Axis::default().bounds([0.0, x_max]).labels(["0".to_string(), format!("{x_max:.0}")]))
+        .y_axis(Axis::default().bounds([lo, hi]).labels([format!("{lo:.2}"), format!("{hi:.2}")]));
+    frame.render_widget(chart, area);
+}

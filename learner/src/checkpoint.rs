@@ -1,0 +1,151 @@
+//! The learner's whole state in one atomic checkpoint, so a killed learner resumes where it stopped.
+//!
+//! `checkpoints/learner.safetensors` holds the policy and value parameters, the value optimiser's
+//! moments, and in its metadata the step counters, every random stream (value minibatches,
+//! evaluation environments) and the metrics record of the iteration it was written after. The
+//! pipeline writes it after every update and *before* publishing the new weights or its metrics
+//! record, so no actor ever runs a version the checkpoint does not have and, after a crash, the
+//! only work lost is the iteration in progress. The record stored in it fills the one gap a crash
+//! between the checkpoint and the metrics line could leave.
+
+use crate::config::TrainConfig;
+use crate::update::{Evaluator, Learner};
+use arcrl_shared::nn::checkpoint::{load, save, CheckpointError};
+use arcrl_shared::rng::Rng;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// Pipeline counters that continue across a resume.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Counters {
+    /// Batches dropped as too old so far.
+    pub discarded: u64,
+    /// Batches refused as malformed so far.
+    pub rejected: u64,
+    /// Training wall time before this process (s).
+    pub elapsed_s: f64,
+    /// The newest iteration's `metrics.jsonl` fields (JSON object), if any.
+    pub last_record: Option<String>,
+}
+
+/// Where the learner's state lives in a run directory.
+pub fn path(run_dir: &Path) -> PathBuf {
+    run_dir.join("checkpoints/learner.safetensors")
+}
+
+fn rng_hex(states: &[[u64; 4]]) -> String {
+    states
+        .iter()
+        .map(|s| s.iter().map(|w| format!("{w:016x}")).collect::<String>())
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+fn parse_rngs(s: &str) -> Option<Vec<[u64; 4]>> {
+    s.split(',')
+        .map(|one| {
+            if one.len() != 64 {
+                return None;
+            }
+            let mut st = [0u64; 4];
+            for (i, w) in st.iter_mut().enumerate() {
+                *w = u64::from_str_radix(&one[i * 16..(i + 1) * 16], 16).ok()?;
+            }
+            Some(st)
+        })
+        .collect()
+}
+
+/// Writes the learner's and evaluator's state atomically.
+pub fn save_learner(
+    path: &Path,
+    learner: &Learner,
+    evaluator: &Evaluator,
+    counters: &Counters,
+) -> Result<(), CheckpointError> {
+    let v = &learner.value;
+    let mut meta = HashMap::from([
+        ("kind".to_string(), "learner".to_string()),
+        ("env".to_string(), learner.cfg.env.clone()),
+        ("version".to_string(), learner.version.to_string()),
+        ("env_steps".to_string(), learner.env_steps.to_string()),
+        ("value_adam_t".to_string(), v.adam.t.to_string()),
+        ("rng".to_string(), rng_hex(&[learner.rng.state()])),
+        ("eval_rng".to_string(), rng_hex(&[evaluator.rng.state()])),
+        ("eval_env_rngs".to_string(), rng_hex(&evaluator.envs.rng_states())),
+        ("discarded".to_string(), counters.discarded.to_string()),
+        ("rejected".to_string(), counters.rejected.to_string()),
+        ("elapsed_s".to_string(), counters.elapsed_s.to_string()),
+    ]);
+    if let Some(r) = &counters.last_record {
+        meta.insert("last_record".into(), r.clone());
+    }
+    save(
+        path,
+        &[
+            ("policy", &learner.params),
+            ("value", &v.params),
+            ("value_adam_m", &v.adam.m),
+            ("value_adam_v", &v.adam.v),
+        ],
+        meta,
+    )
+}
+
+/// Rebuilds a learner and evaluator for `cfg` from [`save_learner`]'s file, refusing a file of
+/// another environment or shape, a damaged file, or non-finite values.
+pub fn load_learner(
+    path: &Path,
+    cfg: &TrainConfig,
+) -> Result<(Learner, Evaluator, Counters), CheckpointError> {
+    let bad = |reason: String| CheckpointError::Mismatch { path: path.into(), reason };
+    let mut ck = load(path)?;
+    let meta = &ck.metadata;
+    let get = |k: &str| meta.get(k).cloned().ok_or_else(|| bad(format!("metadata `{k}` missing")));
+    let num = |k: &str| -> Result<u64, CheckpointError> {
+        get(k)?.parse().map_err(|_| bad(format!("metadata `{k}` is not an integer")))
+    };
+    if get("kind")? != "learner" {
+        return Err(bad(format!("kind is `{}`, expected `learner`", get("kind")?)));
+    }
+    if get("env")? != cfg.env {
+        return Err(bad(format!("written for environment `{}`, the config says `{}`", get("env")?, cfg.env)));
+    }
+    let mut learner = Learner::new(cfg.clone()).map_err(|e| bad(e.to_string()))?;
+    let mut evaluator = Evaluator::new(cfg, cfg.eval_episodes).map_err(|e| bad(e.to_string()))?;
+    let mut take = |name: &str, len: usize| -> Result<Vec<f32>, CheckpointError> {
+        let t = ck.tensors.remove(name).ok_or_else(|| bad(format!("tensor `{name}` missing")))?;
+        if t.len() != len {
+            return Err(bad(format!("`{name}` has {} values, this config's network needs {len}", t.len())));
+        }
+        if let Some(i) = t.iter().position(|x| !x.is_finite()) {
+            return Err(bad(format!("{name}[{i}] is not finite")));
+        }
+        Ok(t)
+    };
+    learner.params = take("policy", learner.params.len())?;
+    let n_value = learner.value.params.len();
+    learner.value.params = take("value", n_value)?;
+    learner.value.adam.m = take("value_adam_m", n_value)?;
+    learner.value.adam.v = take("value_adam_v", n_value)?;
+    learner.value.adam.t = num("value_adam_t")?;
+    learner.version = num("version")?;
+    learner.env_steps = num("env_steps")?;
+    let rngs =
+        |k: &str| parse_rngs(&get(k)?).ok_or_else(|| bad(format!("metadata `{k}` is not a random state")));
+    let one = |k: &str| -> Result<Rng, CheckpointError> {
+        rngs(k)?.first().and_then(|&s| Rng::from_state(s)).ok_or_else(|| bad(format!("`{k}` is invalid")))
+    };
+    learner.rng = one("rng")?;
+    evaluator.rng = one("eval_rng")?;
+    evaluator.envs.set_rng_states(&rngs("eval_env_rngs")?).map_err(|e| bad(format!("eval_env_rngs: {e}")))?;
+    let counters = Counters {
+        discarded: num("discarded")?,
+        rejected: num("rejected")?,
+        elapsed_s: get("elapsed_s")?
+            .parse()
+            .map_err(|_| bad("metadata `elapsed_s` is not a number".into()))?,
+        last_record: meta.get("last_record").cloned(),
+    };
+    Ok((learner, evaluator, counters))
+}
