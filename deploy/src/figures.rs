@@ -54,7 +54,19 @@ pub fn run(args: FiguresArgs) -> Result<()> {
         k: net.output_dim(),
     }];
     let vae_cfg = ReprConfig { pairs_per_step: 256, ..cfg.repr.clone() };
-    let vae = figures::fit_offline(Method::Vae, &data, &vae_cfg, args.vae_steps, cfg.seed);
+    let bar = indicatif::ProgressBar::new(args.vae_steps.div_ceil(vae_cfg.steps_per_refit.max(1)) as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "fitting the VAE baseline {bar:40} {pos}/{len} refits {msg} [{elapsed}<{eta}]",
+        )
+        .expect("a valid template"),
+    );
+    let vae =
+        figures::fit_offline(Method::Vae, &data, &vae_cfg, args.vae_steps, cfg.seed, &mut |_, _, rep| {
+            bar.set_message(format!("val loss {:.4}", rep.val_loss));
+            bar.inc(1);
+        });
+    bar.finish();
     maps.push(LatentMap {
         method: Method::Vae,
         z: figures::embed(vae.encoder(), vae.params(), &states),

@@ -7,6 +7,7 @@ mod bench;
 mod embed;
 mod figures;
 mod monitor;
+mod plot;
 mod train;
 mod up;
 
@@ -39,6 +40,8 @@ enum Command {
     Embed(embed::EmbedArgs),
     /// Live terminal dashboard of a run (attaches to a running one, replays a finished one).
     Monitor(monitor::MonitorArgs),
+    /// Learning-curve PNGs (return, success, KL, entropy, lag, φ loss) into each run's plots/.
+    Plot(plot::PlotArgs),
     /// The paper's figure 4 from a finished nav2d run: latent maps (ARC, VAE, state) and their numbers.
     Figures(figures::FiguresArgs),
 }
@@ -54,5 +57,6 @@ fn main() -> Result<()> {
         Command::Embed(args) => embed::run(args),
         Command::Figures(args) => figures::run(args),
         Command::Monitor(args) => monitor::run(args),
+        Command::Plot(args) => plot::run(args),
     }
 }

@@ -91,6 +91,22 @@ fn two_actor_processes_train_nav2d_wall_through_shared_memory() {
         assert!(frame.contains(want), "`{want}` not in the monitor frame:\n{frame}");
     }
     assert!(shm_files(&prefix).is_empty(), "the monitor of a finished run created {:?}", shm_files(&prefix));
+
+    // Learning curves as PNGs.
+    let out = Command::new(env!("CARGO_BIN_EXE_arcrl")).arg("plot").arg(&run_dir).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    for name in ["return", "success", "kl", "entropy", "lag"] {
+        let path = run_dir.join("plots").join(format!("{name}.png"));
+        let decoder = png::Decoder::new(std::fs::File::open(&path).unwrap());
+        let info = decoder.read_info().unwrap().info().clone();
+        assert!(
+            info.width >= 400 && info.height >= 300,
+            "{}: {}×{}",
+            path.display(),
+            info.width,
+            info.height
+        );
+    }
 }
 
 #[test]

@@ -44,6 +44,7 @@ pub fn fit_offline(
     cfg: &ReprConfig,
     steps: usize,
     seed: u64,
+    on_refit: &mut dyn FnMut(usize, usize, &methods::RefitReport),
 ) -> Box<dyn Representation> {
     let cfg = ReprConfig { method, ..cfg.clone() };
     let mut rng = Rng::new(seed);
@@ -51,13 +52,7 @@ pub fn fit_offline(
     let rounds = steps.div_ceil(cfg.steps_per_refit.max(1));
     for r in 0..rounds {
         let rep = repr.refit(data, None, &mut rng);
-        eprintln!(
-            "  {} refit {}/{rounds}: train {:.4} val {:.4}",
-            method.name(),
-            r + 1,
-            rep.train_loss,
-            rep.val_loss
-        );
+        on_refit(r + 1, rounds, &rep);
     }
     repr
 }
