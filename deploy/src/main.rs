@@ -28,7 +28,7 @@ enum Command {
     },
     /// Train a preset's policy in this one process (the reference for the multi-process pipeline).
     Train(train::TrainArgs),
-    /// Launch a run: the learner and N actor processes over iceoryx2 shared memory, supervised.
+    /// Launch a run: the learner, N actor processes and the representation server over iceoryx2 shared memory, supervised (`--resume` continues one).
     Up(up::UpArgs),
     /// One actor process (what `arcrl up` starts; also installed as `arcrl-actor`).
     Actor(arcrl_actor::ActorArgs),
