@@ -33,27 +33,12 @@ pub fn path(run_dir: &Path) -> PathBuf {
     run_dir.join("checkpoints/learner.safetensors")
 }
 
-fn rng_hex(states: &[[u64; 4]]) -> String {
-    states
-        .iter()
-        .map(|s| s.iter().map(|w| format!("{w:016x}")).collect::<String>())
-        .collect::<Vec<_>>()
-        .join(",")
+fn rngs_hex(rngs: &[Rng]) -> String {
+    rngs.iter().map(Rng::to_hex).collect::<Vec<_>>().join(",")
 }
 
-fn parse_rngs(s: &str) -> Option<Vec<[u64; 4]>> {
-    s.split(',')
-        .map(|one| {
-            if one.len() != 64 {
-                return None;
-            }
-            let mut st = [0u64; 4];
-            for (i, w) in st.iter_mut().enumerate() {
-                *w = u64::from_str_radix(&one[i * 16..(i + 1) * 16], 16).ok()?;
-            }
-            Some(st)
-        })
-        .collect()
+fn parse_rngs(s: &str) -> Option<Vec<Rng>> {
+    s.split(',').map(Rng::from_hex).collect()
 }
 
 /// Writes the learner's and evaluator's state atomically.
@@ -70,9 +55,9 @@ pub fn save_learner(
         ("version".to_string(), learner.version.to_string()),
         ("env_steps".to_string(), learner.env_steps.to_string()),
         ("value_adam_t".to_string(), v.adam.t.to_string()),
-        ("rng".to_string(), rng_hex(&[learner.rng.state()])),
-        ("eval_rng".to_string(), rng_hex(&[evaluator.rng.state()])),
-        ("eval_env_rngs".to_string(), rng_hex(&evaluator.envs.rng_states())),
+        ("rng".to_string(), learner.rng.to_hex()),
+        ("eval_rng".to_string(), evaluator.rng.to_hex()),
+        ("eval_env_rngs".to_string(), rngs_hex(&evaluator.envs.rngs())),
         ("discarded".to_string(), counters.discarded.to_string()),
         ("rejected".to_string(), counters.rejected.to_string()),
         ("elapsed_s".to_string(), counters.elapsed_s.to_string()),
@@ -131,14 +116,13 @@ pub fn load_learner(
     learner.value.adam.t = num("value_adam_t")?;
     learner.version = num("version")?;
     learner.env_steps = num("env_steps")?;
-    let rngs =
-        |k: &str| parse_rngs(&get(k)?).ok_or_else(|| bad(format!("metadata `{k}` is not a random state")));
-    let one = |k: &str| -> Result<Rng, CheckpointError> {
-        rngs(k)?.first().and_then(|&s| Rng::from_state(s)).ok_or_else(|| bad(format!("`{k}` is invalid")))
-    };
+    let one =
+        |k: &str| Rng::from_hex(&get(k)?).ok_or_else(|| bad(format!("metadata `{k}` is not a random state")));
     learner.rng = one("rng")?;
     evaluator.rng = one("eval_rng")?;
-    evaluator.envs.set_rng_states(&rngs("eval_env_rngs")?).map_err(|e| bad(format!("eval_env_rngs: {e}")))?;
+    let env_rngs = parse_rngs(&get("eval_env_rngs")?)
+        .ok_or_else(|| bad("metadata `eval_env_rngs` is not a list of random states".into()))?;
+    evaluator.envs.set_rngs(env_rngs).map_err(|e| bad(format!("eval_env_rngs: {e}")))?;
     let counters = Counters {
         discarded: num("discarded")?,
         rejected: num("rejected")?,

@@ -301,12 +301,11 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path) -> Result<()> {
 fn save_state(path: &Path, repr: &dyn Representation, version: u64, rng: &Rng) -> Result<()> {
     let tensors = repr.state();
     let views: Vec<(&str, &[f32])> = tensors.iter().map(|(n, t)| (n.as_str(), t.as_slice())).collect();
-    let rng_hex: String = rng.state().iter().map(|w| format!("{w:016x}")).collect();
     let meta = std::collections::HashMap::from([
         ("kind".to_string(), "repserver".to_string()),
         ("method".to_string(), repr.method().name().to_string()),
         ("version".to_string(), version.to_string()),
-        ("rng".to_string(), rng_hex),
+        ("rng".to_string(), rng.to_hex()),
     ]);
     arcrl_shared::nn::checkpoint::save(path, &views, meta)?;
     Ok(())
@@ -328,12 +327,7 @@ fn load_state(path: &Path, repr: &mut dyn Representation) -> Result<(u64, Rng)> 
         )));
     }
     let version = get("version")?.parse().map_err(|_| bad("version is not an integer".into()))?;
-    let hex = get("rng")?;
-    let words: Option<Vec<u64>> =
-        (0..4).map(|i| hex.get(i * 16..(i + 1) * 16).and_then(|w| u64::from_str_radix(w, 16).ok())).collect();
-    let rng = words
-        .and_then(|w| Rng::from_state([w[0], w[1], w[2], w[3]]))
-        .ok_or_else(|| bad("`rng` is not a random state".into()))?;
+    let rng = Rng::from_hex(&get("rng")?).ok_or_else(|| bad("`rng` is not a random state".into()))?;
     repr.restore(&mut ck.tensors).map_err(bad)?;
     Ok((version, rng))
 }

@@ -32,15 +32,27 @@ impl Rng {
         Self::new(seed ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03).rotate_left(17))
     }
 
-    /// The generator's whole state, for checkpoints.
-    pub fn state(&self) -> [u64; 4] {
-        self.s
-    }
-
     /// A generator continuing from a [`Rng::state`]; `None` for the all-zero state, which
     /// xoshiro cannot leave.
     pub fn from_state(s: [u64; 4]) -> Option<Self> {
         (s != [0; 4]).then_some(Self { s })
+    }
+
+    /// The state as 64 hex digits (for checkpoint metadata).
+    pub fn to_hex(&self) -> String {
+        self.s.iter().map(|w| format!("{w:016x}")).collect()
+    }
+
+    /// Reads [`Rng::to_hex`]; `None` for anything else.
+    pub fn from_hex(hex: &str) -> Option<Self> {
+        if hex.len() != 64 {
+            return None;
+        }
+        let mut s = [0u64; 4];
+        for (i, w) in s.iter_mut().enumerate() {
+            *w = u64::from_str_radix(hex.get(i * 16..(i + 1) * 16)?, 16).ok()?;
+        }
+        Self::from_state(s)
     }
 
     /// Next 64 random bits.
@@ -91,6 +103,15 @@ mod tests {
             assert_eq!(x, b.next_u64());
             assert_ne!(x, c.next_u64());
         }
+    }
+
+    #[test]
+    fn hex_round_trip_continues_the_stream() {
+        let mut a = Rng::new(5);
+        a.next_u64();
+        let mut b = Rng::from_hex(&a.to_hex()).unwrap();
+        assert_eq!(a.next_u64(), b.next_u64());
+        assert!(Rng::from_hex("12").is_none() && Rng::from_hex(&"0".repeat(64)).is_none());
     }
 
     #[test]

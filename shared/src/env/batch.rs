@@ -52,19 +52,19 @@ impl EnvBatch {
         self.slots.is_empty()
     }
 
-    /// Each environment's random-stream state (for checkpoints: episodes follow from it).
-    pub fn rng_states(&self) -> Vec<[u64; 4]> {
-        self.slots.iter().map(|s| s.rng.state()).collect()
+    /// Each environment's random stream (for checkpoints: its episodes follow from it).
+    pub fn rngs(&self) -> Vec<Rng> {
+        self.slots.iter().map(|s| s.rng.clone()).collect()
     }
 
-    /// Continues every environment's random stream from [`EnvBatch::rng_states`]; refused when
-    /// the count differs or a state is invalid.
-    pub fn set_rng_states(&mut self, states: &[[u64; 4]]) -> Result<(), String> {
-        if states.len() != self.slots.len() {
-            return Err(format!("{} random states for {} environments", states.len(), self.slots.len()));
+    /// Continues every environment's random stream from [`EnvBatch::rngs`]; refused when the
+    /// count differs.
+    pub fn set_rngs(&mut self, rngs: Vec<Rng>) -> Result<(), String> {
+        if rngs.len() != self.slots.len() {
+            return Err(format!("{} random streams for {} environments", rngs.len(), self.slots.len()));
         }
-        for (slot, &s) in self.slots.iter_mut().zip(states) {
-            slot.rng = Rng::from_state(s).ok_or("an all-zero random state")?;
+        for (slot, r) in self.slots.iter_mut().zip(rngs) {
+            slot.rng = r;
         }
         Ok(())
     }
