@@ -131,17 +131,21 @@ const PANEL: usize = 400;
 /// Gap between panels.
 const GAP: usize = 12;
 
-/// Draws the first two latent coordinates of each map as one panel; writes an RGB PNG.
+/// The colour of nav2d state `i` of `states` (`n × 2`) for figure 4.
+pub fn position_colour(states: &[f32], rooms: bool, h: f32) -> impl Fn(usize) -> [u8; 3] + '_ {
+    move |i| colour(states[2 * i], states[2 * i + 1], rooms, h)
+}
+
+/// Draws the first two latent coordinates of each map's `n` points as one panel, point `i` in
+/// `colour_of(i)`; writes an RGB PNG.
 pub fn write_maps(
     path: &Path,
-    states: &[f32],
+    n: usize,
     maps: &[LatentMap],
-    rooms: bool,
-    h: f32,
+    colour_of: &dyn Fn(usize) -> [u8; 3],
 ) -> std::io::Result<()> {
     let (w, ht) = (maps.len() * PANEL + (maps.len() + 1) * GAP, PANEL + 2 * GAP);
     let mut img = vec![255u8; w * ht * 3];
-    let n = states.len() / 2;
     for (p, m) in maps.iter().enumerate() {
         let x0 = GAP + p * (PANEL + GAP);
         // Frame.
@@ -167,7 +171,7 @@ pub fn write_maps(
         for i in 0..n {
             let u = ((coord(i, 0) - mid[0]) / span * inner + PANEL as f32 / 2.0) as isize;
             let v = (PANEL as f32 / 2.0 - (coord(i, 1) - mid[1]) / span * inner) as isize;
-            let col = colour(states[2 * i], states[2 * i + 1], rooms, h);
+            let col = colour_of(i);
             for dy in -1..=1 {
                 for dx in -1..=1 {
                     let (px, py) = (x0 as isize + u + dx, GAP as isize + v + dy);

@@ -7,4 +7,5 @@ pub mod dact;
 pub mod dataset;
 pub mod figures;
 pub mod methods;
+pub mod perturb;
 pub mod server;
