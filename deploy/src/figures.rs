@@ -154,21 +154,23 @@ fn figure5(args: &FiguresArgs, cfg: &config::TrainConfig) -> Result<()> {
         let ratio = perturb::spread_ratio(z, *k, n);
         summary[method.name()] = json!(ratio);
         println!("secondary/important spread ratio {:>8}: {ratio:.3}", method.name());
-        maps.push(LatentMap { method: *method, z: perturb::classical_mds(z, *k), k: 2 });
+        // The unperturbed state (row 0) moves to the end, so it is drawn on top of both clouds.
+        let y = perturb::classical_mds(z, *k);
+        maps.push(LatentMap { method: *method, z: [&y[2..], &y[..2]].concat(), k: 2 });
     }
     let plots = args.run_dir.join("plots");
     std::fs::create_dir_all(&plots)?;
-    // Base black, important-factor cloud blue, secondary-factor cloud orange.
+    // Important-factor cloud blue, secondary-factor cloud orange, the unperturbed state black.
     let colour = |i: usize| match i {
-        0 => [0, 0, 0],
-        i if i <= n => [31, 119, 180],
-        _ => [255, 127, 14],
+        i if i < n => [31, 119, 180],
+        i if i < 2 * n => [255, 127, 14],
+        _ => [0, 0, 0],
     };
     figures::write_maps(&plots.join("perturbation_mds.png"), points.len() / sd, &maps, &colour)?;
     summary["panels"] = json!(maps.iter().map(|m| m.method.name()).collect::<Vec<_>>());
     std::fs::write(plots.join("figure5.json"), serde_json::to_string_pretty(&summary)? + "\n")?;
     eprintln!(
-        "arcrl figures: wrote {}/perturbation_mds.png (panels {}; blue: {}, orange: {})",
+        "arcrl figures: wrote {}/perturbation_mds.png (panels {}; blue: {}, orange: {}, black: unperturbed)",
         plots.display(),
         summary["panels"],
         p.important_factor,
