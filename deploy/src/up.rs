@@ -268,6 +268,21 @@ impl Status {
 pub fn run(args: UpArgs) -> Result<()> {
     let cfg = resolve(&args)?;
     if let Some(dir) = &args.resume {
+        let state = arcrl_learner::checkpoint::path(dir);
+        if state.exists() {
+            let done: u64 = arcrl_shared::nn::checkpoint::load(&state)?
+                .metadata
+                .get("version")
+                .and_then(|v| v.parse().ok())
+                .with_context(|| format!("{}: no version in the learner checkpoint", state.display()))?;
+            if done >= cfg.iterations as u64 {
+                anyhow::bail!(
+                    "{} already completed {done} of its {} iterations; continue it with --set iterations=<more>",
+                    dir.display(),
+                    cfg.iterations
+                );
+            }
+        }
         return run_resolved(cfg, dir, args.verify_zero_copy, args.quiet);
     }
     let run_dir = args.run_dir.clone().unwrap_or_else(|| {

@@ -162,6 +162,14 @@ fn learner_killed_resumes_losing_at_most_one_iteration_and_a_stopped_run_resumes
         .unwrap();
     assert!(out.status.success(), "resume failed: {}", String::from_utf8_lossy(&out.stderr));
     assert_iterations_continuous(&records(&run_dir), 50);
+    // Resuming a completed run without more iterations is refused, saying how to continue.
+    let out = Command::new(env!("CARGO_BIN_EXE_arcrl"))
+        .args(["up", "--quiet", "--resume"])
+        .arg(&run_dir)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("iterations=<more>"), "{err}");
 }
 
 /// Final skill of a nav2d-wall run: the mean of its last three evaluations.

@@ -123,7 +123,9 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
         weights_ready.notify().map_err(|e| anyhow::anyhow!("policy notify: {e:?}"))?;
         Ok(())
     };
-    publish(&learner, 0)?;
+    // A resumed run that is already complete says so at once (the representation server waits
+    // for the flag to run its final refit).
+    publish(&learner, if learner.version >= total { WeightsHeader::FINISHED } else { 0 })?;
 
     let mut held: VecDeque<RolloutSample> = VecDeque::new();
     let (mut discarded, mut rejected) = (counters.discarded, counters.rejected);
