@@ -10,6 +10,7 @@ use clap::Args;
 use serde_json::{json, Value};
 use std::fs::File;
 use std::io::{IsTerminal, Read, Seek, SeekFrom, Write};
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -75,13 +76,20 @@ impl Proc {
         if self.name == "learner" && arcrl_learner::checkpoint::path(run_dir).exists() {
             args.push("--resume".into());
         }
-        let child = Command::new(exe)
-            .args(&args)
-            .stdin(Stdio::null())
-            .stdout(out.try_clone()?)
-            .stderr(out)
-            .spawn()
-            .with_context(|| format!("starting {} ({})", self.name, exe.display()))?;
+        let mut command = Command::new(exe);
+        command.args(&args).stdin(Stdio::null()).stdout(out.try_clone()?).stderr(out);
+        // If `arcrl up` itself dies (SIGKILL included), its processes get SIGTERM and stop cleanly
+        // instead of waiting forever for a run nobody supervises.
+        // SAFETY: prctl(2) is async-signal-safe and touches only the child being started.
+        unsafe {
+            command.pre_exec(|| {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+        let child = command.spawn().with_context(|| format!("starting {} ({})", self.name, exe.display()))?;
         ctx.log.write(
             "spawn",
             self.incarnation as u64,

@@ -285,3 +285,29 @@ fn representation_server_killed_consumers_keep_phi_and_take_the_next_version() {
     assert!(newest > killed_at.1, "no φ after v{} reached the learner: {after:?}", killed_at.1);
     assert!(files_with_prefix(&prefix).is_empty(), "left behind: {:?}", files_with_prefix(&prefix));
 }
+
+#[test]
+fn processes_of_a_killed_supervisor_stop_instead_of_lingering() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    let prefix = format!("test{}_uk_", std::process::id());
+    let mut sets = NAV.to_vec();
+    sets.push("iterations=100000");
+    let mut child = up(&run_dir, &prefix, "nav2d-wall", &sets);
+    wait_for_iteration(&run_dir, 3);
+    let pids: Vec<i32> =
+        ["learner", "actor-0", "actor-1"].iter().map(|n| pid_of(&run_dir, n).unwrap()).collect();
+    child.kill().unwrap(); // SIGKILL: `arcrl up` gets no chance to stop anything
+    child.wait().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    // SAFETY: signal 0 only checks that the pid exists.
+    while pids.iter().any(|&p| unsafe { libc::kill(p, 0) } == 0) {
+        assert!(Instant::now() < deadline, "processes of the killed supervisor still run");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // `arcrl up` did not live to remove its node-counter segment; nothing else is left.
+    for f in files_with_prefix(&prefix) {
+        assert!(f.to_string_lossy().ends_with("global_mgmt"), "left behind: {}", f.display());
+        let _ = std::fs::remove_file(f);
+    }
+}
