@@ -7,7 +7,7 @@
 //! stops when the learner marks them finished or on SIGINT/SIGTERM.
 
 use anyhow::{bail, Context, Result};
-use arcrl_learner::config::{self, TrainConfig};
+use arcrl_shared::config::{self, TrainConfig};
 use arcrl_shared::env::{make_env, EnvBatch};
 use arcrl_shared::ipc::{self, Limits, RolloutHeader, Transport, Waiter, Wake, WeightsHeader};
 use arcrl_shared::metrics::MetricsWriter;

@@ -116,7 +116,7 @@ fn bench_checkpoint(json: bool, repeats: usize) -> Result<()> {
     use arcrl_learner::checkpoint::{save_learner, Counters};
     let dir = tempfile::tempdir()?;
     for preset in ["nav2d-wall", "ant"] {
-        let cfg = arcrl_learner::config::load(preset, &[])?;
+        let cfg = arcrl_shared::config::load(preset, &[])?;
         let learner = arcrl_learner::update::Learner::new(cfg.clone())?;
         let evaluator = arcrl_learner::update::Evaluator::new(&cfg, cfg.eval_episodes)?;
         let path = dir.path().join(format!("{preset}.safetensors"));
@@ -192,8 +192,9 @@ fn bench_envs(json: bool, seconds: f64, only: &[String]) -> Result<()> {
 }
 
 fn bench_trpo(json: bool, repeats: usize) -> Result<()> {
-    use arcrl_learner::trpo::{PolicyBatch, Trpo, TrpoConfig};
-    use arcrl_learner::value::{ValueConfig, ValueFunction};
+    use arcrl_learner::trpo::{PolicyBatch, Trpo};
+    use arcrl_shared::config::{TrpoConfig, ValueConfig};
+    use arcrl_learner::value::ValueFunction;
     use arcrl_shared::nn::{Dense, GaussianPolicy, MlpWork, Parts};
     // (name, trajectories, steps, state dim = goal dim, action dim): the paper's settings.
     for (name, n_traj, steps, sd, ad) in [("nav2d", 100, 50, 2, 2), ("ant", 250, 200, 15, 8)] {
@@ -268,7 +269,7 @@ fn bench_pipeline(
     ]);
     let tmp = tempfile::tempdir()?;
 
-    let cfg = arcrl_learner::config::load(preset, &overrides)?;
+    let cfg = arcrl_shared::config::load(preset, &overrides)?;
     let t = Instant::now();
     Trainer::new(cfg.clone())?.run(&tmp.path().join("inproc"), |_| {})?;
     let inproc_s = t.elapsed().as_secs_f64();

@@ -8,7 +8,7 @@
 //!   `plots/perturbation_mds.png`, `plots/figure5.json`.
 
 use anyhow::{bail, Context, Result};
-use arcrl_learner::config;
+use arcrl_shared::config;
 use arcrl_repserver::dataset::Dataset;
 use arcrl_repserver::figures::{self, LatentMap};
 use arcrl_repserver::methods::Representation;

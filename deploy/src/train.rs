@@ -1,7 +1,7 @@
 //! `arcrl train <preset>`: the in-process trainer with a progress line per iteration.
 
 use anyhow::Result;
-use arcrl_learner::config;
+use arcrl_shared::config;
 use arcrl_learner::trainer::Trainer;
 use clap::Args;
 use std::path::PathBuf;

@@ -3,7 +3,7 @@
 //! Ctrl-C or when training ends, leaving no shared-memory files behind.
 
 use anyhow::{Context, Result};
-use arcrl_learner::config::{self, TrainConfig};
+use arcrl_shared::config::{self, TrainConfig};
 use arcrl_shared::ipc::{Limits, Transport};
 use arcrl_shared::metrics::MetricsWriter;
 use clap::Args;

@@ -1,9 +1,8 @@
 //! The TRPO learner for goal-conditioned policies: GAE, conjugate gradient, the TRPO step, the
-//! value baseline, run configuration, and the in-process trainer.
+//! value baseline, and the in-process trainer.
 
 pub mod cg;
 pub mod checkpoint;
-pub mod config;
 pub mod gae;
 pub mod pipeline;
 pub mod trainer;

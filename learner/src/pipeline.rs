@@ -2,12 +2,12 @@
 //! each iteration's batch from samples held in shared memory, runs [`Learner::update`] on them in
 //! place, and publishes the new policy with its version.
 //!
-//! Policy lag is handled as [`crate::config::PipelineConfig`] documents: batches at most
+//! Policy lag is handled as [`arcrl_shared::config::PipelineConfig`] documents: batches at most
 //! `max_policy_lag` versions old are used with importance correction, older ones are discarded and
 //! counted; both show in `metrics.jsonl` (`lag_*`, `discarded`).
 
 use crate::checkpoint;
-use crate::config::{self, TrainConfig};
+use arcrl_shared::config::{self, TrainConfig};
 use crate::trainer::{insert_eval, is_eval_iteration};
 use crate::update::{Evaluator, Learner};
 use anyhow::{bail, Context, Result};
@@ -171,7 +171,7 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
         let have: usize = held.iter().map(|s| s.user_header().n_traj as usize).sum();
         if have < want {
             // An actor that connected after the last publish gets the newest weights (history 1)
-            // only when the publisher updates its connections: do so while waiting (pitfall 3).
+            // only when the publisher updates its connections: do so while waiting, or it waits forever.
             weights.update_connections().map_err(|e| anyhow::anyhow!("policy update_connections: {e:?}"))?;
             if rollouts_ready.wait(Duration::from_millis(100))? == Wake::Terminate {
                 break;

@@ -5,7 +5,7 @@
 //! episodes in lockstep into one rollout buffer (the same layout and code an actor uses), then
 //! [`Learner::update`] on it, then an optional evaluation.
 
-use crate::config::TrainConfig;
+use arcrl_shared::config::TrainConfig;
 use crate::update::{Evaluator, Learner, UpdateReport};
 use arcrl_shared::env::{make_env, EnvBatch};
 use arcrl_shared::metrics::MetricsWriter;

@@ -13,46 +13,11 @@
 //! θ_old otherwise. The log-σ block is part of θ and of every step.
 
 use crate::cg::{conjugate_gradient, dot};
+use arcrl_shared::config::TrpoConfig;
 use arcrl_shared::nn::gaussian::{entropy, kl, log_prob};
 use arcrl_shared::nn::{GaussianPolicy, MlpWork, Parts, Rows};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::time::Instant;
-
-/// TRPO hyperparameters.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct TrpoConfig {
-    /// Trust-region size δ: the largest mean KL(π_old ‖ π_new) a step may take (the paper's
-    /// "learning rate" column: 0.01 for 2-D navigation).
-    pub max_kl: f32,
-    /// Entropy coefficient β of the objective (the paper: 1 for navigation, 0.1 for Ant/pushing).
-    pub entropy_coef: f32,
-    /// Conjugate-gradient iterations.
-    pub cg_iters: usize,
-    /// Damping added to the Fisher-vector product, F + λI, for a well-conditioned CG.
-    pub cg_damping: f32,
-    /// Line-search shrink factor per backtrack.
-    pub backtrack_coef: f32,
-    /// Line-search attempts before giving up (and restoring θ_old).
-    pub backtrack_iters: usize,
-    /// Truncation ρ̄ of the importance weights π_old/π_behaviour applied to samples of an older
-    /// policy (policy lag): bounds their variance at the price of a small bias, as in V-trace.
-    pub max_importance_weight: f32,
-}
-
-impl Default for TrpoConfig {
-    fn default() -> Self {
-        Self {
-            max_kl: 0.01,
-            entropy_coef: 0.0,
-            cg_iters: 10,
-            cg_damping: 0.1,
-            backtrack_coef: 0.8,
-            backtrack_iters: 10,
-            max_importance_weight: 2.0,
-        }
-    }
-}
 
 /// The samples one TRPO step learns from, read in place (e.g. from shared memory).
 pub struct PolicyBatch<'a> {

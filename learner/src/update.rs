@@ -4,7 +4,7 @@
 //! The in-process trainer and the multi-process learner both call [`Learner::update`]; they differ
 //! only in where the batches come from (a `Vec` or shared-memory samples).
 
-use crate::config::TrainConfig;
+use arcrl_shared::config::TrainConfig;
 use crate::gae::{gae, normalize};
 use crate::trpo::{PolicyBatch, Trpo, TrpoStats};
 use crate::value::ValueFunction;
@@ -89,7 +89,7 @@ pub struct Learner {
     pub version: u64,
     /// Environment steps learned from.
     pub env_steps: u64,
-    /// φ to shape rewards with (see [`crate::config::ShapingConfig`]); set by the caller.
+    /// φ to shape rewards with (see [`arcrl_shared::config::ShapingConfig`]); set by the caller.
     pub shaping: Option<ShapingPhi>,
     /// The value fit's minibatch stream (checkpointed).
     pub rng: Rng,

@@ -1,28 +1,8 @@
 //! The value baseline: a tanh MLP V(s, g) regressed on λ-returns with Adam minibatches.
 
+use arcrl_shared::config::ValueConfig;
 use arcrl_shared::nn::{Activation, Adam, Mlp, MlpWork, Rows};
 use arcrl_shared::rng::Rng;
-use serde::{Deserialize, Serialize};
-
-/// Value-function hyperparameters.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ValueConfig {
-    /// Hidden widths.
-    pub hidden: Vec<usize>,
-    /// Adam learning rate.
-    pub lr: f32,
-    /// Passes over the batch per iteration.
-    pub epochs: usize,
-    /// Samples per Adam step.
-    pub minibatch: usize,
-}
-
-impl Default for ValueConfig {
-    fn default() -> Self {
-        Self { hidden: vec![64, 64], lr: 1e-3, epochs: 5, minibatch: 256 }
-    }
-}
 
 /// V(x) with its parameters, optimiser and buffers.
 pub struct ValueFunction {

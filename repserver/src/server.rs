@@ -17,7 +17,7 @@
 use crate::dataset::Dataset;
 use crate::methods::{self, PolicyRef, RefitReport, Representation};
 use anyhow::{bail, Context, Result};
-use arcrl_learner::config::{self, TrainConfig};
+use arcrl_shared::config::{self, TrainConfig};
 use arcrl_shared::env::make_env;
 use arcrl_shared::ipc::{
     self, Limits, PhiResponse, PhiStatus, Transport, Wake, WeightsHeader, SCHEMA_VERSION,

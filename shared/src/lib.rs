@@ -1,6 +1,8 @@
 //! The vocabulary every arcrl process speaks: environments and tasks, the random number
-//! generator, and (in later modules) the neural-network core, messages and configuration.
+//! generator, the neural-network core, messages and services, run configuration and presets,
+//! metrics and representation settings.
 
+pub mod config;
 pub mod env;
 pub mod ipc;
 pub mod metrics;
@@ -9,4 +11,5 @@ pub mod phi;
 pub mod repr;
 pub mod rng;
 pub mod rollout;
+pub mod run_dir;
 pub mod tensorboard;

@@ -1,19 +1,7 @@
-//! Message layouts and iceoryx2 services, defined once so every process opens each service with
-//! the same types and limits (opening with other limits or types fails in iceoryx2).
-//!
-//! Services of a run, all under the run's own iceoryx2 prefix so runs and tests never meet:
-//! - `arcrl/rollouts` (pub/sub `[f32]` + [`RolloutHeader`]): whole rollout batches, back-pressure
-//!   instead of loss, read in place by the learner and the representation server;
-//! - `arcrl/rollouts/ready` (event): an actor sent a batch;
-//! - `arcrl/policy` (pub/sub, history 1, + [`WeightsHeader`]): the newest policy parameters;
-//! - `arcrl/policy/ready` (event): a new policy version was published;
-//! - `arcrl/phi` (request-response `[f32]` → `[f32]`, [`PhiRequest`] / [`PhiResponse`]): φ(s) queries;
-//! - `arcrl/phi/request` (event): a client woke the φ server;
-//! - `arcrl/phi/weights` (pub/sub, history 1, + [`WeightsHeader`]): the newest φ parameters;
-//! - `arcrl/metrics` (pub/sub `[u8]` + [`MetricsHeader`], lossy): every process's metric records
-//!   (the `metrics.jsonl` line) and heartbeats, for live monitors.
+//! The iceoryx2 node of a process and the run's services, each opened with the same types and
+//! limits in every process (opening with other limits or types fails in iceoryx2).
 
-use crate::rollout::RolloutLayout;
+use super::messages::*;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -22,230 +10,6 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::BackpressureAction;
 use iceoryx2::prelude::*;
 use std::time::Duration;
-
-/// Version of the message layouts below; a process refuses messages of another schema.
-pub const SCHEMA_VERSION: u32 = 1;
-
-/// Header of a rollout message; the payload is a [`RolloutLayout`] batch.
-#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[repr(C)]
-pub struct RolloutHeader {
-    /// [`SCHEMA_VERSION`] of the sender.
-    pub schema: u32,
-    /// Which actor sent it.
-    pub actor_id: u32,
-    /// Per-actor sequence number, from 0.
-    pub seq: u64,
-    /// Version of the policy that acted.
-    pub policy_version: u64,
-    /// Trajectories in the batch.
-    pub n_traj: u32,
-    /// Steps per trajectory.
-    pub n_steps: u32,
-    /// State dimension.
-    pub state_dim: u32,
-    /// Goal dimension.
-    pub goal_dim: u32,
-    /// Action dimension.
-    pub act_dim: u32,
-    /// Restart count of the sending actor process (0 for its first life).
-    pub incarnation: u32,
-    /// FNV-1a of the payload bytes as written (see [`crate::rollout::checksum`]).
-    pub checksum: u64,
-}
-
-impl RolloutHeader {
-    /// The header of a batch of `layout` shape.
-    pub fn new(actor_id: u32, seq: u64, policy_version: u64, layout: &RolloutLayout) -> Self {
-        Self {
-            schema: SCHEMA_VERSION,
-            actor_id,
-            seq,
-            policy_version,
-            n_traj: layout.n_traj as u32,
-            n_steps: layout.n_steps as u32,
-            state_dim: layout.state_dim as u32,
-            goal_dim: layout.goal_dim as u32,
-            act_dim: layout.act_dim as u32,
-            incarnation: 0,
-            checksum: 0,
-        }
-    }
-
-    /// The layout the header describes, checked against the payload length and schema.
-    pub fn layout(&self, payload_len: usize) -> Result<RolloutLayout, String> {
-        if self.schema != SCHEMA_VERSION {
-            return Err(format!("rollout schema {} (this build speaks {SCHEMA_VERSION})", self.schema));
-        }
-        let layout = RolloutLayout {
-            n_traj: self.n_traj as usize,
-            n_steps: self.n_steps as usize,
-            state_dim: self.state_dim as usize,
-            goal_dim: self.goal_dim as usize,
-            act_dim: self.act_dim as usize,
-        };
-        if layout.len() != payload_len {
-            return Err(format!(
-                "rollout from actor {} seq {}: payload {payload_len} floats, header implies {}",
-                self.actor_id,
-                self.seq,
-                layout.len()
-            ));
-        }
-        Ok(layout)
-    }
-}
-
-/// Header of a weights message; the payload is the flat parameter vector.
-#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[repr(C)]
-pub struct WeightsHeader {
-    /// [`SCHEMA_VERSION`] of the sender.
-    pub schema: u32,
-    /// [`WeightsHeader::FINISHED`] when the run is over.
-    pub flags: u32,
-    /// Version of the parameters (the policy: completed TRPO iterations).
-    pub version: u64,
-    /// Length of the parameter vector.
-    pub n_params: u64,
-}
-
-impl WeightsHeader {
-    /// Flag: training is over, consumers may stop.
-    pub const FINISHED: u32 = 1;
-}
-
-/// Header of an `arcrl/metrics` message. The payload is the record's JSON line
-/// ([`MetricsHeader::RECORD`]) or the process name ([`MetricsHeader::HEARTBEAT`]).
-#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
-#[repr(C)]
-pub struct MetricsHeader {
-    /// [`SCHEMA_VERSION`] of the sender.
-    pub schema: u32,
-    /// [`MetricsHeader::RECORD`] or [`MetricsHeader::HEARTBEAT`].
-    pub kind: u32,
-    /// Operating-system process id of the sender.
-    pub pid: u32,
-    /// Reserved (keeps the layout free of padding).
-    pub reserved: u32,
-    /// Sender's wall clock (s since the Unix epoch).
-    pub time: f64,
-}
-
-impl MetricsHeader {
-    /// The payload is a metric record (JSON).
-    pub const RECORD: u32 = 1;
-    /// The payload is the sender's process name; it is alive.
-    pub const HEARTBEAT: u32 = 2;
-}
-
-/// Largest metrics payload sent live; longer records are only in `metrics.jsonl`.
-pub const METRICS_MAX_BYTES: usize = 8192;
-/// Monitors that can attach to one run at once.
-const METRICS_SUBSCRIBERS: usize = 2;
-
-/// Publisher of metric records and heartbeats.
-pub type MetricsPublisher = Publisher<ipc::Service, [u8], MetricsHeader>;
-/// Subscriber to metric records and heartbeats.
-pub type MetricsSubscriber = Subscriber<ipc::Service, [u8], MetricsHeader>;
-
-/// Header of a φ(s) request; the payload is `n_states × state_dim` floats.
-#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[repr(C)]
-pub struct PhiRequest {
-    /// [`SCHEMA_VERSION`] of the sender.
-    pub schema: u32,
-    /// Width of each state row, as the client believes it.
-    pub state_dim: u32,
-    /// States in the payload.
-    pub n_states: u64,
-}
-
-/// Outcome of a φ(s) request.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u32)]
-pub enum PhiStatus {
-    /// Embeddings follow.
-    Ok = 0,
-    /// The state dimension or the payload length is not what φ takes.
-    WrongDimension = 1,
-    /// A state holds NaN or ±Inf.
-    NotFinite = 2,
-    /// More states than `repr.max_request_states`.
-    TooLarge = 3,
-    /// Another schema, or no φ yet.
-    Unavailable = 4,
-}
-
-impl PhiStatus {
-    /// The status a header's raw value encodes (unknown values read as `Unavailable`).
-    pub fn from_raw(v: u32) -> Self {
-        match v {
-            0 => Self::Ok,
-            1 => Self::WrongDimension,
-            2 => Self::NotFinite,
-            3 => Self::TooLarge,
-            _ => Self::Unavailable,
-        }
-    }
-}
-
-/// Bytes of the human-readable message in a [`PhiResponse`].
-pub const PHI_MESSAGE_LEN: usize = 120;
-
-/// Header of a φ(s) response; the payload is `n_states × latent_dim` floats when `status` is
-/// [`PhiStatus::Ok`], empty otherwise, with `message` naming the problem.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[repr(C)]
-pub struct PhiResponse {
-    /// [`SCHEMA_VERSION`] of the server.
-    pub schema: u32,
-    /// A [`PhiStatus`] as `u32`.
-    pub status: u32,
-    /// Width of each embedding row.
-    pub latent_dim: u32,
-    /// State width the server expects (lets a client report a mismatch precisely).
-    pub state_dim: u32,
-    /// Version of the φ that made the embeddings (0: the untrained initial φ).
-    pub version: u64,
-    /// Embeddings in the payload.
-    pub n_states: u64,
-    /// UTF-8 message, zero-padded (empty when `Ok`).
-    pub message: [u8; PHI_MESSAGE_LEN],
-}
-
-impl Default for PhiResponse {
-    fn default() -> Self {
-        Self {
-            schema: SCHEMA_VERSION,
-            status: PhiStatus::Ok as u32,
-            latent_dim: 0,
-            state_dim: 0,
-            version: 0,
-            n_states: 0,
-            message: [0; PHI_MESSAGE_LEN],
-        }
-    }
-}
-
-impl PhiResponse {
-    /// An error response with `message` (cut at a character boundary to fit).
-    pub fn error(status: PhiStatus, state_dim: usize, message: &str) -> Self {
-        let mut r = Self { status: status as u32, state_dim: state_dim as u32, ..Self::default() };
-        let mut end = message.len().min(PHI_MESSAGE_LEN);
-        while !message.is_char_boundary(end) {
-            end -= 1;
-        }
-        r.message[..end].copy_from_slice(&message.as_bytes()[..end]);
-        r
-    }
-
-    /// The message as text.
-    pub fn message(&self) -> String {
-        let end = self.message.iter().position(|&b| b == 0).unwrap_or(PHI_MESSAGE_LEN);
-        String::from_utf8_lossy(&self.message[..end]).into_owned()
-    }
-}
 
 /// Process-count limits every process of a run opens the services with.
 #[derive(Debug, Clone, Copy)]
@@ -288,16 +52,19 @@ pub struct TransportError {
     detail: String,
 }
 
-fn err(what: impl Into<String>) -> impl FnOnce(String) -> TransportError {
+/// Wraps an error's detail with the service it concerns.
+pub(crate) fn err(what: impl Into<String>) -> impl FnOnce(String) -> TransportError {
     let what = what.into();
     move |detail| TransportError { what, detail }
 }
 
-macro_rules! tr {
-    ($e:expr, $what:expr) => {
-        $e.map_err(|e| format!("{e:?}")).map_err(err($what))
-    };
-}
+/// Monitors that can attach to one run at once.
+const METRICS_SUBSCRIBERS: usize = 2;
+
+/// Publisher of metric records and heartbeats.
+pub type MetricsPublisher = Publisher<ipc::Service, [u8], MetricsHeader>;
+/// Subscriber to metric records and heartbeats.
+pub type MetricsSubscriber = Subscriber<ipc::Service, [u8], MetricsHeader>;
 
 /// Rollout publisher type.
 pub type RolloutPublisher = Publisher<ipc::Service, [f32], RolloutHeader>;
@@ -323,7 +90,8 @@ impl Transport {
     /// A node named `name` in the run with iceoryx2 file prefix `prefix`.
     pub fn new(prefix: &str, name: &str, limits: Limits) -> Result<Self, TransportError> {
         check_prefix(prefix).map_err(err("prefix"))?;
-        // Built in code, never looked up relative to the working directory (notes, pitfall 8).
+        // Built in code: iceoryx2 would otherwise look for a config file relative to the working
+        // directory, so a process started elsewhere would silently use other settings.
         let mut cfg = Config::default();
         cfg.global.prefix = tr!(FileName::new(prefix.as_bytes()), "prefix")?;
         let node_name = tr!(NodeName::new(name), "node name")?;
@@ -612,65 +380,6 @@ pub fn receive_weights(
     }
     Ok(newest)
 }
-
-/// A WaitSet on one listener: blocks without spinning until an event, a timeout, or a signal.
-pub struct Waiter {
-    waitset: WaitSet<ipc::Service>,
-    listener: Listener<ipc::Service>,
-}
-
-/// Why [`Waiter::wait`] returned.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Wake {
-    /// At least one notification arrived (all drained).
-    Event,
-    /// Nothing arrived within the timeout.
-    Timeout,
-    /// SIGINT/SIGTERM: the process should stop.
-    Terminate,
-}
-
-impl Waiter {
-    /// Waits on notifications of `listener`.
-    pub fn new(listener: Listener<ipc::Service>) -> Result<Self, TransportError> {
-        let waitset = tr!(WaitSetBuilder::new().create::<ipc::Service>(), "waitset")?;
-        Ok(Self { waitset, listener })
-    }
-
-    /// Blocks until a notification, `timeout`, or a termination request.
-    pub fn wait(&self, timeout: Duration) -> Result<Wake, TransportError> {
-        // Drain first: a notification sent before we attach must not be lost (pitfall 4).
-        let mut got = false;
-        tr!(self.listener.try_wait(|_| got = true), "listener")?;
-        if got {
-            return Ok(Wake::Event);
-        }
-        let guard = tr!(self.waitset.attach_notification(&self.listener), "waitset attach")?;
-        let mut woke = false;
-        let result = tr!(
-            self.waitset.wait_and_process_once_with_timeout(
-                |id| {
-                    if id.has_event_from(&guard) {
-                        woke = true;
-                    }
-                    CallbackProgression::Continue
-                },
-                timeout,
-            ),
-            "waitset wait"
-        )?;
-        drop(guard);
-        // Always drain so the next wait does not return at once (pitfall 5).
-        tr!(self.listener.try_wait(|_| woke = true), "listener")?;
-        Ok(match result {
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => Wake::Terminate,
-            _ if woke => Wake::Event,
-            _ => Wake::Timeout,
-        })
-    }
-}
-
-pub use iceoryx2::waitset::WaitSetRunResult;
 
 /// The `/dev/shm` file whose mapping in this process contains `ptr`, if any: evidence that a
 /// slice is read in place in shared memory rather than from a private copy.

@@ -1,7 +1,13 @@
 //! `metrics.jsonl`: one JSON object a line with `process`, `kind`, `step`, `time` and named scalars;
-//! the same scalars go to TensorBoard event files under `tensorboard/<process>/`.
+//! the same scalars go to TensorBoard event files under `tensorboard/<process>/`. [`Record`] is
+//! that line, typed, for every reader.
+
+mod record;
+
+pub use record::{read_records, Record, Tail};
 
 use crate::ipc::{send_metrics, MetricsHeader, MetricsPublisher, Transport, TransportError};
+use crate::run_dir::RunDir;
 use crate::tensorboard::EventWriter;
 use serde_json::{Map, Value};
 use std::fs::{File, OpenOptions};
@@ -38,8 +44,9 @@ impl MetricsWriter {
     /// in `<run_dir>/tensorboard/<process>/`.
     pub fn open(run_dir: &Path, process: &str) -> std::io::Result<Self> {
         std::fs::create_dir_all(run_dir)?;
-        let f = OpenOptions::new().create(true).append(true).open(run_dir.join("metrics.jsonl"))?;
-        let events = EventWriter::create(&run_dir.join("tensorboard").join(process), now())?;
+        let dir = RunDir::new(run_dir);
+        let f = OpenOptions::new().create(true).append(true).open(dir.metrics())?;
+        let events = EventWriter::create(&dir.tensorboard(process), now())?;
         Ok(Self { out: BufWriter::new(f), events, process: process.to_string(), live: None })
     }
 
@@ -76,13 +83,8 @@ impl MetricsWriter {
             }
         }
         self.events.flush()?;
-        let mut rec = Map::new();
-        rec.insert("process".into(), self.process.clone().into());
-        rec.insert("kind".into(), kind.into());
-        rec.insert("step".into(), step.into());
-        rec.insert("time".into(), time.into());
-        rec.extend(fields);
-        let line = serde_json::to_vec(&Value::Object(rec))?;
+        let rec = Record { process: self.process.clone(), kind: kind.into(), step, time, fields };
+        let line = serde_json::to_vec(&rec)?;
         self.out.write_all(&line)?;
         self.out.write_all(b"\n")?;
         self.out.flush()?;

@@ -1,0 +1,157 @@
+//! Loading a run configuration: presets, `extends`, `--set` overrides and validation.
+
+use super::TrainConfig;
+use crate::env::make_env;
+use serde::Deserialize;
+
+/// The presets shipped in `shared/presets/`, embedded so that every process and test knows them.
+pub const PRESETS: &[(&str, &str)] = &[
+    ("nav2d-wall", include_str!("../../presets/nav2d-wall.toml")),
+    ("nav2d-rooms", include_str!("../../presets/nav2d-rooms.toml")),
+    ("wheeled", include_str!("../../presets/wheeled.toml")),
+    ("wheeled-rooms", include_str!("../../presets/wheeled-rooms.toml")),
+    ("ant", include_str!("../../presets/ant.toml")),
+    ("pusher", include_str!("../../presets/pusher.toml")),
+    ("pendulum", include_str!("../../presets/pendulum.toml")),
+    ("nav2d-wall-shaped", include_str!("../../presets/nav2d-wall-shaped.toml")),
+    ("nav2d-rooms-shaped", include_str!("../../presets/nav2d-rooms-shaped.toml")),
+];
+
+/// A configuration error naming the key and the reason.
+#[derive(Debug, thiserror::Error)]
+#[error("config: {0}")]
+pub struct ConfigError(pub String);
+
+/// Parses a config, resolving `extends = "<preset>"`: the preset's table with this one merged over it.
+fn read_table(name: &str, text: &str, depth: usize) -> Result<toml::Table, ConfigError> {
+    let mut table: toml::Table = text.parse().map_err(|e| ConfigError(format!("{name}: {e}")))?;
+    let Some(base) = table.remove("extends") else { return Ok(table) };
+    let base =
+        base.as_str().ok_or_else(|| ConfigError(format!("{name}: `extends` must be a preset name")))?;
+    let Some((_, base_text)) = PRESETS.iter().find(|(n, _)| *n == base) else {
+        return Err(ConfigError(format!("{name}: `extends = \"{base}\"` is not a preset")));
+    };
+    if depth > 4 {
+        return Err(ConfigError(format!("{name}: `extends` chain too deep")));
+    }
+    let mut merged = read_table(base, base_text, depth + 1)?;
+    merge(&mut merged, table);
+    Ok(merged)
+}
+
+/// Deep merge: tables merge key by key, anything else in `over` replaces.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+/// Loads a preset by name, or a TOML file by path (either may `extends` a preset), applies `key=value` overrides (dotted keys for
+/// tables, values parsed as TOML, bare words as strings), and validates.
+pub fn load(preset_or_path: &str, overrides: &[String]) -> Result<TrainConfig, ConfigError> {
+    let text = match PRESETS.iter().find(|(n, _)| *n == preset_or_path) {
+        Some((_, t)) => t.to_string(),
+        None => std::fs::read_to_string(preset_or_path).map_err(|e| {
+            let names: Vec<&str> = PRESETS.iter().map(|(n, _)| *n).collect();
+            ConfigError(format!(
+                "`{preset_or_path}` is neither a preset ({}) nor a readable file: {e}",
+                names.join(", ")
+            ))
+        })?,
+    };
+    let mut table = read_table(preset_or_path, &text, 0)?;
+    for o in overrides {
+        let (key, raw) =
+            o.split_once('=').ok_or_else(|| ConfigError(format!("override `{o}` is not key=value")))?;
+        let value: toml::Value = format!("v = {raw}")
+            .parse::<toml::Table>()
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+        let mut node = &mut table;
+        let parts: Vec<&str> = key.trim().split('.').collect();
+        for p in &parts[..parts.len() - 1] {
+            node = node
+                .entry(p.to_string())
+                .or_insert_with(|| toml::Value::Table(Default::default()))
+                .as_table_mut()
+                .ok_or_else(|| ConfigError(format!("`{key}`: `{p}` is not a table")))?;
+        }
+        node.insert(parts[parts.len() - 1].to_string(), value);
+    }
+    let cfg: TrainConfig =
+        TrainConfig::deserialize(toml::Value::Table(table)).map_err(|e| ConfigError(e.to_string()))?;
+    validate(&cfg)?;
+    Ok(cfg)
+}
+
+/// Checks values that parse but are impossible.
+pub fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
+    let bad = |k: &str, why: &str| Err(ConfigError(format!("`{k}` {why}")));
+    let env =
+        make_env(&cfg.env, &cfg.env_config).map_err(|e| ConfigError(format!("`env`/`env_config`: {e}")))?;
+    cfg.repr.validate().map_err(ConfigError)?;
+    let spec = env.spec();
+    let needs_goals = cfg.repr.enabled || cfg.shaping.alpha != 0.0;
+    if needs_goals && cfg.repr.method == crate::repr::Method::Arc && spec.goal_dim != spec.state_dim {
+        return bad(
+            "repr.method",
+            &format!(
+                "`arc` needs goals in state space; {} has state {} and goal {}",
+                spec.name, spec.state_dim, spec.goal_dim
+            ),
+        );
+    }
+    if !(cfg.shaping.alpha.is_finite() && cfg.shaping.alpha >= 0.0) {
+        return bad("shaping.alpha", "must be a finite number ≥ 0");
+    }
+    if cfg.shaping.alpha > 0.0 && !cfg.repr.enabled {
+        return bad("shaping.alpha", "> 0 needs the representation server (`repr.enabled = true`)");
+    }
+    if cfg.shaping.alpha > 0.0 && spec.goal_dim != spec.state_dim {
+        return bad("shaping.alpha", "> 0 needs goals in state space (φ(g) is evaluated on the goal)");
+    }
+    if cfg.iterations == 0 {
+        return bad("iterations", "must be at least 1");
+    }
+    if cfg.trajectories_per_iteration == 0 {
+        return bad("trajectories_per_iteration", "must be at least 1");
+    }
+    if !(cfg.gamma > 0.0 && cfg.gamma <= 1.0) {
+        return bad("gamma", "must be in (0, 1]");
+    }
+    if !(0.0..=1.0).contains(&cfg.lambda) {
+        return bad("lambda", "must be in [0, 1]");
+    }
+    if !(cfg.trpo.max_kl.is_finite() && cfg.trpo.max_kl > 0.0) {
+        return bad("trpo.max_kl", "must be a finite number > 0");
+    }
+    if !(cfg.trpo.entropy_coef.is_finite() && cfg.trpo.entropy_coef >= 0.0) {
+        return bad("trpo.entropy_coef", "must be a finite number ≥ 0");
+    }
+    if cfg.policy_hidden.contains(&0) || cfg.value.hidden.contains(&0) {
+        return bad("policy_hidden/value.hidden", "layer widths must be ≥ 1");
+    }
+    if cfg.value.minibatch == 0 {
+        return bad("value.minibatch", "must be at least 1");
+    }
+    if cfg.pipeline.actors == 0 || cfg.pipeline.actors > 64 {
+        return bad("pipeline.actors", "must be between 1 and 64");
+    }
+    if cfg.pipeline.batches_per_version == 0 {
+        return bad("pipeline.batches_per_version", "must be at least 1");
+    }
+    if !cfg.pipeline.prefix.is_empty() {
+        crate::ipc::check_prefix(&cfg.pipeline.prefix)
+            .map_err(|e| ConfigError(format!("`pipeline.prefix`: {e}")))?;
+    }
+    if cfg.trpo.max_importance_weight.is_nan() || cfg.trpo.max_importance_weight < 1.0 {
+        return bad("trpo.max_importance_weight", "must be ≥ 1");
+    }
+    Ok(())
+}

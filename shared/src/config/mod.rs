@@ -1,0 +1,202 @@
+//! Run configuration, the one vocabulary of settings every process reads: the hyperparameters of
+//! a run, each documented where it is declared, and (in [`load`]) the presets shipped in
+//! `shared/presets/<preset>.toml` (also reachable as `deploy/configs/`), `--set key=value`
+//! overrides and validation that names the offending key.
+
+mod load;
+
+pub use load::{load, validate, ConfigError, PRESETS};
+
+use crate::env::EnvConfig;
+use crate::repr::ReprConfig;
+use serde::{Deserialize, Serialize};
+
+/// Everything a training run needs; every field documented where it is declared.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Environment preset name (see `arcrl bench envs`).
+    pub env: String,
+    /// Environment overrides (region, epsilon, horizon, shaped_reward).
+    #[serde(default)]
+    pub env_config: EnvConfig,
+    /// Seed of every random stream of the run.
+    #[serde(default)]
+    pub seed: u64,
+    /// TRPO iterations.
+    pub iterations: usize,
+    /// Trajectories collected per iteration (each a full horizon).
+    pub trajectories_per_iteration: usize,
+    /// Hidden widths of the policy mean network (the paper: 150-100-50).
+    #[serde(default = "default_hidden")]
+    pub policy_hidden: Vec<usize>,
+    /// Discount factor γ.
+    #[serde(default = "default_gamma")]
+    pub gamma: f32,
+    /// GAE λ.
+    #[serde(default = "default_lambda")]
+    pub lambda: f32,
+    /// Evaluate the deterministic (mean-action) policy every this many iterations (0 = never).
+    #[serde(default = "default_eval_every")]
+    pub eval_every: usize,
+    /// Episodes per evaluation (fresh uniform starts and goals).
+    #[serde(default = "default_eval_episodes")]
+    pub eval_episodes: usize,
+    /// TRPO settings.
+    #[serde(default)]
+    pub trpo: TrpoConfig,
+    /// Value-baseline settings.
+    #[serde(default)]
+    pub value: ValueConfig,
+    /// Multi-process settings (`arcrl up`).
+    #[serde(default)]
+    pub pipeline: PipelineConfig,
+    /// The representation server (ARC or a baseline), when `repr.enabled`.
+    #[serde(default)]
+    pub repr: ReprConfig,
+    /// Reward shaping of the GCP with the newest φ (interleaved GCP/ARC training).
+    #[serde(default)]
+    pub shaping: ShapingConfig,
+}
+
+/// Reward shaping with the representation: r = r_sparse − α ‖φ(s_{t+1}) − φ(g)‖, applied by the
+/// learner to every batch once `warmup_iterations` have passed and a φ has arrived (the paper's
+/// "recursive ARC": the GCP trains on the representation learned from its own earlier self).
+/// α = 0 (the default) switches shaping off.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ShapingConfig {
+    /// Weight α of the latent distance.
+    pub alpha: f32,
+    /// Iterations trained on the sparse reward alone before shaping starts.
+    pub warmup_iterations: u64,
+}
+
+impl Default for ShapingConfig {
+    fn default() -> Self {
+        Self { alpha: 0.0, warmup_iterations: 50 }
+    }
+}
+
+/// How the actor → learner pipeline of `arcrl up` runs.
+///
+/// Policy lag: an actor keeps acting with the newest weights it has while the learner steps, so a
+/// batch may come from version v − k of the policy when the learner is at v. Batches with
+/// k ≤ `max_policy_lag` are used, importance-corrected with the behaviour log-probabilities they
+/// carry (`trpo.max_importance_weight`); older ones are discarded and counted. An actor produces at
+/// most `batches_per_version` batches with one policy version, then waits for a newer one, so lag
+/// stays small and no work is wasted on batches that would be discarded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PipelineConfig {
+    /// Actor processes.
+    pub actors: usize,
+    /// Environments (= trajectories per batch) of each actor; 0 = ⌈trajectories_per_iteration / actors⌉,
+    /// so one batch from every actor makes an iteration.
+    pub envs_per_actor: usize,
+    /// Largest accepted policy lag (iterations); 0 = strictly on-policy.
+    pub max_policy_lag: u64,
+    /// Batches an actor may produce with one policy version before it waits for a newer one.
+    pub batches_per_version: usize,
+    /// Write the policy snapshot `checkpoints/policy.safetensors` (what consumers load) every this
+    /// many iterations and at the end; the learner's whole state is checkpointed every iteration.
+    pub checkpoint_every: usize,
+    /// iceoryx2 file prefix of the run's services; empty = made unique per run by `arcrl up`.
+    pub prefix: String,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        Self {
+            actors: 2,
+            envs_per_actor: 0,
+            max_policy_lag: 1,
+            batches_per_version: 2,
+            checkpoint_every: 10,
+            prefix: String::new(),
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Environments of each actor, resolving the automatic 0.
+    pub fn envs_per_actor(&self) -> usize {
+        match self.pipeline.envs_per_actor {
+            0 => self.trajectories_per_iteration.div_ceil(self.pipeline.actors.max(1)),
+            n => n,
+        }
+    }
+}
+
+fn default_hidden() -> Vec<usize> {
+    vec![150, 100, 50]
+}
+fn default_gamma() -> f32 {
+    0.99
+}
+fn default_lambda() -> f32 {
+    0.97
+}
+fn default_eval_every() -> usize {
+    10
+}
+fn default_eval_episodes() -> usize {
+    100
+}
+
+/// TRPO hyperparameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrpoConfig {
+    /// Trust-region size δ: the largest mean KL(π_old ‖ π_new) a step may take (the paper's
+    /// "learning rate" column: 0.01 for 2-D navigation).
+    pub max_kl: f32,
+    /// Entropy coefficient β of the objective (the paper: 1 for navigation, 0.1 for Ant/pushing).
+    pub entropy_coef: f32,
+    /// Conjugate-gradient iterations.
+    pub cg_iters: usize,
+    /// Damping added to the Fisher-vector product, F + λI, for a well-conditioned CG.
+    pub cg_damping: f32,
+    /// Line-search shrink factor per backtrack.
+    pub backtrack_coef: f32,
+    /// Line-search attempts before giving up (and restoring θ_old).
+    pub backtrack_iters: usize,
+    /// Truncation ρ̄ of the importance weights π_old/π_behaviour applied to samples of an older
+    /// policy (policy lag): bounds their variance at the price of a small bias, as in V-trace.
+    pub max_importance_weight: f32,
+}
+
+impl Default for TrpoConfig {
+    fn default() -> Self {
+        Self {
+            max_kl: 0.01,
+            entropy_coef: 0.0,
+            cg_iters: 10,
+            cg_damping: 0.1,
+            backtrack_coef: 0.8,
+            backtrack_iters: 10,
+            max_importance_weight: 2.0,
+        }
+    }
+}
+
+/// Value-function hyperparameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ValueConfig {
+    /// Hidden widths.
+    pub hidden: Vec<usize>,
+    /// Adam learning rate.
+    pub lr: f32,
+    /// Passes over the batch per iteration.
+    pub epochs: usize,
+    /// Samples per Adam step.
+    pub minibatch: usize,
+}
+
+impl Default for ValueConfig {
+    fn default() -> Self {
+        Self { hidden: vec![64, 64], lr: 1e-3, epochs: 5, minibatch: 256 }
+    }
+}
+

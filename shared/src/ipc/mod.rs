@@ -1,0 +1,33 @@
+//! Message layouts and iceoryx2 services, defined once so every process opens each service with
+//! the same types and limits (opening with other limits or types fails in iceoryx2).
+//!
+//! Services of a run, all under the run's own iceoryx2 prefix so runs and tests never meet:
+//! - `arcrl/rollouts` (pub/sub `[f32]` + [`RolloutHeader`]): whole rollout batches, back-pressure
+//!   instead of loss, read in place by the learner and the representation server;
+//! - `arcrl/rollouts/ready` (event): an actor sent a batch;
+//! - `arcrl/policy` (pub/sub, history 1, + [`WeightsHeader`]): the newest policy parameters;
+//! - `arcrl/policy/ready` (event): a new policy version was published;
+//! - `arcrl/phi` (request-response `[f32]` → `[f32]`, [`PhiRequest`] / [`PhiResponse`]): φ(s) queries;
+//! - `arcrl/phi/request` (event): a client woke the φ server;
+//! - `arcrl/phi/weights` (pub/sub, history 1, + [`WeightsHeader`]): the newest φ parameters;
+//! - `arcrl/metrics` (pub/sub `[u8]` + [`MetricsHeader`], lossy): every process's metric records
+//!   (the `metrics.jsonl` line) and heartbeats, for live monitors.
+
+//!
+//! [`messages`] holds the `#[repr(C)]` layouts, [`transport`] the node and every service builder
+//! with its limits, [`wait`] the blocking waits (event service + WaitSet, never a busy loop).
+
+/// `result.map_err` into a [`TransportError`] naming `what` (iceoryx2's errors are only `Debug`).
+macro_rules! tr {
+    ($e:expr, $what:expr) => {
+        $e.map_err(|e| format!("{e:?}")).map_err($crate::ipc::transport::err($what))
+    };
+}
+
+pub mod messages;
+pub mod transport;
+pub mod wait;
+
+pub use messages::*;
+pub use transport::*;
+pub use wait::*;

@@ -1,0 +1,111 @@
+//! The layout of a run directory `runs/<run>/`, owned here so that every process and command
+//! agrees on where a run's files are:
+//!
+//! ```text
+//! config.toml                     the resolved run configuration
+//! metrics.jsonl                   one metrics record a line (see `metrics`)
+//! tensorboard/<process>/          TensorBoard event files
+//! logs/<process>.log              each process's standard output and error
+//! checkpoints/learner.safetensors the learner's whole state (every iteration)
+//! checkpoints/policy.safetensors  the policy snapshot consumers load
+//! checkpoints/phi.safetensors     the newest φ
+//! checkpoints/repserver.safetensors  the representation server's whole state
+//! repr/dataset.safetensors        the representation dataset at the end of the run
+//! plots/                          figures and their numbers
+//! ```
+
+use std::path::{Path, PathBuf};
+
+/// A run directory; every path of a run's files comes from here.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RunDir {
+    root: PathBuf,
+}
+
+impl RunDir {
+    /// The run directory at `root` (nothing is created).
+    pub fn new(root: impl Into<PathBuf>) -> Self {
+        Self { root: root.into() }
+    }
+
+    /// The directory itself.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// The resolved run configuration.
+    pub fn config(&self) -> PathBuf {
+        self.root.join("config.toml")
+    }
+
+    /// The metrics records of every process.
+    pub fn metrics(&self) -> PathBuf {
+        self.root.join("metrics.jsonl")
+    }
+
+    /// The TensorBoard event files of `process`.
+    pub fn tensorboard(&self, process: &str) -> PathBuf {
+        self.root.join("tensorboard").join(process)
+    }
+
+    /// The folder of the processes' logs.
+    pub fn logs(&self) -> PathBuf {
+        self.root.join("logs")
+    }
+
+    /// The log of process `name`.
+    pub fn log(&self, name: &str) -> PathBuf {
+        self.logs().join(format!("{name}.log"))
+    }
+
+    /// The folder of checkpoints.
+    pub fn checkpoints(&self) -> PathBuf {
+        self.root.join("checkpoints")
+    }
+
+    /// The learner's whole state, written every iteration before the version is published.
+    pub fn learner_state(&self) -> PathBuf {
+        self.checkpoints().join("learner.safetensors")
+    }
+
+    /// The policy snapshot that consumers (figures, downstream runs) load.
+    pub fn policy(&self) -> PathBuf {
+        self.checkpoints().join("policy.safetensors")
+    }
+
+    /// The newest φ.
+    pub fn phi(&self) -> PathBuf {
+        self.checkpoints().join("phi.safetensors")
+    }
+
+    /// The representation server's whole state (optimisers, random stream, dataset).
+    pub fn repserver_state(&self) -> PathBuf {
+        self.checkpoints().join("repserver.safetensors")
+    }
+
+    /// The folder of the representation's data.
+    pub fn repr(&self) -> PathBuf {
+        self.root.join("repr")
+    }
+
+    /// The representation dataset saved at the end of a run.
+    pub fn dataset(&self) -> PathBuf {
+        self.repr().join("dataset.safetensors")
+    }
+
+    /// The folder of figures.
+    pub fn plots(&self) -> PathBuf {
+        self.root.join("plots")
+    }
+
+    /// The figure or number file `name` (e.g. `latent_maps.png`).
+    pub fn plot(&self, name: &str) -> PathBuf {
+        self.plots().join(name)
+    }
+}
+
+impl AsRef<Path> for RunDir {
+    fn as_ref(&self) -> &Path {
+        &self.root
+    }
+}
