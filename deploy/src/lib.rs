@@ -1,0 +1,64 @@
+//! The `arcrl` command: launch a run, train in-process, benchmark, monitor, draw figures; and the
+//! process roles `arcrl up` starts. `main.rs` (and the system tests' copy of the command) call [`main`].
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+pub mod bench;
+pub mod embed;
+pub mod figures;
+pub mod monitor;
+pub mod plot;
+pub mod train;
+pub mod up;
+
+/// arcrl: Actionable Representations for Control, as cooperating processes.
+#[derive(Parser)]
+#[command(name = "arcrl", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Measure the speed of parts of the system (one JSON object per line with --json).
+    Bench {
+        #[command(subcommand)]
+        what: bench::BenchCommand,
+    },
+    /// Train a preset's policy in this one process (the reference for the multi-process pipeline).
+    Train(train::TrainArgs),
+    /// Launch a run: the learner, N actor processes and the representation server over iceoryx2 shared memory, supervised (`--resume` continues one).
+    Up(up::UpArgs),
+    /// One actor process (what `arcrl up` starts; also installed as `arcrl-actor`).
+    Actor(arcrl_actor::ActorArgs),
+    /// The learner process (what `arcrl up` starts; also installed as `arcrl-learner`).
+    Learner(arcrl_learner::pipeline::LearnerArgs),
+    /// The representation server (what `arcrl up` starts with `repr.enabled`; also `arcrl-repserver`).
+    Repserver(arcrl_repserver::server::RepserverArgs),
+    /// Embed states (CSV on stdin, one state a line) with a run's newest φ checkpoint; CSV on stdout.
+    Embed(embed::EmbedArgs),
+    /// Live terminal dashboard of a run (attaches to a running one, replays a finished one).
+    Monitor(monitor::MonitorArgs),
+    /// Learning-curve PNGs (return, success, KL, entropy, lag, φ loss) into each run's plots/.
+    Plot(plot::PlotArgs),
+    /// The paper's figure 4 from a finished nav2d run: latent maps (ARC, VAE, state) and their numbers.
+    Figures(figures::FiguresArgs),
+}
+
+/// Parses the command line and runs the command it names.
+pub fn main() -> Result<()> {
+    match Cli::parse().command {
+        Command::Bench { what } => bench::run(what),
+        Command::Train(args) => train::run(args),
+        Command::Up(args) => up::run(args),
+        Command::Actor(args) => arcrl_actor::run(args),
+        Command::Learner(args) => arcrl_learner::pipeline::run(args),
+        Command::Repserver(args) => arcrl_repserver::server::run(args),
+        Command::Embed(args) => embed::run(args),
+        Command::Figures(args) => figures::run(args),
+        Command::Monitor(args) => monitor::run(args),
+        Command::Plot(args) => plot::run(args),
+    }
+}
