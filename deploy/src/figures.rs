@@ -68,7 +68,7 @@ pub fn run(args: FiguresArgs) -> Result<()> {
         }
     };
     let h = cfg.env_config.region.unwrap_or(2.0) / 2.0;
-    let data = arcrl_repserver::server::load_dataset(&args.run_dir, &cfg)?;
+    let data = arcrl_repserver::dataset::load_run_dataset(&args.run_dir, &cfg)?;
     let (net, params, version) = load_phi(&args.run_dir.join("checkpoints/phi.safetensors"))?;
     let mut rng = Rng::new(cfg.seed ^ 0xf164);
     let states = figures::plot_states(&data, args.states, &mut rng);
@@ -123,7 +123,7 @@ pub fn run(args: FiguresArgs) -> Result<()> {
 
 /// Figure 5 for a wheeled, ant or pusher run.
 fn figure5(args: &FiguresArgs, cfg: &config::TrainConfig) -> Result<()> {
-    let data = arcrl_repserver::server::load_dataset(&args.run_dir, cfg)?;
+    let data = arcrl_repserver::dataset::load_run_dataset(&args.run_dir, cfg)?;
     let (net, params, version) = load_phi(&args.run_dir.join("checkpoints/phi.safetensors"))?;
     let sd = net.input_dim();
     let mut rng = Rng::new(cfg.seed ^ 0xf165);

@@ -6,8 +6,11 @@
 //! `round(1 / holdout)`-th arriving trajectory goes to the held-out part, deterministically, so
 //! the validation loss of every method is measured on the same trajectories.
 
+use arcrl_shared::config::TrainConfig;
+use arcrl_shared::env::make_env;
 use arcrl_shared::nn::checkpoint::{self, CheckpointError};
 use arcrl_shared::repr::ReprConfig;
+use arcrl_shared::run_dir::RunDir;
 use arcrl_shared::rng::Rng;
 use arcrl_shared::rollout::RolloutView;
 use std::collections::{HashMap, VecDeque};
@@ -236,4 +239,11 @@ pub fn load(path: &Path, state_dim: usize, act_dim: usize, cfg: &ReprConfig) -> 
         }
     }
     Ok(data)
+}
+
+/// Loads the dataset the server of the run in `run_dir` saved, with the state and action
+/// dimensions of the run's environment (for figures and offline fits on the same data).
+pub fn load_run_dataset(run_dir: &Path, cfg: &TrainConfig) -> anyhow::Result<Dataset> {
+    let spec = make_env(&cfg.env, &cfg.env_config)?.spec().clone();
+    load(&RunDir::new(run_dir).dataset(), spec.state_dim, spec.action_dim, &cfg.repr)
 }

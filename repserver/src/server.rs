@@ -524,14 +524,3 @@ fn answer(
     r.send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
     Ok(true)
 }
-
-/// Loads the dataset a server saved (for figures and offline fits on the same data).
-pub fn load_dataset(run_dir: &Path, cfg: &TrainConfig) -> Result<Dataset> {
-    let spec = make_env(&cfg.env, &cfg.env_config)?.spec().clone();
-    crate::dataset::load(
-        &run_dir.join("repr/dataset.safetensors"),
-        spec.state_dim,
-        spec.action_dim,
-        &cfg.repr,
-    )
-}
