@@ -329,7 +329,7 @@ fn percentiles_us(v: &mut [f64]) -> (f64, f64) {
 }
 
 fn bench_phi(json: bool, batches: &[usize], sd: usize, seconds: f64) -> Result<()> {
-    use arcrl_repserver::server::{PhiModel, PhiService};
+    use arcrl_repserver::service::{PhiModel, PhiService};
     use arcrl_shared::ipc::{Limits, Transport};
     use arcrl_shared::nn::InferScratch;
     use arcrl_shared::phi::PhiClient;

@@ -8,4 +8,7 @@ pub mod dataset;
 pub mod figures;
 pub mod methods;
 pub mod perturb;
+pub mod refit;
 pub mod server;
+pub mod service;
+pub mod state;

@@ -1,0 +1,111 @@
+//! The refit worker: a thread that owns the representation while it refits, so the main loop
+//! goes on ingesting rollouts and policies (and never blocks on a refit). The main thread sends
+//! a [`Job`] (the representation, a dataset snapshot, the newest policy, the refit random
+//! stream) and gets everything back in a [`Done`].
+
+use crate::dataset::Dataset;
+use crate::methods::{PolicyRef, RefitReport, Representation};
+use anyhow::Result;
+use arcrl_shared::nn::GaussianPolicy;
+use arcrl_shared::rng::Rng;
+use std::sync::mpsc;
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Instant;
+
+/// A policy as the learner published it, shared between the main loop and a refit.
+pub struct PolicySnapshot {
+    /// Its shape.
+    pub shape: GaussianPolicy,
+    /// Its parameters.
+    pub params: Vec<f32>,
+    /// The learner's version of it.
+    pub version: u64,
+}
+
+/// One refit to run.
+pub struct Job {
+    /// The representation, moved to the worker for the refit.
+    pub repr: Box<dyn Representation>,
+    /// The data to refit on (a snapshot: the main loop goes on ingesting).
+    pub data: Dataset,
+    /// The newest policy, if one has arrived (ARC needs it).
+    pub policy: Option<Arc<PolicySnapshot>>,
+    /// The refit random stream, moved along with the representation.
+    pub rng: Rng,
+}
+
+/// A finished refit: the representation and the random stream come back with its result.
+pub struct Done {
+    /// The refitted representation.
+    pub repr: Box<dyn Representation>,
+    /// Its losses.
+    pub report: RefitReport,
+    /// Wall-clock seconds the refit took.
+    pub seconds: f64,
+    /// Version of the policy it used (0 without one).
+    pub policy_version: u64,
+    /// The refit random stream, advanced by the refit.
+    pub rng: Rng,
+}
+
+/// The refit thread and its two channels.
+pub struct RefitWorker {
+    jobs: Option<mpsc::Sender<Job>>,
+    done: mpsc::Receiver<Done>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl RefitWorker {
+    /// Starts the thread; it waits for jobs.
+    pub fn spawn() -> Result<Self> {
+        let (job_tx, job_rx) = mpsc::channel::<Job>();
+        let (done_tx, done_rx) = mpsc::channel::<Done>();
+        let thread = std::thread::Builder::new().name("refit".into()).spawn(move || {
+            for job in job_rx {
+                if done_tx.send(run(job)).is_err() {
+                    break;
+                }
+            }
+        })?;
+        Ok(Self { jobs: Some(job_tx), done: done_rx, thread: Some(thread) })
+    }
+
+    /// Hands `job` to the thread.
+    pub fn submit(&self, job: Job) -> Result<()> {
+        let jobs = self.jobs.as_ref().expect("jobs are submitted before the worker is closed");
+        jobs.send(job).map_err(|_| anyhow::anyhow!("the refit worker stopped"))
+    }
+
+    /// The finished refit, if one is waiting.
+    pub fn try_done(&self) -> Option<Done> {
+        self.done.try_recv().ok()
+    }
+
+    /// Takes no more jobs: the thread ends after the refit it is running, if any.
+    pub fn close(&mut self) {
+        self.jobs = None;
+    }
+
+    /// Waits for the thread to end (after [`RefitWorker::close`]).
+    pub fn join(mut self) {
+        self.close();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Runs one refit, timing it.
+fn run(mut job: Job) -> Done {
+    let start = Instant::now();
+    let policy = job.policy.as_ref().map(|p| PolicyRef { policy: &p.shape, params: &p.params });
+    let report = job.repr.refit(&job.data, policy, &mut job.rng);
+    Done {
+        repr: job.repr,
+        report,
+        seconds: start.elapsed().as_secs_f64(),
+        policy_version: job.policy.as_ref().map_or(0, |p| p.version),
+        rng: job.rng,
+    }
+}

@@ -1,0 +1,265 @@
+//! The `arcrl/phi` request-response service: answers φ(s) requests from the newest φ on its own
+//! thread and iceoryx2 node, so a refit or a slow main loop never delays an answer. A bad request
+//! gets an error response naming the problem and the service goes on. The thread spins for
+//! [`ACTIVE_SPIN`] after the last request (microsecond round trips under load), then blocks on
+//! the `arcrl/phi/request` event (no core burnt while idle).
+
+use anyhow::Result;
+use arcrl_shared::ipc::{self, Limits, PhiRequest, PhiResponse, PhiStatus, Transport, Wake, SCHEMA_VERSION};
+use arcrl_shared::nn::{InferScratch, Mlp};
+use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// How long the service spins after its last request before it blocks on the request event:
+/// a client that sends its next request within this time gets its answer without a wake-up.
+pub const ACTIVE_SPIN: Duration = Duration::from_millis(5);
+/// Requests at least this large are embedded on the rayon pool rather than the serving thread.
+const PARALLEL_STATES: usize = 8192;
+
+/// The φ the service answers with.
+pub struct PhiModel {
+    /// Version (refits so far), sent with every answer so a client knows which φ it got.
+    pub version: u64,
+    /// Network.
+    pub net: Mlp,
+    /// Parameters.
+    pub params: Vec<f32>,
+}
+
+/// What the serving thread and its owner share.
+struct Shared {
+    current: Mutex<Arc<PhiModel>>,
+    stop: AtomicBool,
+    served: AtomicU64,
+    refused: AtomicU64,
+}
+
+/// The `arcrl/phi` service running on its own thread (and node) of this process.
+pub struct PhiService {
+    shared: Arc<Shared>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl PhiService {
+    /// Starts serving `model` for states of `state_dim`, at most `max_states` per request.
+    pub fn start(
+        prefix: &str,
+        limits: Limits,
+        state_dim: usize,
+        max_states: usize,
+        model: PhiModel,
+    ) -> Result<Self> {
+        let shared = Arc::new(Shared {
+            current: Mutex::new(Arc::new(model)),
+            stop: AtomicBool::new(false),
+            served: AtomicU64::new(0),
+            refused: AtomicU64::new(0),
+        });
+        let (s, prefix) = (shared.clone(), prefix.to_string());
+        let thread = std::thread::Builder::new()
+            .name("phi-server".into())
+            .spawn(move || serve_loop(&prefix, limits, state_dim, max_states, &s))?;
+        Ok(Self { shared, thread: Some(thread) })
+    }
+
+    /// Answers from `model` from the next request on.
+    pub fn publish(&self, model: PhiModel) {
+        *self.shared.current.lock().expect("φ lock") = Arc::new(model);
+    }
+
+    /// Requests answered with embeddings.
+    pub fn served(&self) -> u64 {
+        self.shared.served.load(Ordering::Relaxed)
+    }
+
+    /// Requests answered with an error.
+    pub fn refused(&self) -> u64 {
+        self.shared.refused.load(Ordering::Relaxed)
+    }
+
+    /// Stops the thread and waits for it.
+    pub fn stop(mut self) {
+        self.shutdown();
+    }
+
+    fn shutdown(&mut self) {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for PhiService {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
+
+/// The serving thread: its own node, the `arcrl/phi` server port, the wake-up listener.
+fn serve_loop(prefix: &str, limits: Limits, state_dim: usize, max_states: usize, shared: &Shared) {
+    let run = || -> Result<()> {
+        let t = Transport::new(prefix, "repserver-serve", limits)?;
+        let k = shared.current.lock().expect("φ lock").net.output_dim();
+        let server = t.phi_server(state_dim, k)?;
+        let wake = ipc::Waiter::new(t.listener("arcrl/phi/request")?)?;
+        let mut scratch = InferScratch::default();
+        let mut last = Instant::now() - ACTIVE_SPIN;
+        while !shared.stop.load(Ordering::Relaxed) {
+            if answer_waiting(&server, state_dim, max_states, shared, &mut scratch) {
+                last = Instant::now();
+            }
+            if last.elapsed() < ACTIVE_SPIN {
+                std::hint::spin_loop();
+                continue;
+            }
+            if wake.wait(Duration::from_millis(100))? == Wake::Terminate {
+                break;
+            }
+        }
+        Ok(())
+    };
+    if let Err(e) = run() {
+        eprintln!("repserver: the φ server stopped: {e:#}");
+    }
+}
+
+/// Answers every request waiting at `server`, counting each as served or refused; whether there
+/// was any.
+fn answer_waiting(
+    server: &ipc::PhiServerPort,
+    state_dim: usize,
+    max_states: usize,
+    shared: &Shared,
+    scratch: &mut InferScratch,
+) -> bool {
+    let mut any = false;
+    loop {
+        let active = match server.receive() {
+            Ok(Some(a)) => a,
+            Ok(None) => break,
+            Err(e) => {
+                eprintln!("repserver: φ receive failed: {e:?}");
+                break;
+            }
+        };
+        any = true;
+        let model = shared.current.lock().expect("φ lock").clone();
+        match answer(&active, &model, state_dim, max_states, scratch) {
+            Ok(true) => shared.served.fetch_add(1, Ordering::Relaxed),
+            Ok(false) => shared.refused.fetch_add(1, Ordering::Relaxed),
+            Err(e) => {
+                eprintln!("repserver: φ response failed: {e}");
+                shared.refused.fetch_add(1, Ordering::Relaxed)
+            }
+        };
+    }
+    any
+}
+
+type ActiveRequest = iceoryx2::active_request::ActiveRequest<
+    iceoryx2::prelude::ipc::Service,
+    [f32],
+    PhiRequest,
+    [f32],
+    PhiResponse,
+>;
+
+/// What is wrong with a request, if anything.
+fn check(h: &PhiRequest, x: &[f32], state_dim: usize, max_states: usize) -> Option<(PhiStatus, String)> {
+    if h.schema != SCHEMA_VERSION {
+        return Some((
+            PhiStatus::Unavailable,
+            format!("request schema {} (server speaks {SCHEMA_VERSION})", h.schema),
+        ));
+    }
+    if h.state_dim as usize != state_dim {
+        return Some((
+            PhiStatus::WrongDimension,
+            format!("state dimension {} but φ takes {state_dim}", h.state_dim),
+        ));
+    }
+    if x.len() as u64 != h.n_states.saturating_mul(state_dim as u64) {
+        return Some((
+            PhiStatus::WrongDimension,
+            format!("{} floats for {} states of dimension {state_dim}", x.len(), h.n_states),
+        ));
+    }
+    if h.n_states as usize > max_states {
+        return Some((
+            PhiStatus::TooLarge,
+            format!("{} states; at most {max_states} per request", h.n_states),
+        ));
+    }
+    if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+        return Some((
+            PhiStatus::NotFinite,
+            format!("state {} component {} is {}", i / state_dim, i % state_dim, x[i]),
+        ));
+    }
+    None
+}
+
+/// Sends the response to one request; `Ok(false)` when it was an error response.
+fn answer(
+    active: &ActiveRequest,
+    model: &PhiModel,
+    state_dim: usize,
+    max_states: usize,
+    scratch: &mut InferScratch,
+) -> Result<bool> {
+    let h = *active.user_header();
+    let x = active.payload();
+    let k = model.net.output_dim();
+    if let Some((status, message)) = check(&h, x, state_dim, max_states) {
+        let mut r = active.loan_slice_uninit(0).map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
+        *r.user_header_mut() = PhiResponse::error(status, state_dim, &message);
+        r.write_from_slice(&[]).send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
+        return Ok(false);
+    }
+    let n = h.n_states as usize;
+    let mut r = active.loan_slice(n * k).map_err(|e| anyhow::anyhow!("loan of {n} embeddings: {e:?}"))?;
+    *r.user_header_mut() = PhiResponse {
+        latent_dim: k as u32,
+        state_dim: state_dim as u32,
+        version: model.version,
+        n_states: n as u64,
+        ..PhiResponse::default()
+    };
+    let out = r.payload_mut();
+    if n >= PARALLEL_STATES {
+        let rows = PARALLEL_STATES / 2;
+        x.par_chunks(rows * state_dim)
+            .zip(out.par_chunks_mut(rows * k))
+            .for_each_init(InferScratch::default, |s, (xc, oc)| model.net.infer(&model.params, xc, oc, s));
+    } else {
+        model.net.infer(&model.params, x, out, scratch);
+    }
+    r.send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
+    Ok(true)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn request(n_states: u64, state_dim: u32) -> PhiRequest {
+        PhiRequest { schema: SCHEMA_VERSION, state_dim, n_states }
+    }
+
+    #[test]
+    fn check_accepts_a_good_request_and_names_what_is_wrong_with_a_bad_one() {
+        assert!(check(&request(2, 3), &[0.0; 6], 3, 4).is_none());
+        let wrong = |h: PhiRequest, x: &[f32]| check(&h, x, 3, 4).expect("refused");
+        assert_eq!(wrong(request(2, 2), &[0.0; 4]).0, PhiStatus::WrongDimension);
+        assert_eq!(wrong(request(2, 3), &[0.0; 5]).0, PhiStatus::WrongDimension);
+        assert_eq!(wrong(request(5, 3), &[0.0; 15]).0, PhiStatus::TooLarge);
+        let (status, why) = wrong(request(2, 3), &[0.0, 0.0, 0.0, 0.0, f32::NAN, 0.0]);
+        assert_eq!(status, PhiStatus::NotFinite);
+        assert!(why.contains("state 1 component 1"), "{why}");
+        let old = PhiRequest { schema: SCHEMA_VERSION + 1, ..request(1, 3) };
+        assert_eq!(wrong(old, &[0.0; 3]).0, PhiStatus::Unavailable);
+    }
+}
