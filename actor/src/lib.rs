@@ -6,7 +6,7 @@
 //! actor knows nothing of TRPO: it takes weights from the history-1 `arcrl/policy` service and
 //! stops when the learner marks them finished or on SIGINT/SIGTERM.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use arcrl_shared::config::{self, TrainConfig};
 use arcrl_shared::env::{make_env, EnvBatch};
 use arcrl_shared::ipc::{self, Limits, RolloutHeader, Transport, Waiter, Wake, WeightsHeader};
@@ -46,10 +46,7 @@ pub fn actor_seed(run_seed: u64, id: u32, incarnation: u32) -> u64 {
 
 /// Runs an actor until the learner finishes or a termination signal arrives.
 pub fn run(args: ActorArgs) -> Result<()> {
-    let cfg = config::load(&args.config, &args.overrides)?;
-    if cfg.pipeline.prefix.is_empty() {
-        bail!("`pipeline.prefix` is empty: start actors with `arcrl up`, or set it with --set pipeline.prefix=...");
-    }
+    let cfg = config::load_for_process(&args.config, &args.overrides, "actor")?;
     run_with(cfg, args.actor_id, args.incarnation, &args.run_dir)
 }
 

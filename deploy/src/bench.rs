@@ -261,7 +261,8 @@ fn bench_pipeline(
     mut overrides: Vec<String>,
 ) -> Result<()> {
     use arcrl_learner::trainer::Trainer;
-    use serde_json::Value;
+    use arcrl_shared::metrics::read_records;
+    use arcrl_shared::run_dir::RunDir;
     overrides.extend([
         format!("iterations={iterations}"),
         "eval_every=0".into(),
@@ -289,14 +290,13 @@ fn bench_pipeline(
     let t = Instant::now();
     crate::up::run_resolved(cfg_up, &tmp.path().join("up"), false, true)?;
     let up_s = t.elapsed().as_secs_f64();
-    let text = std::fs::read_to_string(tmp.path().join("up/metrics.jsonl"))?;
-    let recs: Vec<Value> = text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
-    let last = recs.iter().rev().find(|r| r["process"] == "learner" && r["kind"] == "iteration");
-    let learner_s = last.and_then(|r| r["elapsed_s"].as_f64()).unwrap_or(f64::NAN);
-    let learned_steps = last.and_then(|r| r["env_steps"].as_f64()).unwrap_or(f64::NAN);
-    let batches: Vec<&Value> = recs.iter().filter(|r| r["kind"] == "batch").collect();
+    let recs = read_records(&RunDir::new(tmp.path().join("up")).metrics());
+    let last = recs.iter().rev().find(|r| r.is("learner", "iteration"));
+    let learner_s = last.and_then(|r| r.f64("elapsed_s")).unwrap_or(f64::NAN);
+    let learned_steps = last.and_then(|r| r.f64("env_steps")).unwrap_or(f64::NAN);
+    let batches = recs.iter().filter(|r| r.kind == "batch").count();
     let layout = arcrl_shared::rollout::RolloutLayout::for_spec(&spec, cfg.envs_per_actor());
-    let bytes = batches.len() as f64 * (layout.len() * 4) as f64;
+    let bytes = batches as f64 * (layout.len() * 4) as f64;
     let inproc_sps = steps / inproc_s;
     let pipe_sps = learned_steps / up_s;
     let out = serde_json::json!({
@@ -305,7 +305,7 @@ fn bench_pipeline(
         "ratio": pipe_sps / inproc_sps,
         "pipeline_steps_per_sec_learner_clock": learned_steps / learner_s,
         "inprocess_wall_s": inproc_s, "pipeline_wall_s": up_s,
-        "rollout_messages_per_sec": batches.len() as f64 / up_s, "rollout_bytes_per_sec": bytes / up_s,
+        "rollout_messages_per_sec": batches as f64 / up_s, "rollout_bytes_per_sec": bytes / up_s,
         "message_bytes": layout.len() * 4,
     });
     if json {
@@ -314,7 +314,7 @@ fn bench_pipeline(
         println!(
             "{preset}: in-process {inproc_sps:.0} steps/s, pipeline ({actors} actors) {pipe_sps:.0} steps/s, ratio {:.3}; rollouts {:.1} msg/s, {:.1} MB/s",
             pipe_sps / inproc_sps,
-            batches.len() as f64 / up_s,
+            batches as f64 / up_s,
             bytes / up_s / 1e6
         );
     }
@@ -399,7 +399,7 @@ fn bench_phi(json: bool, batches: &[usize], sd: usize, seconds: f64) -> Result<(
     drop(client);
     service.stop();
     drop(t);
-    for f in crate::up::leftover_files(&prefix) {
+    for f in crate::shm::leftover_files(&prefix) {
         let _ = std::fs::remove_file(f);
     }
     Ok(())

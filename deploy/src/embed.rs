@@ -3,6 +3,7 @@
 //! stdout, from the run's newest φ checkpoint. Lines are read and written in blocks, so any
 //! number of states streams through in constant memory.
 
+use arcrl_shared::run_dir::RunDir;
 use anyhow::{bail, Context, Result};
 use arcrl_shared::nn::InferScratch;
 use arcrl_shared::phi::load_phi;
@@ -23,7 +24,7 @@ const BLOCK: usize = 4096;
 /// Runs `arcrl embed`.
 pub fn run(args: EmbedArgs) -> Result<()> {
     let path = if args.run_dir.is_dir() {
-        args.run_dir.join("checkpoints/phi.safetensors")
+        RunDir::new(&args.run_dir).phi()
     } else {
         args.run_dir.clone()
     };

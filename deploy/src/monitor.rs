@@ -8,6 +8,8 @@
 
 use anyhow::{Context, Result};
 use arcrl_shared::ipc::{Limits, MetricsHeader, MetricsSubscriber, Transport};
+use arcrl_shared::metrics::{Record, Tail};
+use arcrl_shared::run_dir::RunDir;
 use clap::Args;
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind};
 use ratatui::layout::{Constraint, Layout, Rect};
@@ -16,9 +18,7 @@ use ratatui::symbols::Marker;
 use ratatui::text::Line;
 use ratatui::widgets::{Axis, Block, Cell, Chart, Dataset, GraphType, Paragraph, Row, Table};
 use ratatui::Frame;
-use serde_json::Value;
 use std::collections::BTreeMap;
-use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -98,72 +98,68 @@ struct RunView {
     resumes: u64,
 }
 
-fn f(v: &Value, k: &str) -> Option<f64> {
-    v[k].as_f64()
-}
-
 impl RunView {
     fn process(&mut self, name: &str) -> &mut ProcessRow {
         self.processes.entry(name.to_string()).or_default()
     }
 
     /// Applies a record unless it is not newer than the last one applied for its process.
-    fn apply(&mut self, r: &Value) {
-        let (Some(process), Some(time)) = (r["process"].as_str(), f(r, "time")) else { return };
+    fn apply(&mut self, r: &Record) {
+        let (process, time) = (r.process.as_str(), r.time);
         if self.last_applied.get(process).is_some_and(|&t| time <= t) {
             return;
         }
         self.last_applied.insert(process.to_string(), time);
         self.first_time.get_or_insert(time);
         self.heard(process, time);
-        match (process, r["kind"].as_str().unwrap_or("")) {
+        match (process, r.kind.as_str()) {
             ("learner", "iteration") => {
-                let elapsed = f(r, "elapsed_s").unwrap_or(f64::NAN);
+                let elapsed = r.f64("elapsed_s").unwrap_or(f64::NAN);
                 self.iterations.push(IterationRow {
-                    iteration: r["step"].as_u64().unwrap_or(0),
-                    return_mean: f(r, "return_mean").unwrap_or(f64::NAN),
-                    success: f(r, "success_rate"),
-                    eval_success: f(r, "eval_success_rate"),
-                    kl: f(r, "kl").unwrap_or(f64::NAN),
-                    entropy: f(r, "entropy").unwrap_or(f64::NAN),
-                    accepted: r["accepted"].as_bool().unwrap_or(false),
-                    backtracks: r["backtracks"].as_u64().unwrap_or(0),
+                    iteration: r.step,
+                    return_mean: r.f64("return_mean").unwrap_or(f64::NAN),
+                    success: r.f64("success_rate"),
+                    eval_success: r.f64("eval_success_rate"),
+                    kl: r.f64("kl").unwrap_or(f64::NAN),
+                    entropy: r.f64("entropy").unwrap_or(f64::NAN),
+                    accepted: r.get("accepted").as_bool().unwrap_or(false),
+                    backtracks: r.u64("backtracks").unwrap_or(0),
                     lag: (
-                        r["lag_min"].as_u64().unwrap_or(0),
-                        f(r, "lag_mean").unwrap_or(0.0),
-                        r["lag_max"].as_u64().unwrap_or(0),
+                        r.u64("lag_min").unwrap_or(0),
+                        r.f64("lag_mean").unwrap_or(0.0),
+                        r.u64("lag_max").unwrap_or(0),
                     ),
-                    steps_per_sec: f(r, "env_steps").unwrap_or(0.0) / elapsed.max(1e-9),
+                    steps_per_sec: r.f64("env_steps").unwrap_or(0.0) / elapsed.max(1e-9),
                 });
             }
             ("learner", "resume") => self.resumes += 1,
             ("repserver", "refit") => {
                 self.phi = Some(PhiRow {
-                    version: r["version"].as_u64().unwrap_or(0),
-                    method: r["method"].as_str().unwrap_or("").to_string(),
-                    val_loss: f(r, "val_loss"),
-                    train_loss: f(r, "train_loss"),
-                    refit_s: f(r, "refit_s").unwrap_or(f64::NAN),
-                    policy_version: r["policy_version"].as_u64().unwrap_or(0),
-                    served: r["served"].as_u64().unwrap_or(0),
-                    refused: r["refused"].as_u64().unwrap_or(0),
+                    version: r.u64("version").unwrap_or(0),
+                    method: r.str("method").unwrap_or("").to_string(),
+                    val_loss: r.f64("val_loss"),
+                    train_loss: r.f64("train_loss"),
+                    refit_s: r.f64("refit_s").unwrap_or(f64::NAN),
+                    policy_version: r.u64("policy_version").unwrap_or(0),
+                    served: r.u64("served").unwrap_or(0),
+                    refused: r.u64("refused").unwrap_or(0),
                 });
             }
             ("up", "spawn") => {
-                let name = r["name"].as_str().unwrap_or("?").to_string();
+                let name = r.str("name").unwrap_or("?").to_string();
                 let p = self.process(&name);
-                p.pid = r["pid"].as_u64();
-                p.incarnation = r["incarnation"].as_u64().unwrap_or(0);
+                p.pid = r.u64("pid");
+                p.incarnation = r.u64("incarnation").unwrap_or(0);
             }
             ("up", "restart") => {
-                let name = r["name"].as_str().unwrap_or("?").to_string();
+                let name = r.str("name").unwrap_or("?").to_string();
                 self.process(&name).restarts += 1;
             }
-            ("up", "exit") => self.exit = Some(r["outcome"].as_str().unwrap_or("stopped").to_string()),
+            ("up", "exit") => self.exit = Some(r.str("outcome").unwrap_or("stopped").to_string()),
             (actor, "batch") => {
                 let p = self.process(actor);
-                p.policy_version = r["policy_version"].as_u64();
-                p.steps_per_sec = f(r, "steps_per_sec");
+                p.policy_version = r.u64("policy_version");
+                p.steps_per_sec = r.f64("steps_per_sec");
                 p.batches += 1;
             }
             _ => {}
@@ -188,35 +184,6 @@ impl RunView {
     }
 }
 
-/// Incremental reader of `metrics.jsonl` (whole lines only).
-#[derive(Default)]
-struct Tail {
-    offset: u64,
-    partial: String,
-}
-
-impl Tail {
-    fn read(&mut self, path: &Path) -> Vec<Value> {
-        let Ok(mut file) = std::fs::File::open(path) else { return vec![] };
-        if file.seek(SeekFrom::Start(self.offset)).is_err() {
-            return vec![];
-        }
-        let mut buf = String::new();
-        if let Ok(n) = file.read_to_string(&mut buf) {
-            self.offset += n as u64;
-        }
-        self.partial.push_str(&buf);
-        let mut out = vec![];
-        while let Some(i) = self.partial.find('\n') {
-            let line: String = self.partial.drain(..=i).collect();
-            if let Ok(v) = serde_json::from_str(&line) {
-                out.push(v);
-            }
-        }
-        out
-    }
-}
-
 fn now() -> f64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
 }
@@ -235,8 +202,8 @@ impl LiveFeed {
             match h.kind {
                 MetricsHeader::HEARTBEAT => view.heard(&text, h.time),
                 MetricsHeader::RECORD => {
-                    if let Ok(v) = serde_json::from_str::<Value>(&text) {
-                        view.apply(&v);
+                    if let Some(r) = Record::parse(&text) {
+                        view.apply(&r);
                     }
                 }
                 _ => {}
@@ -248,7 +215,7 @@ impl LiveFeed {
 /// Runs the dashboard until `q`/Esc (or prints one frame with `--snapshot`).
 pub fn run(args: MonitorArgs) -> Result<()> {
     let dir = &args.run_dir;
-    let config_text = std::fs::read_to_string(dir.join("config.toml"))
+    let config_text = std::fs::read_to_string(RunDir::new(dir).config())
         .with_context(|| format!("{}: no config.toml; is it a run directory?", dir.display()))?;
     let config: toml::Value = toml::from_str(&config_text).context("reading config.toml")?;
     let prefix = config["pipeline"]["prefix"].as_str().unwrap_or("").to_string();
@@ -258,13 +225,13 @@ pub fn run(args: MonitorArgs) -> Result<()> {
         total_iterations: config["iterations"].as_integer().unwrap_or(0) as u64,
         ..RunView::default()
     };
-    let metrics_path = dir.join("metrics.jsonl");
+    let metrics_path = RunDir::new(dir).metrics();
     let mut tail = Tail::default();
-    let mut pending: Vec<Value> = tail.read(&metrics_path);
-    let finished = pending.iter().any(|r| r["process"] == "up" && r["kind"] == "exit");
+    let mut pending: Vec<Record> = tail.read(&metrics_path);
+    let finished = pending.iter().any(|r| r.is("up", "exit"));
     // Live only while the run's processes exist: attaching to a finished run's prefix would
     // create iceoryx2 files for nothing.
-    let live = !finished && !prefix.is_empty() && !crate::up::leftover_files(&prefix).is_empty();
+    let live = !finished && !prefix.is_empty() && !crate::shm::leftover_files(&prefix).is_empty();
     let feed = if live {
         let t = Transport::new(&prefix, "monitor", Limits { actors })?;
         Some(LiveFeed { subscriber: t.metrics_subscriber()?, _transport: t })
@@ -273,11 +240,11 @@ pub fn run(args: MonitorArgs) -> Result<()> {
     };
     let replay = feed.is_none() && args.replay_speed > 0.0;
     let replay_start = Instant::now();
-    let replay_t0 = pending.first().and_then(|r| f(r, "time")).unwrap_or(0.0);
-    let mut feed_records = |view: &mut RunView, pending: &mut Vec<Value>| {
+    let replay_t0 = pending.first().and_then(|r| r.f64("time")).unwrap_or(0.0);
+    let mut feed_records = |view: &mut RunView, pending: &mut Vec<Record>| {
         if replay {
             let until = replay_t0 + replay_start.elapsed().as_secs_f64() * args.replay_speed;
-            let n = pending.iter().take_while(|r| f(r, "time").unwrap_or(0.0) <= until).count();
+            let n = pending.iter().take_while(|r| r.f64("time").unwrap_or(0.0) <= until).count();
             pending.drain(..n).for_each(|r| view.apply(&r));
         } else {
             pending.drain(..).for_each(|r| view.apply(&r));
@@ -288,10 +255,10 @@ pub fn run(args: MonitorArgs) -> Result<()> {
             f.drain(view);
         }
     };
-    let clock = |pending: &Vec<Value>| {
+    let clock = |pending: &[Record]| {
         if replay {
             (replay_t0 + replay_start.elapsed().as_secs_f64() * args.replay_speed)
-                .min(pending.last().and_then(|r| f(r, "time")).unwrap_or(f64::INFINITY))
+                .min(pending.last().and_then(|r| r.f64("time")).unwrap_or(f64::INFINITY))
         } else {
             now()
         }

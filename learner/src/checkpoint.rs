@@ -13,7 +13,7 @@ use crate::update::{Evaluator, Learner};
 use arcrl_shared::nn::checkpoint::{load, save, CheckpointError};
 use arcrl_shared::rng::Rng;
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// Pipeline counters that continue across a resume.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -26,11 +26,6 @@ pub struct Counters {
     pub elapsed_s: f64,
     /// The newest iteration's `metrics.jsonl` fields (JSON object), if any.
     pub last_record: Option<String>,
-}
-
-/// Where the learner's state lives in a run directory.
-pub fn path(run_dir: &Path) -> PathBuf {
-    run_dir.join("checkpoints/learner.safetensors")
 }
 
 fn rngs_hex(rngs: &[Rng]) -> String {

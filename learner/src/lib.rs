@@ -4,6 +4,7 @@
 pub mod cg;
 pub mod checkpoint;
 pub mod gae;
+pub mod inbox;
 pub mod pipeline;
 pub mod trainer;
 pub mod trpo;

@@ -6,6 +6,7 @@
 //! [`Learner::update`] on it, then an optional evaluation.
 
 use arcrl_shared::config::TrainConfig;
+use arcrl_shared::run_dir::RunDir;
 use crate::update::{Evaluator, Learner, UpdateReport};
 use arcrl_shared::env::{make_env, EnvBatch};
 use arcrl_shared::metrics::MetricsWriter;
@@ -80,8 +81,9 @@ impl Trainer {
     /// Runs every iteration, writing `metrics.jsonl` (and the resolved config and final policy)
     /// into `run_dir`; `progress` is called after each iteration.
     pub fn run(&mut self, run_dir: &Path, mut progress: impl FnMut(&IterationReport)) -> anyhow::Result<()> {
-        std::fs::create_dir_all(run_dir.join("checkpoints"))?;
-        std::fs::write(run_dir.join("config.toml"), toml::to_string(&self.learner.cfg)?)?;
+        let dir = RunDir::new(run_dir);
+        std::fs::create_dir_all(dir.checkpoints())?;
+        std::fs::write(dir.config(), toml::to_string(&self.learner.cfg)?)?;
         let mut metrics = MetricsWriter::open(run_dir, "learner")?;
         let start = Instant::now();
         while self.learner.version < self.learner.cfg.iterations as u64 {
@@ -95,12 +97,7 @@ impl Trainer {
             progress(&rep);
         }
         let l = &self.learner;
-        arcrl_shared::nn::checkpoint::save_policy(
-            &run_dir.join("checkpoints/policy.safetensors"),
-            &l.policy,
-            &l.params,
-            l.version,
-        )?;
+        arcrl_shared::nn::checkpoint::save_policy(&dir.policy(), &l.policy, &l.params, l.version)?;
         Ok(())
     }
 }

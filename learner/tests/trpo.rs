@@ -41,6 +41,16 @@ fn fixture() -> Fixture {
     Fixture { policy, params, inputs, actions, advantages, rows }
 }
 
+/// The fixture's samples as an on-policy batch over `inputs` (the fixture's, as rows).
+fn on_policy_batch<'a>(f: &'a Fixture, inputs: &'a Dense<'a>) -> PolicyBatch<'a> {
+    PolicyBatch {
+        inputs,
+        actions: Parts::single(&f.actions, 2),
+        advantages: &f.advantages,
+        behaviour_log_prob: None,
+    }
+}
+
 fn mean_kl_f64(f: &Fixture, p_old: &[f64], p_new: &[f64]) -> f64 {
     let nm = f.policy.mean.num_params();
     let mut total = 0.0;
@@ -89,12 +99,8 @@ fn fisher_vector_product_matches_the_kl_hessian() {
 fn failed_line_search_restores_parameters_because_kl_is_checked() {
     let f = fixture();
     let mut params = f.params.clone();
-    let batch = PolicyBatch {
-        inputs: &Dense::new(&f.inputs, 3),
-        actions: Parts::single(&f.actions, 2),
-        advantages: &f.advantages,
-        behaviour_log_prob: None,
-    };
+    let inputs = Dense::new(&f.inputs, 3);
+    let batch = on_policy_batch(&f, &inputs);
     // With δ = 0.03 the quadratic model underestimates this batch's KL slightly: the full step
     // improves the objective but lands just outside the trust region. One line-search try only:
     // it must be refused on KL alone, and the parameters restored.
@@ -110,12 +116,8 @@ fn failed_line_search_restores_parameters_because_kl_is_checked() {
 fn accepted_steps_respect_the_kl_bound_and_move_the_log_std() {
     let f = fixture();
     let mut params = f.params.clone();
-    let batch = PolicyBatch {
-        inputs: &Dense::new(&f.inputs, 3),
-        actions: Parts::single(&f.actions, 2),
-        advantages: &f.advantages,
-        behaviour_log_prob: None,
-    };
+    let inputs = Dense::new(&f.inputs, 3);
+    let batch = on_policy_batch(&f, &inputs);
     let cfg = TrpoConfig::default();
     let stats = Trpo::default().step(&f.policy, &mut params, &batch, &cfg);
     assert!(stats.accepted && stats.surrogate_after > stats.surrogate_before, "{stats:?}");

@@ -1,1 +1,136 @@
-//! Helpers for system tests that start real arcrl processes.
+//! What the system tests share: a run in a temporary directory with its own iceoryx2 prefix (so
+//! tests running in parallel never see each other's services), the `arcrl` command that starts
+//! it, its metrics as typed records, waiting for an iteration, the pids of its processes, the
+//! monitor's snapshot, and the shared-memory files it may have left.
+
+use arcrl_shared::metrics::{read_records, Record};
+use arcrl_shared::run_dir::RunDir;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// The `arcrl` command under test (`arcrl-under-test`, built by cargo beside the test binaries).
+pub fn arcrl() -> Command {
+    let exe = std::env::current_exe().expect("the test binary's path");
+    // Test binaries live in `target/<profile>/deps/`, binaries one level up.
+    let bin = exe.parent().and_then(Path::parent).map(|d| d.join("arcrl-under-test"));
+    let bin = bin.filter(|b| b.exists()).expect("arcrl-under-test not built: run the tests with `cargo test`");
+    Command::new(bin)
+}
+
+/// One run of a test: a temporary directory holding the run directory, and a unique prefix.
+pub struct TestRun {
+    _tmp: tempfile::TempDir,
+    /// The run directory (`<tmp>/run`, created by `arcrl up`).
+    pub dir: RunDir,
+    /// The run's iceoryx2 prefix, unique to this test process and `tag`.
+    pub prefix: String,
+}
+
+impl TestRun {
+    /// A fresh run named `tag` (distinct tags for runs of one test process).
+    pub fn new(tag: &str) -> Self {
+        let tmp = tempfile::tempdir().expect("a temporary directory");
+        let dir = RunDir::new(tmp.path().join("run"));
+        Self { _tmp: tmp, dir, prefix: format!("test{}_{tag}_", std::process::id()) }
+    }
+
+    /// The run directory's path.
+    pub fn path(&self) -> &Path {
+        self.dir.root()
+    }
+
+    /// `arcrl up <preset> --quiet --run-dir <run>` with `--set` of each of `sets`, the run's
+    /// prefix, and `flags`; not started.
+    pub fn up_command(&self, preset: &str, sets: &[&str], flags: &[&str]) -> Command {
+        let mut c = arcrl();
+        c.args(["up", preset, "--quiet", "--run-dir"]).arg(self.path()).args(flags);
+        for s in sets {
+            c.args(["--set", s]);
+        }
+        c.args(["--set", &format!("pipeline.prefix={}", self.prefix)]);
+        c
+    }
+
+    /// Starts [`Self::up_command`] with its standard error captured (see [`finish`]).
+    pub fn up(&self, preset: &str, sets: &[&str], flags: &[&str]) -> Child {
+        self.up_command(preset, sets, flags).stderr(Stdio::piped()).spawn().expect("starting arcrl up")
+    }
+
+    /// Runs [`Self::up_command`] to the end and asserts it succeeded.
+    pub fn up_to_end(&self, preset: &str, sets: &[&str], flags: &[&str]) -> Output {
+        let out = self.up_command(preset, sets, flags).output().expect("running arcrl up");
+        assert!(out.status.success(), "arcrl up failed: {}", String::from_utf8_lossy(&out.stderr));
+        out
+    }
+
+    /// Every metrics record so far (a line still being written is left out).
+    pub fn records(&self) -> Vec<Record> {
+        read_records(&self.dir.metrics())
+    }
+
+    /// Waits (at most 5 minutes) until the run has logged `n` learner iterations.
+    pub fn wait_for_iteration(&self, n: usize) {
+        let deadline = Instant::now() + Duration::from_secs(300);
+        while learner_iterations(&self.records()).len() < n {
+            assert!(Instant::now() < deadline, "the run never reached iteration {n}");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// The pid of `name`'s newest incarnation, from `arcrl up`'s spawn records.
+    pub fn pid_of(&self, name: &str) -> Option<i32> {
+        self.records()
+            .iter()
+            .rfind(|r| r.is("up", "spawn") && r.str("name") == Some(name))
+            .and_then(|r| r.get("pid").as_i64())
+            .map(|p| p as i32)
+    }
+
+    /// `arcrl monitor --snapshot <run>`: one frame of the dashboard, asserting it succeeded.
+    pub fn monitor_snapshot(&self) -> String {
+        let out = arcrl().args(["monitor", "--snapshot"]).arg(self.path()).output().expect("arcrl monitor");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    }
+
+    /// Files of the run's prefix on disk (shared memory, iceoryx2's own state).
+    pub fn leftover_files(&self) -> Vec<PathBuf> {
+        arcrl_deploy::shm::leftover_files(&self.prefix)
+    }
+
+    /// Asserts that the run left no file of its prefix behind.
+    pub fn assert_no_leftovers(&self) {
+        let left = self.leftover_files();
+        assert!(left.is_empty(), "left behind: {left:?}");
+    }
+}
+
+/// Waits for a started `arcrl up` (see [`TestRun::up`]), asserts it succeeded, and returns its
+/// standard error.
+pub fn finish(mut child: Child) -> String {
+    let status = child.wait().expect("waiting for arcrl up");
+    let mut err = String::new();
+    if let Some(e) = child.stderr.as_mut() {
+        std::io::Read::read_to_string(e, &mut err).expect("reading arcrl up's standard error");
+    }
+    assert!(status.success(), "arcrl up failed: {err}");
+    err
+}
+
+/// The learner's iteration records, in the order written.
+pub fn learner_iterations(recs: &[Record]) -> Vec<&Record> {
+    recs.iter().filter(|r| r.is("learner", "iteration")).collect()
+}
+
+/// Sends SIGKILL to `pid`; whether it was delivered.
+pub fn sigkill(pid: i32) -> bool {
+    // SAFETY: kill(2) on a pid of our own run; a stale pid only yields ESRCH.
+    unsafe { libc::kill(pid, libc::SIGKILL) == 0 }
+}
+
+/// Whether a process with `pid` exists.
+pub fn exists(pid: i32) -> bool {
+    // SAFETY: signal 0 only checks that the pid exists.
+    unsafe { libc::kill(pid, 0) == 0 }
+}

@@ -5,7 +5,7 @@ use crate::env::make_env;
 use serde::Deserialize;
 
 /// The presets shipped in `shared/presets/`, embedded so that every process and test knows them.
-pub const PRESETS: &[(&str, &str)] = &[
+const PRESETS: &[(&str, &str)] = &[
     ("nav2d-wall", include_str!("../../presets/nav2d-wall.toml")),
     ("nav2d-rooms", include_str!("../../presets/nav2d-rooms.toml")),
     ("wheeled", include_str!("../../presets/wheeled.toml")),
@@ -90,8 +90,20 @@ pub fn load(preset_or_path: &str, overrides: &[String]) -> Result<TrainConfig, C
     Ok(cfg)
 }
 
+/// The config of a process role that `arcrl up` starts (`role` names it in the error): like
+/// [`load`], and the run's iceoryx2 prefix must be set, since the role joins a run's services.
+pub fn load_for_process(config: &str, overrides: &[String], role: &str) -> Result<TrainConfig, ConfigError> {
+    let cfg = load(config, overrides)?;
+    if cfg.pipeline.prefix.is_empty() {
+        return Err(ConfigError(format!(
+            "`pipeline.prefix` is empty: start the {role} with `arcrl up`, or set it with --set pipeline.prefix=..."
+        )));
+    }
+    Ok(cfg)
+}
+
 /// Checks values that parse but are impossible.
-pub fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
+fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
     let bad = |k: &str, why: &str| Err(ConfigError(format!("`{k}` {why}")));
     let env =
         make_env(&cfg.env, &cfg.env_config).map_err(|e| ConfigError(format!("`env`/`env_config`: {e}")))?;

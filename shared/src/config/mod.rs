@@ -5,7 +5,7 @@
 
 mod load;
 
-pub use load::{load, validate, ConfigError, PRESETS};
+pub use load::{load, load_for_process, ConfigError};
 
 use crate::env::EnvConfig;
 use crate::repr::ReprConfig;

@@ -81,6 +81,21 @@ pub struct Ant {
     joints: Vec<(MultibodyJointHandle, RigidBodyHandle, RigidBodyHandle)>,
 }
 
+/// An undamped dynamic body at `at` (ant.xml's bodies have no damping of their own).
+fn free_body(at: Vector) -> RigidBodyBuilder {
+    RigidBodyBuilder::dynamic().translation(at).linear_damping(0.0).angular_damping(0.0).can_sleep(false)
+}
+
+/// A leg segment: a body at `at` with a capsule from there to `at + end`.
+fn insert_limb(world: &mut PhysicsWorld, at: Vector, end: Vector) -> RigidBodyHandle {
+    let body = world.insert_body(free_body(at));
+    world.insert_collider(
+        ColliderBuilder::capsule_from_endpoints(Vector::ZERO, end, CAPSULE_RADIUS).density(5.0).friction(1.0),
+        Some(body),
+    );
+    body
+}
+
 impl Ant {
     /// The Ant on a flat floor; `solver_iterations` defaults to 2.
     pub fn new(config: &EnvConfig) -> Result<Self, EnvError> {
@@ -103,13 +118,7 @@ impl Ant {
             RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -0.5)),
             ColliderBuilder::cuboid(50.0, 50.0, 0.5).friction(1.0),
         );
-        let torso = world.insert_body(
-            RigidBodyBuilder::dynamic()
-                .translation(Vector::new(0.0, 0.0, START_HEIGHT))
-                .linear_damping(0.0)
-                .angular_damping(0.0)
-                .can_sleep(false),
-        );
+        let torso = world.insert_body(free_body(Vector::new(0.0, 0.0, START_HEIGHT)));
         world.insert_collider(ColliderBuilder::ball(0.25).density(5.0), Some(torso));
         let init = init_joint_angles();
         let mut joints = Vec::new();
@@ -126,23 +135,7 @@ impl Ant {
                 Some(torso),
             );
             let hip_at = Vector::new(dx, dy, START_HEIGHT);
-            let thigh = world.insert_body(
-                RigidBodyBuilder::dynamic()
-                    .translation(hip_at)
-                    .linear_damping(0.0)
-                    .angular_damping(0.0)
-                    .can_sleep(false),
-            );
-            world.insert_collider(
-                ColliderBuilder::capsule_from_endpoints(
-                    Vector::ZERO,
-                    Vector::new(dx, dy, 0.0),
-                    CAPSULE_RADIUS,
-                )
-                .density(5.0)
-                .friction(1.0),
-                Some(thigh),
-            );
+            let thigh = insert_limb(&mut world, hip_at, Vector::new(dx, dy, 0.0));
             let hip = RevoluteJointBuilder::new(Vector::Z)
                 .local_anchor1(Vector::new(dx, dy, 0.0))
                 .local_anchor2(Vector::ZERO)
@@ -152,23 +145,7 @@ impl Ant {
             joints.push((hh, thigh, torso));
 
             let ankle_at = hip_at + Vector::new(dx, dy, 0.0);
-            let shin = world.insert_body(
-                RigidBodyBuilder::dynamic()
-                    .translation(ankle_at)
-                    .linear_damping(0.0)
-                    .angular_damping(0.0)
-                    .can_sleep(false),
-            );
-            world.insert_collider(
-                ColliderBuilder::capsule_from_endpoints(
-                    Vector::ZERO,
-                    Vector::new(2.0 * dx, 2.0 * dy, 0.0),
-                    CAPSULE_RADIUS,
-                )
-                .density(5.0)
-                .friction(1.0),
-                Some(shin),
-            );
+            let shin = insert_limb(&mut world, ankle_at, Vector::new(2.0 * dx, 2.0 * dy, 0.0));
             let axis = Vector::new(leg.ankle_axis.0, leg.ankle_axis.1, 0.0).normalize();
             let (lo, hi) =
                 if leg.ankle_sign > 0.0 { (30.0 * DEG, 70.0 * DEG) } else { (-70.0 * DEG, -30.0 * DEG) };

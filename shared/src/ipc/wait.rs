@@ -2,6 +2,7 @@
 
 use super::transport::TransportError;
 use iceoryx2::port::listener::Listener;
+use iceoryx2::waitset::WaitSetRunResult;
 use iceoryx2::prelude::*;
 use std::time::Duration;
 
@@ -63,4 +64,3 @@ impl Waiter {
     }
 }
 
-pub use iceoryx2::waitset::WaitSetRunResult;

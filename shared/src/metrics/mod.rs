@@ -32,6 +32,14 @@ struct Live {
     last_sent: Instant,
 }
 
+/// The named fields of a record written as a JSON object (`json!({...})`); anything else gives none.
+pub fn fields(value: Value) -> Map<String, Value> {
+    match value {
+        Value::Object(map) => map,
+        _ => Map::new(),
+    }
+}
+
 /// A process that sent nothing for this long sends a heartbeat at its next [`MetricsWriter::beat`].
 pub const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
 

@@ -111,7 +111,7 @@ mod tests {
         assert_eq!(first[0].get("absent"), &Value::Null);
         use std::io::Write;
         let mut f = std::fs::OpenOptions::new().append(true).open(&path).unwrap();
-        f.write_all(line(2)[10..].as_bytes()).unwrap();
+        f.write_all(&line(2).as_bytes()[10..]).unwrap();
         f.write_all(b"not json\n").unwrap();
         let second = tail.read(&path);
         assert_eq!(second.iter().map(|r| r.step).collect::<Vec<_>>(), vec![2]);

@@ -1,62 +1,46 @@
 //! System tests: real `arcrl up` runs with real actor and learner processes over iceoryx2.
 
-use serde_json::Value;
-use std::path::Path;
-use std::process::Command;
-
-fn records(run_dir: &Path) -> Vec<Value> {
-    let text = std::fs::read_to_string(run_dir.join("metrics.jsonl")).expect("metrics.jsonl");
-    text.lines().map(|l| serde_json::from_str(l).expect("a JSON line")).collect()
-}
-
-fn shm_files(prefix: &str) -> Vec<String> {
-    std::fs::read_dir("/dev/shm")
-        .map(|rd| {
-            rd.flatten()
-                .map(|e| e.file_name().to_string_lossy().to_string())
-                .filter(|n| n.starts_with(prefix))
-                .collect()
-        })
-        .unwrap_or_default()
-}
+use arcrl_shared::metrics::Record;
+use arcrl_tests::{arcrl, finish, learner_iterations, TestRun};
+use std::collections::{HashMap, HashSet};
 
 #[test]
 fn two_actor_processes_train_nav2d_wall_through_shared_memory() {
-    let dir = tempfile::tempdir().unwrap();
-    let run_dir = dir.path().join("run");
-    let prefix = format!("test{}_sys_", std::process::id());
-    let out = Command::new(env!("CARGO_BIN_EXE_arcrl"))
-        .args(["up", "nav2d-wall", "--actors", "2", "--quiet", "--verify-zero-copy", "--run-dir"])
-        .arg(&run_dir)
-        .args(["--set", "iterations=30", "--set", "eval_every=30", "--set", "seed=3"])
-        // Lag 0 with one batch per actor and version makes the run independent of timing, so the
-        // learning threshold below is deterministic (a loaded CI machine changed lags before).
-        .args(["--set", "pipeline.max_policy_lag=0", "--set", "pipeline.batches_per_version=1"])
-        .args(["--set", &format!("pipeline.prefix={prefix}"), "--set", "repr.enabled=false"])
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "arcrl up failed: {}", String::from_utf8_lossy(&out.stderr));
-    let recs = records(&run_dir);
-    let iterations: Vec<&Value> =
-        recs.iter().filter(|r| r["process"] == "learner" && r["kind"] == "iteration").collect();
+    let run = TestRun::new("sys");
+    run.up_to_end(
+        "nav2d-wall",
+        &[
+            "iterations=30",
+            "eval_every=30",
+            "seed=3",
+            // Lag 0 with one batch per actor and version makes the run independent of timing, so
+            // the learning threshold below is deterministic (a loaded CI machine changed lags before).
+            "pipeline.max_policy_lag=0",
+            "pipeline.batches_per_version=1",
+            "repr.enabled=false",
+        ],
+        &["--actors", "2", "--verify-zero-copy"],
+    );
+    let recs = run.records();
+    let iterations = learner_iterations(&recs);
     assert_eq!(iterations.len(), 30, "one record per iteration");
 
     // Learning across processes: from ≈0.1 (random policy) to clearly better in 30 iterations.
-    let first = iterations[0]["success_rate"].as_f64().unwrap();
-    let last = iterations[29]["eval_success_rate"].as_f64().unwrap();
+    let first = iterations[0].f64("success_rate").unwrap();
+    let last = iterations[29].f64("eval_success_rate").unwrap();
     assert!(last >= 0.35 && last > first + 0.2, "success {first} → {last}");
 
     // Zero copy: every batch the learner used was read in place from the run's shared memory,
     // and its bytes hash to what the actor computed when it wrote them.
-    let mut sent = std::collections::HashMap::new();
-    for r in recs.iter().filter(|r| r["kind"] == "batch") {
-        sent.insert((r["actor_id"].as_u64().unwrap(), r["seq"].as_u64().unwrap()), r["checksum"].clone());
+    let mut sent = HashMap::new();
+    for r in recs.iter().filter(|r| r.kind == "batch") {
+        sent.insert((r.u64("actor_id").unwrap(), r.u64("seq").unwrap()), r.get("checksum").clone());
     }
-    let mut actors_seen = std::collections::HashSet::new();
+    let mut actors_seen = HashSet::new();
     for it in &iterations {
-        for u in it["used"].as_array().expect("used batches recorded") {
+        for u in it.get("used").as_array().expect("used batches recorded") {
             let shm = u["shm_file"].as_str().expect("payload mapped from a /dev/shm file");
-            assert!(shm.starts_with(&format!("/dev/shm/{prefix}")), "payload in {shm}");
+            assert!(shm.starts_with(&format!("/dev/shm/{}", run.prefix)), "payload in {shm}");
             assert_eq!(u["checksum_used"], u["checksum_sent"], "bytes changed on the way: {u}");
             let key = (u["actor_id"].as_u64().unwrap(), u["seq"].as_u64().unwrap());
             assert_eq!(sent.get(&key), Some(&u["checksum_used"]), "actor's own record of {key:?}");
@@ -64,11 +48,11 @@ fn two_actor_processes_train_nav2d_wall_through_shared_memory() {
         }
     }
     assert_eq!(actors_seen.len(), 2, "both actors contributed");
-    assert!(shm_files(&prefix).is_empty(), "left behind: {:?}", shm_files(&prefix));
+    run.assert_no_leftovers();
 
     // The same numbers in TensorBoard event files: one per process, every record's CRCs valid,
     // one `iteration/return_mean` scalar per iteration.
-    let tb = run_dir.join("tensorboard/learner");
+    let tb = run.dir.tensorboard("learner");
     let file = std::fs::read_dir(&tb).unwrap().next().expect("a learner event file").unwrap().path();
     assert!(file.file_name().unwrap().to_string_lossy().starts_with("events.out.tfevents."));
     let events = arcrl_shared::tensorboard::read_records(&file).unwrap();
@@ -76,27 +60,21 @@ fn two_actor_processes_train_nav2d_wall_through_shared_memory() {
     let with_tag = events.iter().filter(|e| e.windows(tag.len()).any(|w| w == tag)).count();
     assert_eq!(with_tag, 30, "return scalars in {}", file.display());
     for p in ["actor-0", "actor-1", "up"] {
-        assert!(run_dir.join("tensorboard").join(p).is_dir(), "no event file of {p}");
+        assert!(run.dir.tensorboard(p).is_dir(), "no event file of {p}");
     }
 
     // The dashboard replays the finished run: final iteration, every process, finished.
-    let out = Command::new(env!("CARGO_BIN_EXE_arcrl"))
-        .args(["monitor", "--snapshot"])
-        .arg(&run_dir)
-        .output()
-        .unwrap();
-    let frame = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let frame = run.monitor_snapshot();
     for want in ["iteration 30/30", "finished", "actor-0", "actor-1", "learner", "eval"] {
         assert!(frame.contains(want), "`{want}` not in the monitor frame:\n{frame}");
     }
-    assert!(shm_files(&prefix).is_empty(), "the monitor of a finished run created {:?}", shm_files(&prefix));
+    assert!(run.leftover_files().is_empty(), "the monitor of a finished run created {:?}", run.leftover_files());
 
     // Learning curves as PNGs.
-    let out = Command::new(env!("CARGO_BIN_EXE_arcrl")).arg("plot").arg(&run_dir).output().unwrap();
+    let out = arcrl().arg("plot").arg(run.path()).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     for name in ["return", "success", "kl", "entropy", "lag"] {
-        let path = run_dir.join("plots").join(format!("{name}.png"));
+        let path = run.dir.plot(&format!("{name}.png"));
         let decoder = png::Decoder::new(std::fs::File::open(&path).unwrap());
         let info = decoder.read_info().unwrap().info().clone();
         assert!(
@@ -111,24 +89,18 @@ fn two_actor_processes_train_nav2d_wall_through_shared_memory() {
 
 #[test]
 fn impossible_config_is_refused_before_any_process_starts() {
-    let dir = tempfile::tempdir().unwrap();
-    let run_dir = dir.path().join("run");
+    let run = TestRun::new("bad");
     for (arg, key) in [
         ("pipeline.actors=0", "pipeline.actors"),
         ("env_config.epsilon=-1", "epsilon"),
         ("no_such_key=1", "no_such_key"),
         ("iterations=\"many\"", "iterations"),
     ] {
-        let out = Command::new(env!("CARGO_BIN_EXE_arcrl"))
-            .args(["up", "nav2d-wall", "--quiet", "--run-dir"])
-            .arg(&run_dir)
-            .args(["--set", arg])
-            .output()
-            .unwrap();
+        let out = run.up_command("nav2d-wall", &[arg], &[]).output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success(), "{arg} accepted");
         assert!(err.contains(key), "error for {arg} does not name {key}: {err}");
-        assert!(!run_dir.join("logs").exists(), "processes were started for {arg}");
+        assert!(!run.dir.logs().exists(), "processes were started for {arg}");
     }
 }
 
@@ -141,22 +113,22 @@ fn representation_server_refits_and_serves_phi_during_a_run() {
     use arcrl_shared::phi::{PhiClient, PhiError};
     use arcrl_shared::repr::ReprConfig;
     use std::time::{Duration, Instant};
-    let dir = tempfile::tempdir().unwrap();
-    let run_dir = dir.path().join("run");
-    let prefix = format!("test{}_rep_", std::process::id());
-    let mut up = Command::new(env!("CARGO_BIN_EXE_arcrl"))
-        .args(["up", "nav2d-wall", "--actors", "2", "--quiet", "--run-dir"])
-        .arg(&run_dir)
-        .args(["--set", "iterations=40", "--set", "eval_every=0", "--set", "seed=1"])
-        .args(["--set", "repr.refit_min_new_trajectories=200", "--set", "repr.steps_per_refit=200"])
-        .args(["--set", "repr.max_request_states=1000"])
-        .args(["--set", &format!("pipeline.prefix={prefix}")])
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let run = TestRun::new("rep");
+    let up = run.up(
+        "nav2d-wall",
+        &[
+            "iterations=40",
+            "eval_every=0",
+            "seed=1",
+            "repr.refit_min_new_trajectories=200",
+            "repr.steps_per_refit=200",
+            "repr.max_request_states=1000",
+        ],
+        &["--actors", "2"],
+    );
 
     // Another process's view: a client on the run's prefix.
-    let t = Transport::new(&prefix, "test-client", Limits { actors: 2 }).unwrap();
+    let t = Transport::new(&run.prefix, "test-client", Limits { actors: 2 }).unwrap();
     let mut client = PhiClient::new(&t, 2, &ReprConfig::default()).unwrap();
     let start = Instant::now();
     let first = loop {
@@ -203,26 +175,22 @@ fn representation_server_refits_and_serves_phi_during_a_run() {
     drop(client);
     drop(t);
 
-    let status = up.wait().unwrap();
-    let mut err = String::new();
-    std::io::Read::read_to_string(up.stderr.as_mut().unwrap(), &mut err).unwrap();
-    assert!(status.success(), "arcrl up failed: {err}");
-    let recs = records(&run_dir);
-    let refits: Vec<&Value> =
-        recs.iter().filter(|r| r["process"] == "repserver" && r["kind"] == "refit").collect();
+    finish(up);
+    let recs = run.records();
+    let refits: Vec<&Record> = recs.iter().filter(|r| r.is("repserver", "refit")).collect();
     assert!(refits.len() >= 3, "{} refits", refits.len());
     for (i, r) in refits.iter().enumerate() {
-        assert_eq!(r["version"].as_u64(), Some(i as u64 + 1), "versions count up: {r}");
-        assert!(r["val_loss"].as_f64().is_some_and(f64::is_finite), "validation loss reported: {r}");
+        assert_eq!(r.u64("version"), Some(i as u64 + 1), "versions count up: {r:?}");
+        assert!(r.f64("val_loss").is_some_and(f64::is_finite), "validation loss reported: {r:?}");
     }
-    assert!(refits.last().unwrap()["refused"].as_u64().unwrap() >= 3);
-    assert!(shm_files(&prefix).is_empty(), "shared memory left: {:?}", shm_files(&prefix));
+    assert!(refits.last().unwrap().u64("refused").unwrap() >= 3);
+    run.assert_no_leftovers();
 
     // `arcrl embed` reads the newest φ checkpoint; bad input is an error naming the line.
     let embed = |input: &str| {
-        let mut c = Command::new(env!("CARGO_BIN_EXE_arcrl"))
+        let mut c = arcrl()
             .arg("embed")
-            .arg(&run_dir)
+            .arg(run.path())
             .stdin(std::process::Stdio::piped())
             .stdout(std::process::Stdio::piped())
             .stderr(std::process::Stdio::piped())

@@ -1,0 +1,123 @@
+//! The learner's batch inbox: receives rollout batches from every actor (held in place in shared
+//! memory, never copied), validates them, drops those that became too old, and hands out one
+//! iteration's worth in a fixed order.
+//!
+//! Policy lag is handled as [`arcrl_shared::config::PipelineConfig`] documents: batches at most
+//! `max_policy_lag` versions old are used with importance correction, older ones are discarded and
+//! counted; both show in `metrics.jsonl` (`lag_*`, `discarded`).
+
+use anyhow::Result;
+use arcrl_shared::env::EnvSpec;
+use arcrl_shared::ipc::{Limits, RolloutHeader, RolloutSubscriber, Transport, Waiter, Wake};
+use arcrl_shared::metrics::{fields, MetricsWriter};
+use arcrl_shared::rollout::RolloutLayout;
+use iceoryx2::prelude::ipc as ipc_service;
+use iceoryx2::sample::Sample;
+use serde_json::json;
+use std::collections::VecDeque;
+use std::time::Duration;
+
+/// A rollout batch as received: the sample stays in the actor's shared memory until dropped.
+pub type RolloutSample = Sample<ipc_service::Service, [f32], RolloutHeader>;
+
+/// Receives, validates and holds rollout batches until an iteration takes them.
+pub struct BatchInbox {
+    subscriber: RolloutSubscriber,
+    ready: Waiter,
+    held: VecDeque<RolloutSample>,
+    spec: EnvSpec,
+    limits: Limits,
+    /// Batches dropped because they became older than the largest accepted policy lag.
+    pub discarded: u64,
+    /// Batches refused as malformed (wrong shape, version from the future).
+    pub rejected: u64,
+}
+
+impl BatchInbox {
+    /// Subscribes to the run's rollouts for environment `spec`; the counters continue from a
+    /// resumed learner's.
+    pub fn new(t: &Transport, spec: EnvSpec, limits: Limits, discarded: u64, rejected: u64) -> Result<Self> {
+        Ok(Self {
+            subscriber: t.rollout_subscriber()?,
+            ready: Waiter::new(t.listener("arcrl/rollouts/ready")?)?,
+            held: VecDeque::new(),
+            spec,
+            limits,
+            discarded,
+            rejected,
+        })
+    }
+
+    /// Takes everything that has arrived, keeping at most what the service lets a subscriber
+    /// borrow, and refuses (with a `rejected` record) batches the learner at `version` cannot use.
+    pub fn receive(&mut self, version: u64, metrics: &mut MetricsWriter) -> Result<()> {
+        while self.held.len() < self.limits.borrowed() {
+            let Some(s) = self.subscriber.receive().map_err(|e| anyhow::anyhow!("rollout receive: {e:?}"))?
+            else {
+                break;
+            };
+            let h = *s.user_header();
+            let problem = match h.layout(s.payload().len()) {
+                Err(e) => Some(e),
+                Ok(l) if l != RolloutLayout::for_spec(&self.spec, l.n_traj) => {
+                    Some(format!("batch of shape {l:?} does not match environment {}", self.spec.name))
+                }
+                Ok(_) if h.policy_version > version => {
+                    Some(format!("policy version {} is from the future (learner at {version})", h.policy_version))
+                }
+                Ok(_) => None,
+            };
+            if let Some(why) = problem {
+                self.rejected += 1;
+                eprintln!("learner: rejected a rollout: {why}");
+                metrics.write(
+                    "rejected",
+                    version,
+                    fields(json!({"actor_id": h.actor_id, "seq": h.seq, "reason": why})),
+                )?;
+                continue;
+            }
+            self.held.push_back(s);
+        }
+        Ok(())
+    }
+
+    /// Drops what became older than `max_lag` versions now that the learner is at `version`.
+    pub fn drop_stale(&mut self, version: u64, max_lag: u64) {
+        let mut discarded = 0;
+        self.held.retain(|s| {
+            let old = version - s.user_header().policy_version > max_lag;
+            discarded += old as u64;
+            !old
+        });
+        self.discarded += discarded;
+    }
+
+    /// Whether at least `trajectories` trajectories are held.
+    pub fn has(&self, trajectories: usize) -> bool {
+        self.held.iter().map(|s| s.user_header().n_traj as usize).sum::<usize>() >= trajectories
+    }
+
+    /// Blocks until an actor announces a batch, `timeout`, or a termination request.
+    pub fn wait(&self, timeout: Duration) -> Result<Wake> {
+        Ok(self.ready.wait(timeout)?)
+    }
+
+    /// Whole batches, oldest first, until they hold at least `trajectories` trajectories (call
+    /// after [`Self::has`]); sorted by (version, actor, incarnation, seq) so that the update does
+    /// not depend on arrival order (float sums).
+    pub fn take(&mut self, trajectories: usize) -> Vec<RolloutSample> {
+        let mut taken = Vec::new();
+        let mut got = 0;
+        while got < trajectories {
+            let Some(s) = self.held.pop_front() else { break };
+            got += s.user_header().n_traj as usize;
+            taken.push(s);
+        }
+        taken.sort_by_key(|s| {
+            let h = s.user_header();
+            (h.policy_version, h.actor_id, h.incarnation, h.seq)
+        });
+        taken
+    }
+}

@@ -1,0 +1,213 @@
+//! Faults in real runs: processes killed with SIGKILL while `arcrl up` supervises them, a run
+//! stopped and resumed, and the shared memory of a run readable by its user only.
+
+use arcrl_shared::metrics::Record;
+use arcrl_tests::{arcrl, exists, finish, learner_iterations, sigkill, TestRun};
+use std::collections::HashMap;
+use std::os::unix::fs::PermissionsExt;
+use std::time::{Duration, Instant};
+
+/// Each iteration 1..=n logged exactly once, with counters that never go back.
+fn assert_iterations_continuous(recs: &[Record], n: u64) {
+    let its = learner_iterations(recs);
+    let steps: Vec<u64> = its.iter().map(|r| r.step).collect();
+    assert_eq!(steps, (1..=n).collect::<Vec<_>>(), "iterations logged once each, in order");
+    for w in its.windows(2) {
+        for k in ["env_steps", "elapsed_s"] {
+            let (a, b) = (w[0].f64(k).unwrap(), w[1].f64(k).unwrap());
+            assert!(b > a, "{k} went from {a} to {b} at iteration {}", w[1].step);
+        }
+    }
+}
+
+const NAV: [&str; 5] = [
+    "eval_every=10",
+    "repr.enabled=false",
+    "pipeline.max_policy_lag=0",
+    "pipeline.batches_per_version=1",
+    "seed=5",
+];
+
+#[test]
+fn learner_killed_resumes_losing_at_most_one_iteration_and_a_stopped_run_resumes() {
+    let run = TestRun::new("lk");
+    let mut sets = NAV.to_vec();
+    sets.push("iterations=40");
+    let child = run.up("nav2d-wall", &sets, &[]);
+    run.wait_for_iteration(12);
+
+    // The run's shared memory and iceoryx2 files belong to its user alone.
+    let live = run.leftover_files();
+    assert!(live.iter().any(|p| p.starts_with("/dev/shm")), "no shared memory while running: {live:?}");
+    for p in &live {
+        let mode = std::fs::metadata(p).unwrap().permissions().mode();
+        assert_eq!(mode & 0o077, 0, "{} has mode {:o}", p.display(), mode & 0o777);
+    }
+
+    // The dashboard attaches to the live run and hears every process's heartbeat.
+    let frame = run.monitor_snapshot();
+    assert!(frame.contains("LIVE"), "not live:\n{frame}");
+    for p in ["actor-0", "actor-1", "learner"] {
+        assert!(frame.lines().any(|l| l.contains(p) && l.contains("alive")), "{p} not alive:\n{frame}");
+    }
+
+    let pid = run.pid_of("learner").expect("learner spawn record");
+    let logged_before = learner_iterations(&run.records()).len() as u64;
+    assert!(sigkill(pid));
+    finish(child);
+    let recs = run.records();
+    let resume: Vec<&Record> = recs.iter().filter(|r| r.kind == "resume").collect();
+    assert_eq!(resume.len(), 1, "one resume");
+    let from = resume[0].u64("version").unwrap();
+    assert!(
+        from >= logged_before,
+        "resumed at {from}, but {logged_before} iterations were logged before the kill"
+    );
+    assert!(recs.iter().any(|r| r.kind == "restart" && r.str("name") == Some("learner")), "restart recorded");
+    assert_iterations_continuous(&recs, 40);
+    let last = learner_iterations(&recs)[39].f64("eval_success_rate").unwrap();
+    let first = learner_iterations(&recs)[0].f64("success_rate").unwrap();
+    assert!(last > first + 0.2, "learning went on across the kill: {first} → {last}");
+    run.assert_no_leftovers();
+
+    // A fresh run refuses a directory that already holds one.
+    let out = arcrl().args(["up", "nav2d-wall", "--quiet", "--run-dir"]).arg(run.path()).output().unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--resume"));
+
+    // The finished run, resumed for 10 more iterations, continues its metrics without a gap.
+    let out =
+        arcrl().args(["up", "--quiet", "--resume"]).arg(run.path()).args(["--set", "iterations=50"]).output().unwrap();
+    assert!(out.status.success(), "resume failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert_iterations_continuous(&run.records(), 50);
+    // Resuming a completed run without more iterations is refused, saying how to continue.
+    let out = arcrl().args(["up", "--quiet", "--resume"]).arg(run.path()).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("iterations=<more>"), "{err}");
+}
+
+/// Final skill of a nav2d-wall run: the mean of its last three evaluations.
+fn final_success(recs: &[Record]) -> f64 {
+    let evals: Vec<f64> = learner_iterations(recs).iter().filter_map(|r| r.f64("eval_success_rate")).collect();
+    assert!(evals.len() >= 3, "{} evaluations", evals.len());
+    evals[evals.len() - 3..].iter().sum::<f64>() / 3.0
+}
+
+#[test]
+fn actors_killed_at_random_are_restarted_and_training_goes_on() {
+    let sets = [
+        "iterations=100",
+        "eval_every=10",
+        "eval_episodes=100",
+        "repr.enabled=false",
+        "seed=11",
+        "pipeline.actors=4",
+        "pipeline.max_policy_lag=1",
+        "pipeline.batches_per_version=2",
+    ];
+    let calm_run = TestRun::new("ac");
+    calm_run.up_to_end("nav2d-wall", &sets, &[]);
+    let calm = final_success(&calm_run.records());
+
+    let run = TestRun::new("ak");
+    let child = run.up("nav2d-wall", &sets, &["--verify-zero-copy"]);
+    // A fixed schedule of kills (iteration, actor), drawn once from a seeded generator.
+    let mut rng = arcrl_shared::rng::Rng::new(2024);
+    let mut kills = 0;
+    for at in [10, 25, 40, 55, 70] {
+        run.wait_for_iteration(at);
+        let victim = format!("actor-{}", rng.below(4));
+        if run.pid_of(&victim).is_some_and(sigkill) {
+            kills += 1;
+        }
+        std::thread::sleep(Duration::from_millis(rng.below(300) as u64));
+    }
+    finish(child);
+    let recs = run.records();
+    let restarts = recs.iter().filter(|r| r.kind == "restart" && r.str("name").unwrap().starts_with("actor"));
+    assert!(kills >= 4, "only {kills} kills landed");
+    assert_eq!(restarts.count(), kills, "every kill shows as a restart in the metrics");
+    assert_iterations_continuous(&recs, 100);
+    // Nothing half-written by a dying actor was used: every batch the learner took hashes to what
+    // its actor recorded after writing it completely.
+    let mut sent = HashMap::new();
+    for r in recs.iter().filter(|r| r.kind == "batch") {
+        let key = (r.u64("actor_id"), r.u64("incarnation"), r.u64("seq"));
+        sent.insert(key, r.get("checksum").clone());
+    }
+    for it in learner_iterations(&recs) {
+        for u in it.get("used").as_array().expect("used batches recorded") {
+            let key = (u["actor_id"].as_u64(), u["incarnation"].as_u64(), u["seq"].as_u64());
+            assert_eq!(sent.get(&key), Some(&u["checksum_used"]), "batch {key:?} as used: {u}");
+        }
+    }
+    let disturbed = final_success(&recs);
+    eprintln!("final success: {calm:.3} undisturbed, {disturbed:.3} with {kills} actor kills");
+    // Undisturbed runs of these settings with seeds 11–14 gave 0.90, 0.88, 0.87, 0.81: a spread
+    // of about ±0.05, so a loss of more than 0.15 is not noise.
+    assert!(disturbed >= calm - 0.15, "success {disturbed:.2} with kills vs {calm:.2} without");
+    run.assert_no_leftovers();
+}
+
+#[test]
+fn representation_server_killed_consumers_keep_phi_and_take_the_next_version() {
+    let run = TestRun::new("rk");
+    let sets = [
+        "iterations=80",
+        "eval_every=0",
+        "seed=2",
+        "shaping.warmup_iterations=5",
+        "repr.refit_min_new_trajectories=200",
+        "repr.steps_per_refit=100",
+    ];
+    let child = run.up("nav2d-wall-shaped", &sets, &[]);
+    let shaped = |recs: &[Record]| -> Vec<(u64, Option<u64>)> {
+        learner_iterations(recs).iter().map(|r| (r.step, r.u64("shaping_phi_version"))).collect()
+    };
+    let deadline = Instant::now() + Duration::from_secs(300);
+    let killed_at = loop {
+        let recs = run.records();
+        if let Some(&(it, Some(v))) = shaped(&recs).last() {
+            if v >= 1 {
+                assert!(sigkill(run.pid_of("repserver").unwrap()));
+                break (it, v);
+            }
+        }
+        assert!(Instant::now() < deadline, "no shaped iteration");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    finish(child);
+    let recs = run.records();
+    assert!(recs.iter().any(|r| r.kind == "restart" && r.str("name") == Some("repserver")), "restart recorded");
+    let after: Vec<(u64, Option<u64>)> =
+        shaped(&recs).into_iter().filter(|(it, _)| *it > killed_at.0).collect();
+    assert!(!after.is_empty());
+    assert!(
+        after.iter().all(|(_, v)| v.is_some_and(|v| v >= killed_at.1)),
+        "the learner kept shaping with the last φ: {after:?}"
+    );
+    let newest = after.iter().filter_map(|(_, v)| *v).max().unwrap();
+    assert!(newest > killed_at.1, "no φ after v{} reached the learner: {after:?}", killed_at.1);
+    run.assert_no_leftovers();
+}
+
+#[test]
+fn processes_of_a_killed_supervisor_stop_instead_of_lingering() {
+    let run = TestRun::new("uk");
+    let mut sets = NAV.to_vec();
+    sets.push("iterations=100000");
+    let mut child = run.up("nav2d-wall", &sets, &[]);
+    run.wait_for_iteration(3);
+    let pids: Vec<i32> = ["learner", "actor-0", "actor-1"].iter().map(|n| run.pid_of(n).unwrap()).collect();
+    child.kill().unwrap(); // SIGKILL: `arcrl up` gets no chance to stop anything
+    child.wait().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while pids.iter().any(|&p| exists(p)) {
+        assert!(Instant::now() < deadline, "processes of the killed supervisor still run");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // `arcrl up` did not live to remove its node-counter segment; nothing else is left.
+    for f in run.leftover_files() {
+        assert!(f.to_string_lossy().ends_with("global_mgmt"), "left behind: {}", f.display());
+        let _ = std::fs::remove_file(f);
+    }
+}
