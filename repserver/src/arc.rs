@@ -6,7 +6,7 @@ use arcrl_shared::nn::{Adam, Dense, Mlp, MlpWork, Rows};
 use arcrl_shared::repr::{phi_network, ReprConfig};
 use arcrl_shared::rng::Rng;
 
-/// φ: parameters, optimiser state and version.
+/// φ: network, parameters and optimiser state.
 pub struct Phi {
     /// The network: state → latent.
     pub mlp: Mlp,
@@ -14,8 +14,6 @@ pub struct Phi {
     pub params: Vec<f32>,
     /// Optimiser state, kept across refits (warm start).
     pub adam: Adam,
-    /// Refits so far.
-    pub version: u64,
     work: MlpWork,
     z: Vec<f32>,
     grad_z: Vec<f32>,
@@ -28,16 +26,7 @@ impl Phi {
         let mlp = phi_network(state_dim, cfg);
         let params = mlp.init(rng, 1.0);
         let adam = Adam::new(params.len(), cfg.lr);
-        Self {
-            mlp,
-            params,
-            adam,
-            version: 0,
-            work: MlpWork::default(),
-            z: vec![],
-            grad_z: vec![],
-            grad: vec![],
-        }
+        Self { mlp, params, adam, work: MlpWork::default(), z: vec![], grad_z: vec![], grad: vec![] }
     }
 
     /// Embeddings of `states` into `out` (`rows × latent_dim`).
@@ -99,7 +88,6 @@ impl Phi {
             self.adam.step(&mut self.params, &self.grad);
             last = (sum / b as f64) as f32;
         }
-        self.version += 1;
         last
     }
 }

@@ -1,0 +1,57 @@
+//! The predictive baseline: ‖dec(φ(s_t)) − ŝ_t‖² + ‖f(φ(s_t), a_t) − φ(s_{t+1})‖², a latent
+//! forward model f with a reconstruction of the standardised state ŝ (without it, a constant φ
+//! predicts itself perfectly).
+
+use super::baseline::Objective;
+use super::net::{forward_model_term, mse, Minibatch, Net, Standardiser};
+use arcrl_shared::repr::{Method, ReprConfig};
+use arcrl_shared::rng::Rng;
+
+/// The predictive baseline's decoder z → ŝ and latent forward model (z_t, a_t) → z_{t+1}.
+pub(super) struct Predictive {
+    decoder: Net,
+    forward_model: Net,
+}
+
+impl Objective for Predictive {
+    const METHOD: Method = Method::Predictive;
+
+    fn new(sd: usize, ad: usize, cfg: &ReprConfig, rng: &mut Rng) -> Self {
+        let (k, h) = (cfg.latent_dim, &cfg.hidden);
+        let decoder = Net::new(Net::mlp(k, h, sd), rng, cfg.lr);
+        let forward_model = Net::new(Net::mlp(k + ad, h, k), rng, cfg.lr);
+        Self { decoder, forward_model }
+    }
+
+    fn loss_and_grad(&mut self, enc: &mut Net, batch: &Minibatch, norm: &Standardiser, _: &mut Rng) -> f32 {
+        let tr = &batch.tr;
+        let (z, mut dz, fwd) = forward_model_term(enc, &mut self.forward_model, tr, 1.0);
+        let nk = z.len() / 2;
+        let target = norm.apply(&tr.states);
+        let rows = tr.states.len() / enc.mlp.input_dim();
+        let (recon, g) = mse(&self.decoder.forward(&z[..nk]), &target, rows, 1.0);
+        let d = self.decoder.backward(&g);
+        dz[..nk].iter_mut().zip(&d).for_each(|(a, b)| *a += b);
+        enc.backward(&dz);
+        recon + fwd
+    }
+
+    fn nets(&self) -> Vec<(&'static str, &Net)> {
+        vec![("aux", &self.decoder), ("forward_model", &self.forward_model)]
+    }
+
+    fn nets_mut(&mut self) -> Vec<(&'static str, &mut Net)> {
+        vec![("aux", &mut self.decoder), ("forward_model", &mut self.forward_model)]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::baseline::assert_gradient_matches_finite_differences;
+    use super::*;
+
+    #[test]
+    fn gradient_matches_finite_differences() {
+        assert_gradient_matches_finite_differences::<Predictive>(ReprConfig::default());
+    }
+}

@@ -1,0 +1,124 @@
+//! The VAE baseline: ‖dec(z) − ŝ‖² + β KL(q(z|s) ‖ N(0, I)), z = μ(s) + σ ⊙ ε, ŝ the state
+//! standardised with the training statistics of the first refit. Choice: σ is a learned
+//! state-independent vector (the paper does not give the encoder's variance head), so φ = μ is
+//! one network like every other method's.
+
+use super::baseline::Objective;
+use super::net::{mse, Minibatch, Net, Standardiser};
+use super::{params_state, restore_params};
+use arcrl_shared::nn::Adam;
+use arcrl_shared::repr::{Method, ReprConfig};
+use arcrl_shared::rng::Rng;
+use std::collections::HashMap;
+
+/// log σ² of q(z|s), one value per latent dimension, with its optimiser.
+pub(super) struct LogVar {
+    /// log σ².
+    pub(super) values: Vec<f32>,
+    adam: Adam,
+    /// Gradient of the last loss evaluation.
+    pub(super) grad: Vec<f32>,
+}
+
+impl LogVar {
+    /// σ = 1 for `k` latent dimensions, Adam at `lr`.
+    pub(super) fn new(k: usize, lr: f32) -> Self {
+        Self { values: vec![0.0; k], adam: Adam::new(k, lr), grad: vec![0.0; k] }
+    }
+
+    /// One Adam step along the gradient of the last loss evaluation.
+    pub(super) fn step(&mut self) {
+        self.adam.step(&mut self.values, &self.grad);
+    }
+
+    /// As tensors `log_var`, `log_var.adam_*`.
+    pub(super) fn state(&self) -> Vec<(String, Vec<f32>)> {
+        params_state("log_var", &self.values, &self.adam)
+    }
+
+    /// Restores what [`LogVar::state`] wrote.
+    pub(super) fn restore(&mut self, t: &mut HashMap<String, Vec<f32>>) -> Result<(), String> {
+        restore_params(t, "log_var", &mut self.values, &mut self.adam)
+    }
+}
+
+/// The VAE's decoder z → ŝ and log-variance (the encoder μ is the baseline's).
+pub(super) struct Vae {
+    decoder: Net,
+    log_var: LogVar,
+    /// Weight β of the KL term.
+    beta: f32,
+}
+
+impl Objective for Vae {
+    const METHOD: Method = Method::Vae;
+
+    fn new(sd: usize, _: usize, cfg: &ReprConfig, rng: &mut Rng) -> Self {
+        let k = cfg.latent_dim;
+        Self {
+            decoder: Net::new(Net::mlp(k, &cfg.hidden, sd), rng, cfg.lr),
+            log_var: LogVar::new(k, cfg.lr),
+            beta: cfg.vae_beta,
+        }
+    }
+
+    fn loss_and_grad(&mut self, enc: &mut Net, batch: &Minibatch, norm: &Standardiser, rng: &mut Rng) -> f32 {
+        let tr = &batch.tr;
+        let k = enc.mlp.output_dim();
+        let n = tr.states.len() / enc.mlp.input_dim();
+        let target = norm.apply(&tr.states);
+        let log_var = &self.log_var.values;
+        let mu = enc.forward(&tr.states);
+        let eps: Vec<f32> = (0..n * k).map(|_| rng.normal()).collect();
+        let sigma: Vec<f32> = log_var.iter().map(|lv| (0.5 * lv).exp()).collect();
+        let z: Vec<f32> = (0..n * k).map(|i| mu[i] + sigma[i % k] * eps[i]).collect();
+        let (recon, g) = mse(&self.decoder.forward(&z), &target, n, 1.0);
+        let dz = self.decoder.backward(&g);
+        let beta = self.beta;
+        let kl: f32 = (0..n * k)
+            .map(|i| 0.5 * (mu[i] * mu[i] + log_var[i % k].exp() - log_var[i % k] - 1.0))
+            .sum::<f32>()
+            / n as f32;
+        let dmu: Vec<f32> = (0..n * k).map(|i| dz[i] + beta * mu[i] / n as f32).collect();
+        let mut log_var_grad = vec![0.0; k];
+        for i in 0..n * k {
+            log_var_grad[i % k] += dz[i] * eps[i] * 0.5 * sigma[i % k];
+        }
+        for (g, lv) in log_var_grad.iter_mut().zip(log_var) {
+            *g += beta * 0.5 * (lv.exp() - 1.0);
+        }
+        self.log_var.grad = log_var_grad;
+        enc.backward(&dmu);
+        recon + beta * kl
+    }
+
+    fn nets(&self) -> Vec<(&'static str, &Net)> {
+        vec![("aux", &self.decoder)]
+    }
+
+    fn nets_mut(&mut self) -> Vec<(&'static str, &mut Net)> {
+        vec![("aux", &mut self.decoder)]
+    }
+
+    fn log_var(&self) -> Option<&LogVar> {
+        Some(&self.log_var)
+    }
+
+    fn log_var_mut(&mut self) -> Option<&mut LogVar> {
+        Some(&mut self.log_var)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::baseline::assert_gradient_matches_finite_differences;
+    use super::*;
+
+    #[test]
+    fn gradient_matches_finite_differences() {
+        assert_gradient_matches_finite_differences::<Vae>(ReprConfig {
+            vae_beta: 0.7,
+            ..ReprConfig::default()
+        });
+    }
+}
