@@ -7,7 +7,7 @@
 //! stops when the learner marks them finished or on SIGINT/SIGTERM.
 
 use anyhow::{Context, Result};
-use arcrl_shared::config::{self, TrainConfig};
+use arcrl_shared::config::{ProcessArgs, TrainConfig};
 use arcrl_shared::env::{make_env, EnvBatch};
 use arcrl_shared::ipc::{self, Limits, RolloutHeader, Transport, Waiter, Wake, WeightsHeader};
 use arcrl_shared::metrics::MetricsWriter;
@@ -16,27 +16,20 @@ use arcrl_shared::rng::Rng;
 use arcrl_shared::rollout::{checksum, collect, CollectWork, RolloutLayout};
 use clap::Args;
 use serde_json::json;
-use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 /// Arguments of `arcrl actor` / `arcrl-actor`.
 #[derive(Args, Debug, Clone)]
 pub struct ActorArgs {
-    /// Run config: a resolved `config.toml` (as `arcrl up` writes) or a preset name.
-    #[arg(long)]
-    pub config: String,
-    /// Override a config value, e.g. `--set pipeline.envs_per_actor=25`.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub overrides: Vec<String>,
+    /// Config and run directory.
+    #[command(flatten)]
+    pub run: ProcessArgs,
     /// This actor's id (0-based); seeds its environments and noise apart from other actors.
     #[arg(long, default_value_t = 0)]
     pub actor_id: u32,
     /// Restart count, set by the supervisor: a restarted actor draws fresh random streams.
     #[arg(long, default_value_t = 0)]
     pub incarnation: u32,
-    /// Run directory for metrics (`metrics.jsonl`).
-    #[arg(long)]
-    pub run_dir: PathBuf,
 }
 
 /// Seed of actor `id` in its `incarnation`th life: distinct for every pair.
@@ -46,8 +39,8 @@ pub fn actor_seed(run_seed: u64, id: u32, incarnation: u32) -> u64 {
 
 /// Runs an actor until the learner finishes or a termination signal arrives.
 pub fn run(args: ActorArgs) -> Result<()> {
-    let cfg = config::load_for_process(&args.config, &args.overrides, "actor")?;
-    run_with(cfg, args.actor_id, args.incarnation, &args.run_dir)
+    let cfg = args.run.load("actor")?;
+    run_with(cfg, args.actor_id, args.incarnation, &args.run.run_dir)
 }
 
 /// [`run`] on an already loaded config.

@@ -4,7 +4,7 @@
 
 use crate::checkpoint;
 use crate::inbox::BatchInbox;
-use arcrl_shared::config::{self, TrainConfig};
+use arcrl_shared::config::{ProcessArgs, TrainConfig};
 use crate::trainer::{insert_eval, is_eval_iteration};
 use crate::update::{Evaluator, Learner};
 use anyhow::{Context, Result};
@@ -16,21 +16,15 @@ use arcrl_shared::run_dir::RunDir;
 use clap::Args;
 use iceoryx2::port::update_connections::UpdateConnections;
 use serde_json::{json, Value};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 /// Arguments of `arcrl learner` / `arcrl-learner`.
 #[derive(Args, Debug, Clone)]
 pub struct LearnerArgs {
-    /// Run config: a resolved `config.toml` (as `arcrl up` writes) or a preset name.
-    #[arg(long)]
-    pub config: String,
-    /// Override a config value.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub overrides: Vec<String>,
-    /// Run directory: metrics.jsonl, checkpoints/.
-    #[arg(long)]
-    pub run_dir: PathBuf,
+    /// Config and run directory.
+    #[command(flatten)]
+    pub run: ProcessArgs,
     /// Record, for every batch used, the /dev/shm file its payload was read from and the
     /// checksum of the bytes used (the zero-copy evidence the system test checks).
     #[arg(long)]
@@ -43,8 +37,8 @@ pub struct LearnerArgs {
 
 /// Runs the learner until the configured iterations are done or a termination signal arrives.
 pub fn run(args: LearnerArgs) -> Result<()> {
-    let cfg = config::load_for_process(&args.config, &args.overrides, "learner")?;
-    run_with(cfg, &args.run_dir, args.verify_zero_copy, args.resume)
+    let cfg = args.run.load("learner")?;
+    run_with(cfg, &args.run.run_dir, args.verify_zero_copy, args.resume)
 }
 
 /// The newest learner iteration recorded in `metrics.jsonl` (0 if none).

@@ -19,7 +19,7 @@ use crate::refit::{Done, Job, PolicySnapshot, RefitWorker};
 use crate::service::{PhiModel, PhiService};
 use crate::state::{load_state, save_state};
 use anyhow::{bail, Context, Result};
-use arcrl_shared::config::{self, TrainConfig};
+use arcrl_shared::config::{ProcessArgs, TrainConfig};
 use arcrl_shared::env::{make_env, EnvSpec};
 use arcrl_shared::ipc::{
     self, Limits, RolloutSubscriber, Transport, Wake, WeightsHeader, WeightsPublisher, WeightsSubscriber,
@@ -33,31 +33,22 @@ use arcrl_shared::rollout::{RolloutLayout, RolloutView};
 use arcrl_shared::run_dir::RunDir;
 use clap::Args;
 use serde_json::json;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
 
 /// Arguments of `arcrl repserver` / `arcrl-repserver`.
 #[derive(Args, Debug, Clone)]
 pub struct RepserverArgs {
-    /// Run config: a resolved `config.toml` (as `arcrl up` writes) or a preset name.
-    #[arg(long)]
-    pub config: String,
-    /// Override a config value.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub overrides: Vec<String>,
-    /// Run directory: metrics.jsonl, checkpoints/phi.safetensors, repr/.
-    #[arg(long)]
-    pub run_dir: PathBuf,
+    /// Config and run directory.
+    #[command(flatten)]
+    pub run: ProcessArgs,
 }
 
 /// Runs the representation server until the learner finishes or a termination signal arrives.
 pub fn run(args: RepserverArgs) -> Result<()> {
-    let cfg = config::load(&args.config, &args.overrides)?;
-    if cfg.pipeline.prefix.is_empty() {
-        bail!("`pipeline.prefix` is empty: start the server with `arcrl up`, or set it with --set pipeline.prefix=...");
-    }
-    run_with(cfg, &args.run_dir)
+    let cfg = args.run.load("representation server")?;
+    run_with(cfg, &args.run.run_dir)
 }
 
 /// [`run`] on a loaded config.

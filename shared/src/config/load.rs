@@ -90,18 +90,6 @@ pub fn load(preset_or_path: &str, overrides: &[String]) -> Result<TrainConfig, C
     Ok(cfg)
 }
 
-/// The config of a process role that `arcrl up` starts (`role` names it in the error): like
-/// [`load`], and the run's iceoryx2 prefix must be set, since the role joins a run's services.
-pub fn load_for_process(config: &str, overrides: &[String], role: &str) -> Result<TrainConfig, ConfigError> {
-    let cfg = load(config, overrides)?;
-    if cfg.pipeline.prefix.is_empty() {
-        return Err(ConfigError(format!(
-            "`pipeline.prefix` is empty: start the {role} with `arcrl up`, or set it with --set pipeline.prefix=..."
-        )));
-    }
-    Ok(cfg)
-}
-
 /// Checks values that parse but are impossible.
 fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
     let bad = |k: &str, why: &str| Err(ConfigError(format!("`{k}` {why}")));

@@ -4,8 +4,10 @@
 //! overrides and validation that names the offending key.
 
 mod load;
+mod process;
 
-pub use load::{load, load_for_process, ConfigError};
+pub use load::{load, ConfigError};
+pub use process::ProcessArgs;
 
 use crate::env::EnvConfig;
 use crate::repr::ReprConfig;
