@@ -9,6 +9,8 @@ pub mod embed;
 pub mod figures;
 pub mod monitor;
 pub mod plot;
+pub mod shm;
+pub mod supervisor;
 pub mod train;
 pub mod up;
 
