@@ -5,6 +5,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 pub mod bench;
+pub mod draw;
 pub mod embed;
 pub mod figures;
 pub mod monitor;

@@ -5,9 +5,7 @@
 pub mod arc;
 pub mod dact;
 pub mod dataset;
-pub mod figures;
 pub mod methods;
-pub mod perturb;
 pub mod refit;
 pub mod server;
 pub mod service;

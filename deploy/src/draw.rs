@@ -1,0 +1,381 @@
+//! The one drawing module of the `arcrl` figures, on `plotters`: learning curves ([`line_chart`])
+//! and multi-panel scatter maps ([`scatter_panels`]) share the title, axis, tick and legend styles
+//! here, so every PNG the run command writes reads the same way: a title, titled panels, labelled
+//! axes and a legend.
+//!
+//! Text is drawn with DejaVu Sans compiled into the binary (`deploy/assets/fonts`, with its
+//! licence), so drawing needs no system font library and looks the same on every machine.
+
+use anyhow::{bail, Result};
+use plotters::coord::types::RangedCoordf64;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+use std::path::Path;
+use std::sync::OnceLock;
+
+/// An RGB colour.
+pub type Rgb = [u8; 3];
+
+/// Blue of the default palette (the first curve, the important factor).
+pub const BLUE: Rgb = [31, 119, 180];
+/// Orange of the default palette (the second curve, the secondary factor).
+pub const ORANGE: Rgb = [255, 127, 14];
+/// Green of the default palette (the third curve).
+pub const GREEN: Rgb = [44, 160, 44];
+/// Black: walls, the unperturbed state.
+pub const BLACK_RGB: Rgb = [0, 0, 0];
+/// Mid grey: the region's border.
+pub const GREY: Rgb = [150, 150, 150];
+
+const FONT_BYTES: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
+const FONT: &str = "sans-serif";
+const TITLE_SIZE: u32 = 22;
+const PANEL_TITLE_SIZE: u32 = 18;
+const AXIS_SIZE: u32 = 16;
+const TICK_SIZE: u32 = 13;
+const LEGEND_SIZE: u32 = 15;
+/// Height of a legend strip (px).
+const LEGEND_STRIP: u32 = 34;
+
+/// Registers the bundled font under the family plotters asks for; once per process, since the
+/// registry is global and `ab_glyph` draws nothing without it.
+fn register_font() -> Result<()> {
+    static REGISTERED: OnceLock<bool> = OnceLock::new();
+    let ok = *REGISTERED
+        .get_or_init(|| plotters::style::register_font(FONT, FontStyle::Normal, FONT_BYTES).is_ok());
+    if !ok {
+        bail!("the bundled DejaVu Sans (deploy/assets/fonts/DejaVuSans.ttf) is not a valid font");
+    }
+    Ok(())
+}
+
+fn colour(c: Rgb) -> RGBColor {
+    RGBColor(c[0], c[1], c[2])
+}
+
+fn text(size: u32) -> TextStyle<'static> {
+    (FONT, size).into_font().color(&BLACK)
+}
+
+/// How a legend entry is marked.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Mark {
+    /// A short line (a curve, a wall).
+    Line,
+    /// A dot (a cloud of points).
+    Dot,
+    /// A cross (a single marked point).
+    Cross,
+    /// A row of dots in these colours (points coloured by a colour map), in place of the entry's colour.
+    Dots(Vec<Rgb>),
+}
+
+/// One legend entry: a mark in a colour and what it stands for.
+#[derive(Debug, Clone)]
+pub struct LegendEntry {
+    /// What the mark stands for.
+    pub label: String,
+    /// Its colour.
+    pub colour: Rgb,
+    /// Its shape.
+    pub mark: Mark,
+}
+
+impl LegendEntry {
+    /// An entry marked `mark` in `colour`.
+    pub fn new(label: impl Into<String>, colour: Rgb, mark: Mark) -> Self {
+        Self { label: label.into(), colour, mark }
+    }
+}
+
+/// Draws `entries` in one centred row across `area`.
+fn legend_strip(area: &DrawingArea<BitMapBackend, Shift>, entries: &[LegendEntry]) -> Result<()> {
+    const MARK: i32 = 22;
+    const SPACE: i32 = 26;
+    let style = text(LEGEND_SIZE);
+    let widths = entries
+        .iter()
+        .map(|e| Ok(area.estimate_text_size(&e.label, &style)?.0 as i32))
+        .collect::<Result<Vec<_>>>()?;
+    let mark_width = |m: &Mark| if let Mark::Dots(c) = m { 10 * c.len() as i32 } else { MARK };
+    let total: i32 = entries.iter().zip(&widths).map(|(e, w)| mark_width(&e.mark) + 6 + w).sum::<i32>()
+        + SPACE * (entries.len() as i32 - 1);
+    let (w, h) = area.dim_in_pixel();
+    let (mut x, y) = ((w as i32 - total).max(0) / 2, h as i32 / 2);
+    for (e, width) in entries.iter().zip(widths) {
+        let c = colour(e.colour);
+        match &e.mark {
+            Mark::Line => area.draw(&PathElement::new(vec![(x, y), (x + MARK, y)], c.stroke_width(3)))?,
+            Mark::Dot => area.draw(&Circle::new((x + MARK / 2, y), 5, c.filled()))?,
+            Mark::Cross => area.draw(&Cross::new((x + MARK / 2, y), 6, c.stroke_width(3)))?,
+            Mark::Dots(cs) => {
+                for (i, &d) in cs.iter().enumerate() {
+                    area.draw(&Circle::new((x + 5 + 10 * i as i32, y), 4, colour(d).filled()))?;
+                }
+            }
+        }
+        let x_text = x + mark_width(&e.mark) + 6;
+        area.draw_text(&e.label, &style.pos(Pos::new(HPos::Left, VPos::Center)), (x_text, y))?;
+        x = x_text + width + SPACE;
+    }
+    Ok(())
+}
+
+/// The tick labels of an axis over `range`: one format for every tick of the axis (scientific
+/// for very large or small magnitudes, else as many decimals as the tick spacing needs), so
+/// neighbouring ticks never mix `0.01` with `9.0e-3`.
+fn tick_format(range: &std::ops::Range<f64>) -> impl Fn(&f64) -> String {
+    let magnitude = range.start.abs().max(range.end.abs());
+    let scientific = magnitude != 0.0 && !(1e-2..1e5).contains(&magnitude);
+    // About six ticks: one more decimal than the spacing's leading digit needs, trailing zeros cut.
+    let spacing = ((range.end - range.start) / 6.0).max(f64::MIN_POSITIVE);
+    let decimals = ((-spacing.log10()).ceil() + 1.0).clamp(0.0, 8.0) as usize;
+    move |&v| {
+        if scientific {
+            return format!("{v:.1e}");
+        }
+        let s = format!("{v:.decimals$}");
+        let s = if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.') } else { &s };
+        if s == "-0" {
+            "0".to_string()
+        } else {
+            s.to_string()
+        }
+    }
+}
+
+/// The smallest box holding `points`, widened by 5 % (and to a unit span if it is a point), so
+/// nothing sits on the frame.
+fn bounds(points: impl Iterator<Item = (f64, f64)>) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
+    let (mut x0, mut x1, mut y0, mut y1) =
+        (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for (x, y) in points.filter(|(x, y)| x.is_finite() && y.is_finite()) {
+        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+    }
+    if x0 > x1 {
+        (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
+    }
+    let pad = |lo: f64, hi: f64| {
+        let m = if hi - lo < 1e-12 { 0.5 } else { 0.05 * (hi - lo) };
+        lo - m..hi + m
+    };
+    (pad(x0, x1), pad(y0, y1))
+}
+
+/// Widens the shorter side of `(xs, ys)` so one unit is as many pixels on both axes of a plot
+/// area of `(w, h)` pixels: distances in the picture are then distances in the space drawn.
+fn equal_aspect(
+    (xs, ys): (std::ops::Range<f64>, std::ops::Range<f64>),
+    (w, h): (u32, u32),
+) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
+    let per_px = ((xs.end - xs.start) / w.max(1) as f64).max((ys.end - ys.start) / h.max(1) as f64);
+    let widen = |r: std::ops::Range<f64>, px: u32| {
+        let (mid, half) = ((r.start + r.end) / 2.0, per_px * px as f64 / 2.0);
+        mid - half..mid + half
+    };
+    (widen(xs, w), widen(ys, h))
+}
+
+/// The axes every chart shares: a margin, room for tick labels and axis names.
+fn chart_builder<'a, 'b>(
+    area: &'a DrawingArea<BitMapBackend<'b>, Shift>,
+) -> ChartBuilder<'a, 'b, BitMapBackend<'b>> {
+    let mut b = ChartBuilder::on(area);
+    b.margin(12).margin_right(24).x_label_area_size(46).y_label_area_size(72);
+    b
+}
+
+/// Draws the grid, ticks and axis names of `chart`.
+fn draw_axes<'a, 'b>(
+    chart: &mut ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    x_label: &str,
+    y_label: &str,
+) -> Result<()> {
+    let (x_tick, y_tick) = (tick_format(&chart.x_range()), tick_format(&chart.y_range()));
+    chart
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_desc(y_label)
+        .x_label_formatter(&x_tick)
+        .y_label_formatter(&y_tick)
+        .x_labels(6)
+        .y_labels(6)
+        .max_light_lines(1)
+        .bold_line_style(RGBColor(225, 225, 225))
+        .axis_style(RGBColor(60, 60, 60))
+        .label_style(text(TICK_SIZE).color(&RGBColor(70, 70, 70)))
+        .axis_desc_style(text(AXIS_SIZE))
+        .draw()?;
+    Ok(())
+}
+
+/// One learning curve: a name (for the legend), a colour and its (x, y) points.
+#[derive(Debug, Clone)]
+pub struct Curve {
+    /// Legend name.
+    pub name: String,
+    /// Line colour.
+    pub colour: Rgb,
+    /// Points in drawing order.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// A line chart: titled, axes named, one legend entry per curve.
+#[derive(Debug, Clone)]
+pub struct LineChart<'a> {
+    /// Title above the chart.
+    pub title: &'a str,
+    /// Name of the horizontal axis.
+    pub x_label: &'a str,
+    /// Name of the vertical axis (with its unit).
+    pub y_label: &'a str,
+    /// The curves; empty ones are left out of the legend.
+    pub curves: &'a [Curve],
+}
+
+/// Size of a line chart (px).
+const LINE_CHART: (u32, u32) = (800, 480);
+
+/// Draws `chart` to the PNG `path`.
+pub fn line_chart(path: &Path, chart: &LineChart) -> Result<()> {
+    register_font()?;
+    let root = BitMapBackend::new(path, LINE_CHART).into_drawing_area();
+    root.fill(&WHITE)?;
+    let body = root.titled(chart.title, text(TITLE_SIZE))?;
+    let (legend, plot) = body.split_vertically(LEGEND_STRIP);
+    let curves: Vec<&Curve> = chart.curves.iter().filter(|c| !c.points.is_empty()).collect();
+    let (xs, ys) = bounds(curves.iter().flat_map(|c| c.points.iter().copied()));
+    let mut ctx = chart_builder(&plot).build_cartesian_2d(xs, ys)?;
+    draw_axes(&mut ctx, chart.x_label, chart.y_label)?;
+    for (i, c) in curves.iter().enumerate() {
+        // Each curve a pixel narrower than the one before, so curves that coincide stay visible.
+        let style = colour(c.colour).stroke_width(2 + (curves.len() - 1 - i) as u32);
+        ctx.draw_series(LineSeries::new(c.points.iter().copied(), style))?;
+        // A lone point draws no line: mark it.
+        if let [p] = c.points[..] {
+            ctx.draw_series(std::iter::once(Circle::new(p, 4, colour(c.colour).filled())))?;
+        }
+    }
+    let entries: Vec<LegendEntry> =
+        curves.iter().map(|c| LegendEntry::new(&c.name, c.colour, Mark::Line)).collect();
+    legend_strip(&legend, &entries)?;
+    root.present()?;
+    Ok(())
+}
+
+/// A polyline drawn over a scatter panel (a wall, the region's border, or their image under φ).
+#[derive(Debug, Clone)]
+pub struct Polyline {
+    /// Vertices in order.
+    pub points: Vec<(f64, f64)>,
+    /// Line colour.
+    pub colour: Rgb,
+    /// Line width (px).
+    pub width: u32,
+}
+
+/// One scatter panel: coloured points, lines over them, and marked points on top.
+#[derive(Debug, Clone, Default)]
+pub struct ScatterPanel {
+    /// Panel title (which representation, and its number).
+    pub title: String,
+    /// Name of the horizontal axis.
+    pub x_label: String,
+    /// Name of the vertical axis.
+    pub y_label: String,
+    /// The points.
+    pub points: Vec<(f64, f64)>,
+    /// The colour of each point (same length as `points`).
+    pub colours: Vec<Rgb>,
+    /// Lines drawn over the points.
+    pub lines: Vec<Polyline>,
+    /// Points marked with a black cross on top of everything.
+    pub marked: Vec<(f64, f64)>,
+}
+
+/// Side of one square scatter panel (px).
+const PANEL_SIDE: u32 = 460;
+
+/// Draws `panels` side by side under `title`, same scale on both axes of each (so distances in
+/// the picture are distances in that space), with one legend strip under them; writes the PNG
+/// `path`.
+pub fn scatter_panels(
+    path: &Path,
+    title: &str,
+    panels: &[ScatterPanel],
+    legend: &[LegendEntry],
+) -> Result<()> {
+    register_font()?;
+    let size = (PANEL_SIDE * panels.len().max(1) as u32, PANEL_SIDE + 2 * LEGEND_STRIP + 10);
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    root.fill(&WHITE)?;
+    let body = root.titled(title, text(TITLE_SIZE))?;
+    let (plots, key) = body.split_vertically(body.dim_in_pixel().1 - LEGEND_STRIP);
+    for (panel, area) in panels.iter().zip(plots.split_evenly((1, panels.len().max(1)))) {
+        let area = area.titled(&panel.title, text(PANEL_TITLE_SIZE))?;
+        let drawn =
+            panel.points.iter().chain(panel.lines.iter().flat_map(|l| &l.points)).chain(&panel.marked);
+        // A chart built only to measure its plotting area: builders draw nothing without a caption.
+        let px = chart_builder(&area).build_cartesian_2d(0.0..1.0, 0.0..1.0)?.plotting_area().dim_in_pixel();
+        let (xs, ys) = equal_aspect(bounds(drawn.copied()), px);
+        let mut ctx = chart_builder(&area).build_cartesian_2d(xs, ys)?;
+        draw_axes(&mut ctx, &panel.x_label, &panel.y_label)?;
+        ctx.draw_series(
+            panel.points.iter().zip(&panel.colours).map(|(&p, &c)| Circle::new(p, 2, colour(c).filled())),
+        )?;
+        for l in &panel.lines {
+            ctx.draw_series(LineSeries::new(
+                l.points.iter().copied(),
+                colour(l.colour).stroke_width(l.width),
+            ))?;
+        }
+        ctx.draw_series(panel.marked.iter().map(|&p| Cross::new(p, 7, BLACK.stroke_width(3))))?;
+    }
+    legend_strip(&key, legend)?;
+    root.present()?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tick_labels_are_short_and_alike_on_one_axis() {
+        let kl = tick_format(&(0.0068..0.0103));
+        assert_eq!([0.007, 0.0075, 0.01].map(|v| kl(&v)), ["0.007", "0.0075", "0.01"]);
+        let ret = tick_format(&(-42.0..-8.0));
+        assert_eq!([-40.0, -25.0, 0.0, -0.0].map(|v| ret(&v)), ["-40", "-25", "0", "0"]);
+        assert_eq!(tick_format(&(0.0..2e-5))(&1e-5), "1.0e-5");
+        assert_eq!(tick_format(&(0.0..3e6))(&2.5e6), "2.5e6");
+    }
+
+    #[test]
+    fn equal_aspect_gives_both_axes_one_scale() {
+        let (xs, ys) = equal_aspect((0.0..1.0, 0.0..4.0), (400, 200));
+        let (sx, sy) = ((xs.end - xs.start) / 400.0, (ys.end - ys.start) / 200.0);
+        assert!((sx - sy).abs() < 1e-12 && (ys.end - ys.start - 4.0).abs() < 1e-12);
+        assert!(((xs.start + xs.end) / 2.0 - 0.5).abs() < 1e-12, "widened about its middle");
+    }
+
+    #[test]
+    fn charts_are_written_with_text() {
+        let dir = tempfile::tempdir().unwrap();
+        let curve = Curve { name: "φ loss".into(), colour: BLUE, points: vec![(0.0, 1.0), (1.0, 0.5)] };
+        let path = dir.path().join("c.png");
+        line_chart(&path, &LineChart { title: "t", x_label: "x", y_label: "y", curves: &[curve] }).unwrap();
+        let panel = ScatterPanel {
+            title: "ARC".into(),
+            points: vec![(0.0, 0.0), (1.0, 2.0)],
+            colours: vec![BLUE, ORANGE],
+            marked: vec![(0.5, 0.5)],
+            ..Default::default()
+        };
+        let maps = dir.path().join("m.png");
+        scatter_panels(&maps, "maps", &[panel], &[LegendEntry::new("wall", BLACK_RGB, Mark::Line)]).unwrap();
+        for p in [path, maps] {
+            assert!(std::fs::metadata(&p).unwrap().len() > 1000, "{} is empty", p.display());
+        }
+    }
+}

@@ -1,0 +1,191 @@
+//! `arcrl figures <run-dir>`: the paper's figures from a finished run, in the run's φ (ARC by
+//! default), in a VAE fitted here on the run's dataset, and in raw-state space.
+//!
+//! - `nav2d-wall` / `nav2d-rooms`: figure 4 ([`fig4`]), the dataset's latent maps with the
+//!   wall-separation or room-clustering number of each; `plots/latent_maps.png`, `plots/figure4.json`.
+//! - `wheeled` / `ant` / `pusher`: figure 5 ([`fig5`]), the perturbation analysis projected with
+//!   classical MDS ([`mds`]) and the secondary/important spread ratio of each;
+//!   `plots/perturbation_mds.png`, `plots/figure5.json`.
+//!
+//! Both are drawn by [`crate::draw::scatter_panels`], one titled panel per representation.
+
+use anyhow::{bail, Context, Result};
+use arcrl_repserver::dataset::{Dataset, Split};
+use arcrl_repserver::methods::{self, Representation};
+use arcrl_shared::config::{self, TrainConfig};
+use arcrl_shared::nn::{InferScratch, Mlp};
+use arcrl_shared::phi::load_phi;
+use arcrl_shared::repr::{identity_params, phi_network, Method, ReprConfig};
+use arcrl_shared::rng::Rng;
+use arcrl_shared::run_dir::RunDir;
+use clap::Args;
+use serde_json::Value;
+use std::path::PathBuf;
+
+pub mod fig4;
+pub mod fig5;
+pub mod mds;
+
+/// Arguments of `arcrl figures`.
+#[derive(Args, Debug, Clone)]
+pub struct FiguresArgs {
+    /// A finished run directory (config.toml, checkpoints/phi.safetensors, repr/dataset.safetensors).
+    pub run_dir: PathBuf,
+    /// Adam steps of the VAE baseline fitted on the run's dataset.
+    #[arg(long, default_value_t = 3000)]
+    pub vae_steps: usize,
+    /// States drawn from the held-out trajectories for the maps and the numbers (figure 4).
+    #[arg(long, default_value_t = 1500)]
+    pub states: usize,
+    /// Perturbations of each factor (figure 5).
+    #[arg(long, default_value_t = 200)]
+    pub perturbations: usize,
+}
+
+/// Runs `arcrl figures`: figure 4 or 5, whichever the run's environment has.
+pub fn run(args: FiguresArgs) -> Result<()> {
+    let run = RunDir::new(&args.run_dir);
+    let cfg_path = run.config();
+    let cfg = config::load(&cfg_path.display().to_string(), &[])
+        .with_context(|| format!("reading {}", cfg_path.display()))?;
+    match cfg.env.as_str() {
+        "nav2d-wall" | "nav2d-rooms" => fig4::figure4(&args, &run, &cfg),
+        "wheeled" | "wheeled-rooms" | "ant" | "pusher" => fig5::figure5(&args, &run, &cfg),
+        other => {
+            bail!("figures are defined for nav2d-wall/rooms (4) and wheeled, ant, pusher (5), not {other}")
+        }
+    }
+}
+
+/// One representation a figure shows: its method and the encoder network with its parameters.
+pub struct Encoder<'a> {
+    /// Which method learned it.
+    pub method: Method,
+    /// Its name on the figure (the method, and for the run's φ its version).
+    pub name: String,
+    /// The encoder network.
+    pub net: &'a Mlp,
+    /// Its parameters.
+    pub params: &'a [f32],
+}
+
+impl Encoder<'_> {
+    /// Latent width.
+    pub fn k(&self) -> usize {
+        self.net.output_dim()
+    }
+
+    /// Embeds `states` (`n × input_dim`): `n × k`.
+    pub fn embed(&self, states: &[f32]) -> Vec<f32> {
+        let mut z = vec![0.0; states.len() / self.net.input_dim() * self.net.output_dim()];
+        self.net.infer(self.params, states, &mut z, &mut InferScratch::default());
+        z
+    }
+}
+
+/// What a panel is called: the method by its name in the paper.
+pub fn method_title(method: Method) -> &'static str {
+    match method {
+        Method::Arc => "ARC",
+        Method::Vae => "VAE",
+        Method::Slowness => "slowness",
+        Method::Predictive => "predictive model",
+        Method::Inverse => "inverse model",
+        Method::State => "raw state",
+    }
+}
+
+/// The representations both figures compare, left to right: the run's φ, a VAE fitted here on
+/// the run's dataset, and the raw state.
+pub struct Subjects {
+    phi: (Mlp, Vec<f32>),
+    /// φ's version (its checkpoint's refit count).
+    pub phi_version: u64,
+    phi_method: Method,
+    vae: Box<dyn Representation>,
+    state: (Mlp, Vec<f32>),
+}
+
+impl Subjects {
+    /// Loads the run's φ and fits the VAE baseline on `data` for `args.vae_steps` steps.
+    pub fn load(args: &FiguresArgs, run: &RunDir, cfg: &TrainConfig, data: &Dataset) -> Result<Self> {
+        let (net, params, phi_version) =
+            load_phi(&run.phi()).with_context(|| format!("{}", run.phi().display()))?;
+        let sd = net.input_dim();
+        let state_net = phi_network(sd, &ReprConfig { method: Method::State, ..ReprConfig::default() });
+        Ok(Self {
+            phi: (net, params),
+            phi_version,
+            phi_method: cfg.repr.method,
+            vae: fit_vae(data, &cfg.repr, args.vae_steps, cfg.seed),
+            state: (state_net, identity_params(sd)),
+        })
+    }
+
+    /// The three encoders, left to right.
+    pub fn encoders(&self) -> [Encoder<'_>; 3] {
+        let encoder = |method, name: String, net, params| Encoder { method, name, net, params };
+        [
+            encoder(
+                self.phi_method,
+                format!("{} (φ v{})", method_title(self.phi_method), self.phi_version),
+                &self.phi.0,
+                &self.phi.1,
+            ),
+            encoder(Method::Vae, method_title(Method::Vae).into(), self.vae.encoder(), self.vae.params()),
+            encoder(Method::State, method_title(Method::State).into(), &self.state.0, &self.state.1),
+        ]
+    }
+}
+
+/// Fits a baseline on `data` for `steps` Adam steps (in refits of `cfg.steps_per_refit`),
+/// calling `on_refit(round, rounds, report)` after each refit.
+pub fn fit_offline(
+    method: Method,
+    data: &Dataset,
+    cfg: &ReprConfig,
+    steps: usize,
+    seed: u64,
+    on_refit: &mut dyn FnMut(usize, usize, &methods::RefitReport),
+) -> Box<dyn Representation> {
+    let cfg = ReprConfig { method, ..cfg.clone() };
+    let mut rng = Rng::new(seed);
+    let mut repr = methods::make(data.state_dim, data.act_dim, &cfg, &mut rng);
+    let rounds = steps.div_ceil(cfg.steps_per_refit.max(1));
+    for r in 0..rounds {
+        let rep = repr.refit(data, None, &mut rng);
+        on_refit(r + 1, rounds, &rep);
+    }
+    repr
+}
+
+/// The VAE baseline fitted on `data` with a progress bar.
+fn fit_vae(data: &Dataset, repr: &ReprConfig, steps: usize, seed: u64) -> Box<dyn Representation> {
+    let vae_cfg = ReprConfig { pairs_per_step: 256, ..repr.clone() };
+    let bar = indicatif::ProgressBar::new(steps.div_ceil(vae_cfg.steps_per_refit.max(1)) as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "fitting the VAE baseline {bar:40} {pos}/{len} refits {msg} [{elapsed}<{eta}]",
+        )
+        .expect("a valid template"),
+    );
+    let vae = fit_offline(Method::Vae, data, &vae_cfg, steps, seed, &mut |_, _, rep| {
+        bar.set_message(format!("val loss {:.4}", rep.val_loss));
+        bar.inc(1);
+    });
+    bar.finish();
+    vae
+}
+
+/// Up to `n` states of the held-out trajectories (the maps show data no method trained on).
+pub fn plot_states(data: &Dataset, n: usize, rng: &mut Rng) -> Vec<f32> {
+    let split = if data.has(Split::HeldOut) { Split::HeldOut } else { Split::Train };
+    data.sample_states(split, n, rng)
+}
+
+/// Writes a figure's numbers as pretty JSON to `plots/<name>`.
+fn write_summary(run: &RunDir, name: &str, summary: &Value) -> Result<()> {
+    let path = run.plot(name);
+    std::fs::write(&path, serde_json::to_string_pretty(summary)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))
+}
