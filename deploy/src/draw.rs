@@ -210,6 +210,20 @@ fn draw_axes<'a, 'b>(
     Ok(())
 }
 
+/// A white PNG canvas of `size` at `path` (the whole picture, to `present` when done) and the
+/// part of it under `title`.
+fn titled_canvas<'a>(
+    path: &'a Path,
+    size: (u32, u32),
+    title: &str,
+) -> Result<(DrawingArea<BitMapBackend<'a>, Shift>, DrawingArea<BitMapBackend<'a>, Shift>)> {
+    register_font()?;
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    root.fill(&WHITE)?;
+    let body = root.margin(6, 4, 4, 4).titled(title, text(TITLE_SIZE))?;
+    Ok((root, body))
+}
+
 /// One learning curve: a name (for the legend), a colour and its (x, y) points.
 #[derive(Debug, Clone)]
 pub struct Curve {
@@ -239,10 +253,7 @@ const LINE_CHART: (u32, u32) = (800, 480);
 
 /// Draws `chart` to the PNG `path`.
 pub fn line_chart(path: &Path, chart: &LineChart) -> Result<()> {
-    register_font()?;
-    let root = BitMapBackend::new(path, LINE_CHART).into_drawing_area();
-    root.fill(&WHITE)?;
-    let body = root.titled(chart.title, text(TITLE_SIZE))?;
+    let (root, body) = titled_canvas(path, LINE_CHART, chart.title)?;
     let (legend, plot) = body.split_vertically(LEGEND_STRIP);
     let curves: Vec<&Curve> = chart.curves.iter().filter(|c| !c.points.is_empty()).collect();
     let (xs, ys) = bounds(curves.iter().flat_map(|c| c.points.iter().copied()));
@@ -306,11 +317,8 @@ pub fn scatter_panels(
     panels: &[ScatterPanel],
     legend: &[LegendEntry],
 ) -> Result<()> {
-    register_font()?;
     let size = (PANEL_SIDE * panels.len().max(1) as u32, PANEL_SIDE + 2 * LEGEND_STRIP + 10);
-    let root = BitMapBackend::new(path, size).into_drawing_area();
-    root.fill(&WHITE)?;
-    let body = root.titled(title, text(TITLE_SIZE))?;
+    let (root, body) = titled_canvas(path, size, title)?;
     let (plots, key) = body.split_vertically(body.dim_in_pixel().1 - LEGEND_STRIP);
     for (panel, area) in panels.iter().zip(plots.split_evenly((1, panels.len().max(1)))) {
         let area = area.titled(&panel.title, text(PANEL_TITLE_SIZE))?;

@@ -163,7 +163,7 @@ pub fn figure5(args: &FiguresArgs, run: &RunDir, cfg: &TrainConfig) -> Result<()
         names.push(e.method.name());
         let plane = classical_mds(&z, e.k());
         panels.push(ScatterPanel {
-            title: format!("{}: spread ratio {ratio:.2}", e.name),
+            title: format!("{}: secondary/important spread {ratio:.2}", e.name),
             x_label: "MDS axis 1".into(),
             y_label: "MDS axis 2".into(),
             points: plane[1..].to_vec(),
@@ -176,8 +176,7 @@ pub fn figure5(args: &FiguresArgs, run: &RunDir, cfg: &TrainConfig) -> Result<()
 
     std::fs::create_dir_all(run.plots())?;
     let title = format!(
-        "Figure 5, {}: one state perturbed {n}× in each factor, classical MDS of each representation \
-         (spread ratio = secondary / important)",
+        "Figure 5, {}: one state perturbed {n}× per factor, in each representation's classical MDS plane",
         cfg.env
     );
     let legend = [
