@@ -193,8 +193,8 @@ fn bench_envs(json: bool, seconds: f64, only: &[String]) -> Result<()> {
 
 fn bench_trpo(json: bool, repeats: usize) -> Result<()> {
     use arcrl_learner::trpo::{PolicyBatch, Trpo};
-    use arcrl_shared::config::{TrpoConfig, ValueConfig};
     use arcrl_learner::value::ValueFunction;
+    use arcrl_shared::config::{TrpoConfig, ValueConfig};
     use arcrl_shared::nn::{Dense, GaussianPolicy, MlpWork, Parts};
     // (name, trajectories, steps, state dim = goal dim, action dim): the paper's settings.
     for (name, n_traj, steps, sd, ad) in [("nav2d", 100, 50, 2, 2), ("ant", 250, 200, 15, 8)] {

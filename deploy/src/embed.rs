@@ -3,10 +3,10 @@
 //! stdout, from the run's newest φ checkpoint. Lines are read and written in blocks, so any
 //! number of states streams through in constant memory.
 
-use arcrl_shared::run_dir::RunDir;
 use anyhow::{bail, Context, Result};
 use arcrl_shared::nn::InferScratch;
 use arcrl_shared::phi::load_phi;
+use arcrl_shared::run_dir::RunDir;
 use clap::Args;
 use std::io::{BufRead, BufWriter, Write};
 use std::path::PathBuf;
@@ -23,11 +23,7 @@ const BLOCK: usize = 4096;
 
 /// Runs `arcrl embed`.
 pub fn run(args: EmbedArgs) -> Result<()> {
-    let path = if args.run_dir.is_dir() {
-        RunDir::new(&args.run_dir).phi()
-    } else {
-        args.run_dir.clone()
-    };
+    let path = if args.run_dir.is_dir() { RunDir::new(&args.run_dir).phi() } else { args.run_dir.clone() };
     let (net, params, version) = load_phi(&path).with_context(|| {
         format!("no usable φ in {} (has the representation server run?)", args.run_dir.display())
     })?;

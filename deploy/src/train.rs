@@ -1,8 +1,8 @@
 //! `arcrl train <preset>`: the in-process trainer with a progress line per iteration.
 
 use anyhow::Result;
-use arcrl_shared::config;
 use arcrl_learner::trainer::Trainer;
+use arcrl_shared::config;
 use clap::Args;
 use std::path::PathBuf;
 

@@ -154,8 +154,12 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
     // Our own node: installs the SIGINT/SIGTERM handler that `terminating` reads.
     let transport = Transport::new(&prefix, "up", Limits { actors })?;
     shm::restrict_to_user(&prefix)?;
-    let mut sup =
-        Supervisor::new(exe, dir.clone(), MetricsWriter::open(run_dir, "up")?, std::io::stderr().is_terminal());
+    let mut sup = Supervisor::new(
+        exe,
+        dir.clone(),
+        MetricsWriter::open(run_dir, "up")?,
+        std::io::stderr().is_terminal(),
+    );
     sup.log.go_live(&transport)?;
     let tty = sup.tty;
     let role = |role: &str| {
@@ -280,7 +284,7 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
     sup.log.write("exit", sup.restarts as u64, fields(json!({"outcome": how})))?;
     let restarts = sup.restarts;
     drop(sup); // its metrics publisher goes before the node
-    // Dead-node cleanup for any process that did not exit cleanly, then drop our own node.
+               // Dead-node cleanup for any process that did not exit cleanly, then drop our own node.
     transport.node.try_cleanup_dead_nodes();
     drop(transport);
     shm::remove_leftovers(&prefix);

@@ -8,8 +8,8 @@
 //! only work lost is the iteration in progress. The record stored in it fills the one gap a crash
 //! between the checkpoint and the metrics line could leave.
 
-use arcrl_shared::config::TrainConfig;
 use crate::update::{Evaluator, Learner};
+use arcrl_shared::config::TrainConfig;
 use arcrl_shared::nn::checkpoint::{load, save, CheckpointError};
 use arcrl_shared::rng::Rng;
 use std::collections::HashMap;

@@ -62,9 +62,10 @@ impl BatchInbox {
                 Ok(l) if l != RolloutLayout::for_spec(&self.spec, l.n_traj) => {
                     Some(format!("batch of shape {l:?} does not match environment {}", self.spec.name))
                 }
-                Ok(_) if h.policy_version > version => {
-                    Some(format!("policy version {} is from the future (learner at {version})", h.policy_version))
-                }
+                Ok(_) if h.policy_version > version => Some(format!(
+                    "policy version {} is from the future (learner at {version})",
+                    h.policy_version
+                )),
                 Ok(_) => None,
             };
             if let Some(why) = problem {

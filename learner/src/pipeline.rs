@@ -4,10 +4,10 @@
 
 use crate::checkpoint;
 use crate::inbox::BatchInbox;
-use arcrl_shared::config::{ProcessArgs, TrainConfig};
 use crate::trainer::{insert_eval, is_eval_iteration};
 use crate::update::{Evaluator, Learner};
 use anyhow::{Context, Result};
+use arcrl_shared::config::{ProcessArgs, TrainConfig};
 use arcrl_shared::ipc::{self, Limits, RolloutHeader, Transport, Wake, WeightsHeader};
 use arcrl_shared::metrics::{fields, read_records, MetricsWriter};
 use arcrl_shared::nn::checkpoint::save_policy;
@@ -43,7 +43,12 @@ pub fn run(args: LearnerArgs) -> Result<()> {
 
 /// The newest learner iteration recorded in `metrics.jsonl` (0 if none).
 fn last_logged_iteration(run_dir: &RunDir) -> u64 {
-    read_records(&run_dir.metrics()).iter().filter(|r| r.is("learner", "iteration")).map(|r| r.step).max().unwrap_or(0)
+    read_records(&run_dir.metrics())
+        .iter()
+        .filter(|r| r.is("learner", "iteration"))
+        .map(|r| r.step)
+        .max()
+        .unwrap_or(0)
 }
 
 /// [`run`] on an already loaded config; `resume` continues from the run's learner checkpoint.
@@ -214,9 +219,8 @@ fn save_policy_snapshot(dir: &RunDir, learner: &Learner) -> Result<()> {
 /// One line of progress for the learner's log.
 fn progress_line(rep: &crate::update::UpdateReport, eval: Option<(f32, Option<f32>)>, total: u64) -> String {
     let succ = rep.success_rate.map(|s| format!(" success {s:.2}")).unwrap_or_default();
-    let ev = eval.map(|(r, s)| {
-        format!(" | eval {r:.3} {}", s.map(|s| format!("success {s:.2}")).unwrap_or_default())
-    });
+    let ev = eval
+        .map(|(r, s)| format!(" | eval {r:.3} {}", s.map(|s| format!("success {s:.2}")).unwrap_or_default()));
     format!(
         "[{:>4}/{total}] steps {:>9} return {:>9.3}{succ} kl {:.4} lag {:.1}{}",
         rep.iteration,

@@ -5,13 +5,13 @@
 //! episodes in lockstep into one rollout buffer (the same layout and code an actor uses), then
 //! [`Learner::update`] on it, then an optional evaluation.
 
-use arcrl_shared::config::TrainConfig;
-use arcrl_shared::run_dir::RunDir;
 use crate::update::{Evaluator, Learner, UpdateReport};
+use arcrl_shared::config::TrainConfig;
 use arcrl_shared::env::{make_env, EnvBatch};
 use arcrl_shared::metrics::MetricsWriter;
 use arcrl_shared::rng::Rng;
 use arcrl_shared::rollout::{collect, CollectWork, RolloutLayout, RolloutView};
+use arcrl_shared::run_dir::RunDir;
 use std::path::Path;
 use std::time::Instant;
 

@@ -4,10 +4,10 @@
 //! The in-process trainer and the multi-process learner both call [`Learner::update`]; they differ
 //! only in where the batches come from (a `Vec` or shared-memory samples).
 
-use arcrl_shared::config::TrainConfig;
 use crate::gae::{gae, normalize};
 use crate::trpo::{PolicyBatch, Trpo, TrpoStats};
 use crate::value::ValueFunction;
+use arcrl_shared::config::TrainConfig;
 use arcrl_shared::env::{make_env, EnvBatch, EnvSpec};
 use arcrl_shared::nn::{GaussianPolicy, Mlp, MlpWork, Parts};
 use arcrl_shared::rng::Rng;

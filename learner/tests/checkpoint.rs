@@ -2,8 +2,8 @@
 //! and a damaged or mismatched checkpoint is refused with an error naming the problem.
 
 use arcrl_learner::checkpoint::{load_learner, save_learner, Counters};
-use arcrl_shared::config;
 use arcrl_learner::update::{Evaluator, Learner};
+use arcrl_shared::config;
 use arcrl_shared::env::{make_env, EnvBatch};
 use arcrl_shared::rng::Rng;
 use arcrl_shared::rollout::{collect, CollectWork, RolloutLayout, RolloutView};

@@ -1,9 +1,9 @@
 //! TRPO's pieces checked: the Fisher-vector product against finite differences of the KL in f64,
 //! the three known bugs of other TRPOs, and a short deterministic learning run.
 
-use arcrl_shared::config;
 use arcrl_learner::trainer::Trainer;
 use arcrl_learner::trpo::{PolicyBatch, Trpo};
+use arcrl_shared::config;
 use arcrl_shared::config::TrpoConfig;
 use arcrl_shared::nn::gaussian::kl;
 use arcrl_shared::nn::{Dense, GaussianPolicy, MlpWork, Parts};

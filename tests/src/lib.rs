@@ -14,7 +14,8 @@ pub fn arcrl() -> Command {
     let exe = std::env::current_exe().expect("the test binary's path");
     // Test binaries live in `target/<profile>/deps/`, binaries one level up.
     let bin = exe.parent().and_then(Path::parent).map(|d| d.join("arcrl-under-test"));
-    let bin = bin.filter(|b| b.exists()).expect("arcrl-under-test not built: run the tests with `cargo test`");
+    let bin =
+        bin.filter(|b| b.exists()).expect("arcrl-under-test not built: run the tests with `cargo test`");
     Command::new(bin)
 }
 

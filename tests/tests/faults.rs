@@ -75,8 +75,12 @@ fn learner_killed_resumes_losing_at_most_one_iteration_and_a_stopped_run_resumes
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--resume"));
 
     // The finished run, resumed for 10 more iterations, continues its metrics without a gap.
-    let out =
-        arcrl().args(["up", "--quiet", "--resume"]).arg(run.path()).args(["--set", "iterations=50"]).output().unwrap();
+    let out = arcrl()
+        .args(["up", "--quiet", "--resume"])
+        .arg(run.path())
+        .args(["--set", "iterations=50"])
+        .output()
+        .unwrap();
     assert!(out.status.success(), "resume failed: {}", String::from_utf8_lossy(&out.stderr));
     assert_iterations_continuous(&run.records(), 50);
     // Resuming a completed run without more iterations is refused, saying how to continue.
@@ -87,7 +91,8 @@ fn learner_killed_resumes_losing_at_most_one_iteration_and_a_stopped_run_resumes
 
 /// Final skill of a nav2d-wall run: the mean of its last three evaluations.
 fn final_success(recs: &[Record]) -> f64 {
-    let evals: Vec<f64> = learner_iterations(recs).iter().filter_map(|r| r.f64("eval_success_rate")).collect();
+    let evals: Vec<f64> =
+        learner_iterations(recs).iter().filter_map(|r| r.f64("eval_success_rate")).collect();
     assert!(evals.len() >= 3, "{} evaluations", evals.len());
     evals[evals.len() - 3..].iter().sum::<f64>() / 3.0
 }
@@ -177,7 +182,10 @@ fn representation_server_killed_consumers_keep_phi_and_take_the_next_version() {
     };
     finish(child);
     let recs = run.records();
-    assert!(recs.iter().any(|r| r.kind == "restart" && r.str("name") == Some("repserver")), "restart recorded");
+    assert!(
+        recs.iter().any(|r| r.kind == "restart" && r.str("name") == Some("repserver")),
+        "restart recorded"
+    );
     let after: Vec<(u64, Option<u64>)> =
         shaped(&recs).into_iter().filter(|(it, _)| *it > killed_at.0).collect();
     assert!(!after.is_empty());

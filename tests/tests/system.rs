@@ -68,7 +68,11 @@ fn two_actor_processes_train_nav2d_wall_through_shared_memory() {
     for want in ["iteration 30/30", "finished", "actor-0", "actor-1", "learner", "eval"] {
         assert!(frame.contains(want), "`{want}` not in the monitor frame:\n{frame}");
     }
-    assert!(run.leftover_files().is_empty(), "the monitor of a finished run created {:?}", run.leftover_files());
+    assert!(
+        run.leftover_files().is_empty(),
+        "the monitor of a finished run created {:?}",
+        run.leftover_files()
+    );
 
     // Learning curves as PNGs.
     let out = arcrl().arg("plot").arg(run.path()).output().unwrap();

@@ -201,4 +201,3 @@ impl Default for ValueConfig {
         Self { hidden: vec![64, 64], lr: 1e-3, epochs: 5, minibatch: 256 }
     }
 }
-

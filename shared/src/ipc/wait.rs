@@ -2,8 +2,8 @@
 
 use super::transport::TransportError;
 use iceoryx2::port::listener::Listener;
-use iceoryx2::waitset::WaitSetRunResult;
 use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
 use std::time::Duration;
 
 /// A WaitSet on one listener: blocks without spinning until an event, a timeout, or a signal.
@@ -63,4 +63,3 @@ impl Waiter {
         })
     }
 }
-

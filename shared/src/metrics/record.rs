@@ -101,7 +101,9 @@ mod tests {
     fn tail_returns_each_complete_line_once_and_keeps_a_partial_one() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("metrics.jsonl");
-        let line = |step: u64| format!("{{\"process\":\"learner\",\"kind\":\"iteration\",\"step\":{step},\"time\":1.5,\"kl\":0.01}}\n");
+        let line = |step: u64| {
+            format!("{{\"process\":\"learner\",\"kind\":\"iteration\",\"step\":{step},\"time\":1.5,\"kl\":0.01}}\n")
+        };
         std::fs::write(&path, format!("{}{}", line(1), &line(2)[..10])).unwrap();
         let mut tail = Tail::default();
         let first = tail.read(&path);
