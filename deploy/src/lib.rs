@@ -46,7 +46,7 @@ enum Command {
     Monitor(monitor::MonitorArgs),
     /// Learning-curve PNGs (return, success, KL, entropy, lag, φ loss) into each run's plots/.
     Plot(plot::PlotArgs),
-    /// The paper's figure 4 from a finished nav2d run: latent maps (ARC, VAE, state) and their numbers.
+    /// The paper's figures from a finished run, with their numbers: figure 4 (latent maps) for nav2d runs, figure 5 (perturbation analysis) for wheeled, ant and pusher runs.
     Figures(figures::FiguresArgs),
 }
 
