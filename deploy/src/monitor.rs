@@ -240,11 +240,11 @@ pub fn run(args: MonitorArgs) -> Result<()> {
     };
     let replay = feed.is_none() && args.replay_speed > 0.0;
     let replay_start = Instant::now();
-    let replay_t0 = pending.first().and_then(|r| r.f64("time")).unwrap_or(0.0);
+    let replay_t0 = pending.first().map_or(0.0, |r| r.time);
     let mut feed_records = |view: &mut RunView, pending: &mut Vec<Record>| {
         if replay {
             let until = replay_t0 + replay_start.elapsed().as_secs_f64() * args.replay_speed;
-            let n = pending.iter().take_while(|r| r.f64("time").unwrap_or(0.0) <= until).count();
+            let n = pending.iter().take_while(|r| r.time <= until).count();
             pending.drain(..n).for_each(|r| view.apply(&r));
         } else {
             pending.drain(..).for_each(|r| view.apply(&r));
@@ -258,7 +258,7 @@ pub fn run(args: MonitorArgs) -> Result<()> {
     let clock = |pending: &[Record]| {
         if replay {
             (replay_t0 + replay_start.elapsed().as_secs_f64() * args.replay_speed)
-                .min(pending.last().and_then(|r| r.f64("time")).unwrap_or(f64::INFINITY))
+                .min(pending.last().map_or(f64::INFINITY, |r| r.time))
         } else {
             now()
         }
