@@ -10,7 +10,7 @@ use anyhow::{Context, Result};
 use arcrl_shared::config::{ProcessArgs, TrainConfig};
 use arcrl_shared::env::{make_env, EnvBatch};
 use arcrl_shared::ipc::{self, Limits, RolloutHeader, Transport, Waiter, Wake, WeightsHeader};
-use arcrl_shared::metrics::MetricsWriter;
+use arcrl_shared::metrics::{fields, MetricsWriter};
 use arcrl_shared::nn::GaussianPolicy;
 use arcrl_shared::rng::Rng;
 use arcrl_shared::rollout::{checksum, collect, CollectWork, RolloutLayout};
@@ -111,15 +111,12 @@ pub fn run_with(cfg: TrainConfig, actor_id: u32, incarnation: u32, run_dir: &std
         metrics.write(
             "batch",
             seq,
-            json!({
+            fields(json!({
                 "actor_id": actor_id, "incarnation": incarnation, "seq": seq, "policy_version": header.version,
                 "checksum": format!("{sum:016x}"), "trajectories": n, "env_steps": env_steps,
                 "steps_per_sec": layout.steps() as f64 / rollout_s.max(1e-9),
                 "elapsed_s": start.elapsed().as_secs_f64(),
-            })
-            .as_object()
-            .cloned()
-            .unwrap_or_default(),
+            })),
         )?;
         seq += 1;
         same_version += 1;
