@@ -24,7 +24,7 @@ use arcrl_shared::env::{make_env, EnvSpec};
 use arcrl_shared::ipc::{
     self, Limits, RolloutSubscriber, Transport, Wake, WeightsHeader, WeightsPublisher, WeightsSubscriber,
 };
-use arcrl_shared::metrics::MetricsWriter;
+use arcrl_shared::metrics::{fields, MetricsWriter};
 use arcrl_shared::nn::GaussianPolicy;
 use arcrl_shared::phi::{load_phi, save_phi};
 use arcrl_shared::repr::{Method, ReprConfig};
@@ -184,13 +184,14 @@ impl Server {
             ))));
         }
         let final_refit = self.schedule.final_started;
+        // Checkpoint before publish: no consumer may shape with a version a restarted server lacks.
+        self.checkpoint(&model, &done)?;
         ipc::publish_weights(
             &self.phi_pub,
             &model.params,
             version,
             if final_refit { WeightsHeader::FINISHED } else { 0 },
         )?;
-        self.checkpoint(&model, &done)?;
         self.service.publish(model);
         self.record(&done)?;
         self.parked = Some((done.repr, done.rng));
@@ -214,16 +215,13 @@ impl Server {
         self.metrics.write(
             "refit",
             version,
-            json!({
+            fields(json!({
                 "version": version, "method": self.rc.method.name(), "train_loss": r.train_loss, "val_loss": r.val_loss,
                 "refit_s": done.seconds, "policy_version": done.policy_version,
                 "dataset_train": data.train.len(), "dataset_held_out": data.held_out.len(), "arrived": data.arrived,
                 "served": self.service.served(), "refused": self.service.refused(),
                 "rejected": self.inbox.rejected,
-            })
-            .as_object()
-            .cloned()
-            .unwrap_or_default(),
+            })),
         )?;
         eprintln!(
             "repserver: φ v{version} (policy v{}) train {:.4} val {:.4} in {:.1} s, dataset {}+{}",
