@@ -217,6 +217,8 @@ impl Server {
             version,
             fields(json!({
                 "version": version, "method": self.rc.method.name(), "train_loss": r.train_loss, "val_loss": r.val_loss,
+                // NaN (no held-out data, no D_act target) becomes null, like every non-finite field.
+                "val_fit": r.val_fit, "val_rank_corr": r.val_rank_corr, "steps": r.steps,
                 "refit_s": done.seconds, "policy_version": done.policy_version,
                 "dataset_train": data.train.len(), "dataset_held_out": data.held_out.len(), "arrived": data.arrived,
                 "served": self.service.served(), "refused": self.service.refused(),
@@ -224,10 +226,13 @@ impl Server {
             })),
         )?;
         eprintln!(
-            "repserver: φ v{version} (policy v{}) train {:.4} val {:.4} in {:.1} s, dataset {}+{}",
+            "repserver: φ v{version} (policy v{}) train {:.4} val {:.4} fit {:.3} rank ρ {:.3}, {} steps in {:.1} s, dataset {}+{}",
             done.policy_version,
             r.train_loss,
             r.val_loss,
+            r.val_fit,
+            r.val_rank_corr,
+            r.steps,
             done.seconds,
             data.train.len(),
             data.held_out.len()

@@ -50,6 +50,43 @@ impl Method {
     }
 }
 
+/// What ARC regresses ‖φ(s_i) − φ(s_j)‖ onto (`repr.dact_target`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum DactTarget {
+    /// D_act itself: the paper's objective. With a state-independent Σ, D_act is a *squared*
+    /// Euclidean distance between action profiles, so it breaks the triangle inequality and no
+    /// Euclidean latent fits it exactly.
+    #[default]
+    Dact,
+    /// √D_act: the Euclidean distance between action profiles, a true metric a Euclidean latent
+    /// can fit.
+    Sqrt,
+}
+
+impl DactTarget {
+    /// The target of one D_act value.
+    pub fn apply(self, d: f32) -> f32 {
+        match self {
+            DactTarget::Dact => d,
+            // D_act ≥ 0 up to rounding; a tiny negative value must not become NaN.
+            DactTarget::Sqrt => d.max(0.0).sqrt(),
+        }
+    }
+}
+
+/// How ARC's targets are scaled per refit (`repr.dact_normalise`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum DactNormalise {
+    /// Targets as they are (the paper). Their scale follows the policy: D_act ∝ 1/σ².
+    #[default]
+    None,
+    /// Targets divided by their mean over the refit's training matrix (off-diagonal), so φ's
+    /// scale stays put as σ shrinks; held-out targets use the same divisor.
+    Mean,
+}
+
 /// The `[repr]` table of a run config. Defaults are the paper's (appendix: 500 trajectories of
 /// fresh data, ReLU networks with linear outputs, Adam 1e-3) where it states them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -73,8 +110,16 @@ pub struct ReprConfig {
     pub dact_goals: usize,
     /// Intermediate states s the D_act expectation averages over (M).
     pub dact_states: usize,
-    /// Adam steps per refit.
+    /// ARC: ‖φ_i − φ_j‖ is fitted to D_act (`"dact"`, the paper) or to √D_act (`"sqrt"`).
+    pub dact_target: DactTarget,
+    /// ARC: `"none"` (the paper) or `"mean"`: targets divided by their training-matrix mean.
+    pub dact_normalise: DactNormalise,
+    /// Adam steps per refit (with `refit_max_steps`, the chunk between convergence checks).
     pub steps_per_refit: usize,
+    /// ARC: 0 = off (exactly `steps_per_refit` steps). Otherwise chunks of `steps_per_refit`
+    /// steps continue while a chunk improves the held-out loss (the train loss without held-out
+    /// data) by at least 1 %, up to this many steps in all.
+    pub refit_max_steps: usize,
     /// Pairs (ARC) or samples (baselines) per Adam step.
     pub pairs_per_step: usize,
     /// Refit after this many new policy versions …
@@ -103,7 +148,10 @@ impl Default for ReprConfig {
             holdout: 0.2,
             dact_goals: 256,
             dact_states: 128,
+            dact_target: DactTarget::Dact,
+            dact_normalise: DactNormalise::None,
             steps_per_refit: 500,
+            refit_max_steps: 0,
             pairs_per_step: 1024,
             refit_every_versions: 10,
             refit_min_new_trajectories: 500,
@@ -149,6 +197,9 @@ impl ReprConfig {
         if self.steps_per_refit == 0 || self.pairs_per_step == 0 {
             return bad("steps_per_refit/pairs_per_step", "must be at least 1");
         }
+        if self.refit_max_steps != 0 && self.refit_max_steps < self.steps_per_refit {
+            return bad("refit_max_steps", "must be 0 (off) or at least `repr.steps_per_refit`");
+        }
         if self.refit_every_versions == 0 {
             return bad("refit_every_versions", "must be at least 1");
         }
@@ -193,4 +244,36 @@ pub fn identity_params(state_dim: usize) -> Vec<f32> {
         p[i * state_dim + i] = 1.0;
     }
     p
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn target_keys_parse_default_to_the_paper_and_are_checked() {
+        let d = ReprConfig::default();
+        assert_eq!(
+            (d.dact_target, d.dact_normalise, d.refit_max_steps),
+            (DactTarget::Dact, DactNormalise::None, 0)
+        );
+        let c: ReprConfig =
+            toml::from_str("dact_target = \"sqrt\"\ndact_normalise = \"mean\"\nrefit_max_steps = 2000")
+                .unwrap();
+        assert_eq!(
+            (c.dact_target, c.dact_normalise, c.refit_max_steps),
+            (DactTarget::Sqrt, DactNormalise::Mean, 2000)
+        );
+        assert!(c.validate().is_ok());
+        assert!(toml::from_str::<ReprConfig>("dact_target = \"log\"").is_err());
+        let short = ReprConfig { refit_max_steps: 100, ..ReprConfig::default() };
+        assert!(short.validate().unwrap_err().contains("refit_max_steps"));
+    }
+
+    #[test]
+    fn sqrt_target_never_makes_nan() {
+        assert_eq!(DactTarget::Sqrt.apply(4.0), 2.0);
+        assert_eq!(DactTarget::Sqrt.apply(-1e-7), 0.0);
+        assert_eq!(DactTarget::Dact.apply(4.0), 4.0);
+    }
 }

@@ -6,7 +6,7 @@
 
 use super::net::{Minibatch, Net, Standardiser};
 use super::vae::LogVar;
-use super::{PolicyRef, RefitReport, Representation};
+use super::{HeldOutDact, PolicyRef, RefitReport, Representation};
 use crate::dataset::{Dataset, Split};
 use arcrl_shared::nn::Mlp;
 use arcrl_shared::repr::{phi_network, Method, ReprConfig};
@@ -146,7 +146,9 @@ impl<O: Objective> Representation for Baseline<O> {
         }
         self.norm.restore(t)
     }
-    fn refit(&mut self, data: &Dataset, _: Option<PolicyRef>, rng: &mut Rng) -> RefitReport {
+    /// With a policy, also how well the encoder's latent distances order held-out pairs as D_act
+    /// does (`val_rank_corr`, comparable with ARC's); `val_fit` is NaN, there is no D_act target.
+    fn refit(&mut self, data: &Dataset, policy: Option<PolicyRef>, rng: &mut Rng) -> RefitReport {
         self.norm.take_once(data);
         let mut train_loss = f32::NAN;
         for _ in 0..self.cfg.steps_per_refit {
@@ -155,7 +157,16 @@ impl<O: Objective> Representation for Baseline<O> {
             self.step();
         }
         let val_loss = self.held_out_loss(data, None, rng);
-        RefitReport { train_loss, val_loss }
+        let val_rank_corr = policy
+            .and_then(|p| HeldOutDact::sample(data, &p, &self.cfg, rng))
+            .map_or(f32::NAN, |h| h.rank_corr(&self.enc.mlp, &self.enc.params));
+        RefitReport {
+            train_loss,
+            val_loss,
+            val_fit: f32::NAN,
+            val_rank_corr,
+            steps: self.cfg.steps_per_refit,
+        }
     }
     fn held_out_loss(&mut self, data: &Dataset, _: Option<PolicyRef>, rng: &mut Rng) -> f32 {
         if !data.has(Split::HeldOut) {

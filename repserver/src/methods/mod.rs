@@ -26,22 +26,36 @@ mod slowness;
 mod state;
 mod vae;
 
-use crate::dataset::Dataset;
-use arcrl_shared::nn::{Adam, GaussianPolicy, Mlp};
+use crate::arc::{latent_pair_distances, rank_correlation, upper_pairs};
+use crate::dact::dact;
+use crate::dataset::{Dataset, Split};
+use arcrl_shared::nn::{Adam, GaussianPolicy, InferScratch, Mlp};
 use arcrl_shared::repr::{identity_params, phi_network, Method, ReprConfig};
 use arcrl_shared::rng::Rng;
 use std::collections::HashMap;
 
-/// Losses of one refit.
+/// Losses and fit statistics of one refit.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RefitReport {
-    /// Objective on training data after the refit.
+    /// Objective on training data after the refit (ARC: in target units, see
+    /// [`crate::arc::TargetMap`]).
     pub train_loss: f32,
     /// Objective on held-out trajectories after the refit (NaN when none are held out yet).
     pub val_loss: f32,
+    /// ARC's R² on held-out pairs: 1 − mean (‖φ_i − φ_j‖ − T_ij)² / variance of T_ij, a
+    /// scale-free [`val_loss`](Self::val_loss) ([`crate::arc::fit_score`]). NaN without held-out
+    /// data and for methods without a D_act target.
+    pub val_fit: f32,
+    /// Spearman correlation of ‖φ_i − φ_j‖ with D_act_ij over held-out pairs i < j
+    /// ([`crate::arc::rank_correlation`]): ARC, and the baselines when the refit had a policy.
+    /// NaN otherwise.
+    pub val_rank_corr: f32,
+    /// Adam steps the refit took (`repr.refit_max_steps` can make ARC's vary).
+    pub steps: usize,
 }
 
 /// The newest policy, which ARC's D_act needs.
+#[derive(Clone, Copy)]
 pub struct PolicyRef<'a> {
     /// Its shape.
     pub policy: &'a GaussianPolicy,
@@ -86,6 +100,37 @@ pub fn make(state_dim: usize, act_dim: usize, cfg: &ReprConfig, rng: &mut Rng) -
     }
 }
 
+/// A D_act matrix of held-out goal states, for validation: half of `dact_goals` goals (at least
+/// 2) and `dact_states` states, all from held-out trajectories.
+struct HeldOutDact {
+    /// The goal states, `n × state_dim`.
+    goals: Vec<f32>,
+    /// D_act of the goals, `n × n`.
+    d: Vec<f32>,
+}
+
+impl HeldOutDact {
+    /// One sampled from `data`'s held-out trajectories; `None` when there are none.
+    fn sample(data: &Dataset, p: &PolicyRef, cfg: &ReprConfig, rng: &mut Rng) -> Option<Self> {
+        if !data.has(Split::HeldOut) {
+            return None;
+        }
+        let goals = data.sample_states(Split::HeldOut, (cfg.dact_goals / 2).max(2), rng);
+        let states = data.sample_states(Split::HeldOut, cfg.dact_states, rng);
+        let d = dact(p.policy, p.params, &states, &goals);
+        Some(Self { goals, d })
+    }
+
+    /// Spearman correlation of the latent distances of encoder `net` (`params`) with D_act over
+    /// pairs i < j.
+    fn rank_corr(&self, net: &Mlp, params: &[f32]) -> f32 {
+        let (n, k) = (self.goals.len() / net.input_dim(), net.output_dim());
+        let mut z = vec![0.0; n * k];
+        net.infer(params, &self.goals, &mut z, &mut InferScratch::default());
+        rank_correlation(&latent_pair_distances(&z, k), &upper_pairs(&self.d, n))
+    }
+}
+
 /// Parameters `name` with their optimiser's moments and step count as tensors `<name>`,
 /// `<name>.adam_m`, `.adam_v`, `.adam_t`.
 fn params_state(name: &str, params: &[f32], adam: &Adam) -> Vec<(String, Vec<f32>)> {
@@ -126,4 +171,119 @@ fn take(t: &mut HashMap<String, Vec<f32>>, name: &str, len: usize) -> Result<Vec
         return Err(format!("{name}[{i}] is not finite"));
     }
     Ok(v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::Trajectory;
+    use arcrl_shared::repr::{DactNormalise, DactTarget};
+    use std::sync::Arc;
+
+    /// Random walks in the unit square, every fifth held out (none with `held_out = false`).
+    fn walks(cfg: &ReprConfig, held_out: bool) -> Dataset {
+        let mut rng = Rng::new(11);
+        let mut data = Dataset::new(2, 2, cfg);
+        for k in 0..30 {
+            let mut s = [rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)];
+            let (mut states, mut actions) = (s.to_vec(), vec![]);
+            for _ in 0..20 {
+                let a = [rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)];
+                s = [(s[0] + 0.1 * a[0]).clamp(-1.0, 1.0), (s[1] + 0.1 * a[1]).clamp(-1.0, 1.0)];
+                states.extend_from_slice(&s);
+                actions.extend_from_slice(&a);
+            }
+            let t = Arc::new(Trajectory { states, actions });
+            match held_out && cfg.is_held_out(k) {
+                true => data.held_out.push_back(t),
+                false => data.train.push_back(t),
+            }
+        }
+        data
+    }
+
+    /// A policy whose means depend on the goal (a fresh one's are ≈ 0), with log σ = `log_std`.
+    fn policy(log_std: f32) -> (GaussianPolicy, Vec<f32>) {
+        let mut rng = Rng::new(5);
+        let policy = GaussianPolicy::new(4, 2, &[32, 32]);
+        let mut params = policy.init(&mut rng);
+        params.iter_mut().for_each(|p| *p += rng.range(-0.5, 0.5));
+        let n = params.len();
+        params[n - 2..].iter_mut().for_each(|p| *p = log_std);
+        (policy, params)
+    }
+
+    fn cfg(method: Method) -> ReprConfig {
+        ReprConfig {
+            method,
+            hidden: vec![32, 32],
+            steps_per_refit: 200,
+            pairs_per_step: 128,
+            dact_goals: 48,
+            dact_states: 16,
+            ..ReprConfig::default()
+        }
+    }
+
+    fn refits(cfg: &ReprConfig, data: &Dataset, log_std: f32, rounds: usize) -> RefitReport {
+        let (policy, params) = policy(log_std);
+        let mut rng = Rng::new(7);
+        let mut repr = make(2, 2, cfg, &mut rng);
+        let p = PolicyRef { policy: &policy, params: &params };
+        for _ in 1..rounds {
+            repr.refit(data, Some(p), &mut rng);
+        }
+        repr.refit(data, Some(p), &mut rng)
+    }
+
+    #[test]
+    fn arc_reports_a_scale_free_fit_for_every_target() {
+        for (target, normalise) in
+            [(DactTarget::Dact, DactNormalise::None), (DactTarget::Sqrt, DactNormalise::Mean)]
+        {
+            let c = ReprConfig { dact_target: target, dact_normalise: normalise, ..cfg(Method::Arc) };
+            let r = refits(&c, &walks(&c, true), 0.0, 4);
+            assert!(r.val_fit > 0.5 && r.val_fit <= 1.0, "{target:?}/{normalise:?}: {r:?}");
+            assert!(r.val_rank_corr > 0.7 && r.val_rank_corr <= 1.0, "{target:?}/{normalise:?}: {r:?}");
+            assert_eq!(r.steps, c.steps_per_refit);
+        }
+        let none = refits(&cfg(Method::Arc), &walks(&cfg(Method::Arc), false), 0.0, 1);
+        assert!(none.val_loss.is_nan() && none.val_fit.is_nan() && none.val_rank_corr.is_nan(), "{none:?}");
+        assert!(none.train_loss.is_finite());
+    }
+
+    #[test]
+    fn mean_normalised_targets_do_not_grow_as_sigma_shrinks() {
+        let c = ReprConfig { dact_normalise: DactNormalise::Mean, ..cfg(Method::Arc) };
+        let data = walks(&c, true);
+        // σ ÷ e multiplies D_act by e²; the normalised targets, and so the whole refit, stay.
+        let (wide, narrow) = (refits(&c, &data, 0.0, 2), refits(&c, &data, -1.0, 2));
+        let close = |a: f32, b: f32| (a - b).abs() <= 1e-3 * a.abs().max(b.abs()) + 1e-5;
+        assert!(
+            close(wide.train_loss, narrow.train_loss) && close(wide.val_fit, narrow.val_fit),
+            "{wide:?} {narrow:?}"
+        );
+        let raw = refits(&cfg(Method::Arc), &data, -1.0, 2);
+        assert!(raw.train_loss > 2.0 * wide.train_loss, "unnormalised: {raw:?} vs {wide:?}");
+    }
+
+    #[test]
+    fn refit_max_steps_reports_the_steps_taken() {
+        let c = ReprConfig { refit_max_steps: 1000, ..cfg(Method::Arc) };
+        let r = refits(&c, &walks(&c, true), 0.0, 1);
+        assert!(r.steps >= c.steps_per_refit && r.steps <= 1000 && r.steps.is_multiple_of(200), "{r:?}");
+        assert!(r.val_fit.is_finite(), "{r:?}");
+    }
+
+    #[test]
+    fn baselines_report_a_rank_correlation_with_a_policy_and_no_fit() {
+        let c = cfg(Method::Vae);
+        let data = walks(&c, true);
+        let r = refits(&c, &data, 0.0, 1);
+        assert!(r.val_rank_corr.is_finite() && r.val_fit.is_nan(), "{r:?}");
+        assert_eq!(r.steps, c.steps_per_refit);
+        let mut rng = Rng::new(7);
+        let without = make(2, 2, &c, &mut rng).refit(&data, None, &mut rng);
+        assert!(without.val_rank_corr.is_nan() && without.val_loss.is_finite(), "{without:?}");
+    }
 }

@@ -36,7 +36,8 @@ impl Representation for StateRepr {
         Ok(())
     }
     fn refit(&mut self, _: &Dataset, _: Option<PolicyRef>, _: &mut Rng) -> RefitReport {
-        RefitReport { train_loss: 0.0, val_loss: 0.0 }
+        // Never refitted, so nothing was fitted to D_act either.
+        RefitReport { train_loss: 0.0, val_loss: 0.0, val_fit: f32::NAN, val_rank_corr: f32::NAN, steps: 0 }
     }
     fn held_out_loss(&mut self, _: &Dataset, _: Option<PolicyRef>, _: &mut Rng) -> f32 {
         0.0
