@@ -5,6 +5,7 @@
 pub mod config;
 pub mod env;
 pub mod ipc;
+pub mod kmeans;
 pub mod metrics;
 pub mod nn;
 pub mod phi;
