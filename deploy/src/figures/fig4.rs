@@ -7,7 +7,10 @@
 //!   side. Raw states give ≈ 1 by construction; the paper's claim is that ARC puts the two sides
 //!   clearly apart (> 1).
 //! - **room clustering** (`nav2d-rooms`): the silhouette coefficient of the four rooms in latent
-//!   space (1: tight separate clusters, 0: no structure). The paper's claim: the rooms form clusters.
+//!   space (1: tight separate clusters, 0: no structure), and the purity of a k-means clustering
+//!   (k = 4) of the latent points against their true rooms (1: the clusters are the rooms, about
+//!   0.25: unrelated to them), the clusters the paper's hierarchical policy commands. The paper's
+//!   claim: the rooms form clusters.
 //!
 //! The picture (`plots/latent_maps.png`): one panel per representation, every state coloured by
 //! its position (x, y) with the same colour in every panel, so a neighbourhood can be followed
@@ -20,6 +23,7 @@ use crate::draw::{scatter_panels, LegendEntry, Mark, Polyline, Rgb, ScatterPanel
 use anyhow::{Context, Result};
 use arcrl_shared::config::TrainConfig;
 use arcrl_shared::env::nav2d::{Layout, Nav2d};
+use arcrl_shared::kmeans::{kmeans, purity};
 use arcrl_shared::repr::Method;
 use arcrl_shared::rng::Rng;
 use arcrl_shared::run_dir::RunDir;
@@ -84,6 +88,17 @@ pub fn room_silhouette(states: &[f32], z: &[f32], k: usize) -> f32 {
         }
     }
     (total / n as f64) as f32
+}
+
+/// k-means restarts of [`room_purity`]: enough that an unlucky seeding does not decide the number.
+const PURITY_RESTARTS: usize = 10;
+
+/// The purity against the true rooms of a k-means clustering (k = 4, [`PURITY_RESTARTS`]
+/// restarts seeded with `seed`) of a latent map `z` (`n × k`) of 2-D `states`.
+pub fn room_purity(states: &[f32], z: &[f32], k: usize, seed: u64) -> f32 {
+    let rooms: Vec<usize> = states.chunks_exact(2).map(|s| room(s[0], s[1])).collect();
+    let clusters = kmeans(z, k, 4, PURITY_RESTARTS, &mut Rng::new(seed));
+    purity(&clusters.labels, &rooms, 4, 4)
 }
 
 /// Colours of the region's corners, bottom-left, bottom-right, top-left, top-right: hues far
@@ -182,14 +197,22 @@ pub fn figure4(args: &FiguresArgs, run: &RunDir, cfg: &TrainConfig) -> Result<()
     let mut summary = json!({"env": cfg.env, "metric": metric, "phi_version": subjects.phi_version, "states": n,
         "vae_steps": args.vae_steps});
     let (mut panels, mut names) = (vec![], vec![]);
+    // The same k-means seed for every representation: only the map differs.
+    let kmeans_seed = cfg.seed ^ 0x6b6d;
     for e in subjects.encoders() {
         let z = e.embed(&states);
         let value =
             if rooms { room_silhouette(&states, &z, e.k()) } else { wall_separation(&states, &z, e.k(), h) };
         summary[e.method.name()] = json!(value);
         println!("{metric} {:>8}: {value:.3}", e.method.name());
+        let mut title = format!("{}: {metric_title} {value:.2}", e.name);
+        if rooms {
+            let p = room_purity(&states, &z, e.k(), kmeans_seed);
+            summary["room_purity"][e.method.name()] = json!(p);
+            println!("room_purity {:>8}: {p:.3}", e.method.name());
+            title += &format!(", k-means room purity {p:.2}");
+        }
         names.push(e.method.name());
-        let title = format!("{}: {metric_title} {value:.2}", e.name);
         panels.push(panel(&e, &z, &outlines, &colours, title));
     }
     summary["panels"] = json!(names);
@@ -231,6 +254,20 @@ mod tests {
             position_colour(0.5, -0.8, 1.0),
         );
         assert!(d(a, near) < 10 && d(a, far) > 100, "{a:?} {near:?} {far:?}");
+    }
+
+    #[test]
+    fn room_purity_is_high_for_rooms_apart_and_low_for_rooms_folded_together() {
+        let mut rng = Rng::new(8);
+        let states: Vec<f32> = (0..2 * 800).map(|_| rng.range(-1.0, 1.0)).collect();
+        // Rooms pushed apart: the four clusters are the rooms.
+        let apart: Vec<f32> = states.iter().map(|&x| x + 0.5 * x.signum()).collect();
+        assert_eq!(room_purity(&states, &apart, 2, 1), 1.0);
+        // Every room mapped onto the same square: any four clusters mix all rooms.
+        let folded: Vec<f32> = states.iter().map(|x| x.abs()).collect();
+        let p = room_purity(&states, &folded, 2, 1);
+        assert!(p < 0.4, "{p}");
+        assert_eq!(p, room_purity(&states, &folded, 2, 1), "a fixed seed");
     }
 
     #[test]
