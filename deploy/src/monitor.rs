@@ -51,6 +51,8 @@ struct IterationRow {
     return_mean: f64,
     success: Option<f64>,
     eval_success: Option<f64>,
+    /// Deterministic evaluation on start/goal pairs a wall separates.
+    eval_blocked: Option<f64>,
     kl: f64,
     entropy: f64,
     accepted: bool,
@@ -77,7 +79,13 @@ struct PhiRow {
     version: u64,
     method: String,
     val_loss: Option<f64>,
+    /// Held-out R² of φ's distances against their targets (scale-free val_loss).
+    val_fit: Option<f64>,
+    /// Held-out Spearman correlation of φ's distances with D_act.
+    val_rank_corr: Option<f64>,
     train_loss: Option<f64>,
+    /// Adam steps of the refit.
+    steps: Option<u64>,
     refit_s: f64,
     policy_version: u64,
     served: u64,
@@ -120,6 +128,7 @@ impl RunView {
                     return_mean: r.f64("return_mean").unwrap_or(f64::NAN),
                     success: r.f64("success_rate"),
                     eval_success: r.f64("eval_success_rate"),
+                    eval_blocked: r.f64("eval_blocked_success_rate"),
                     kl: r.f64("kl").unwrap_or(f64::NAN),
                     entropy: r.f64("entropy").unwrap_or(f64::NAN),
                     accepted: r.get("accepted").as_bool().unwrap_or(false),
@@ -138,7 +147,10 @@ impl RunView {
                     version: r.u64("version").unwrap_or(0),
                     method: r.str("method").unwrap_or("").to_string(),
                     val_loss: r.f64("val_loss"),
+                    val_fit: r.f64("val_fit"),
+                    val_rank_corr: r.f64("val_rank_corr"),
                     train_loss: r.f64("train_loss"),
+                    steps: r.u64("steps"),
                     refit_s: r.f64("refit_s").unwrap_or(f64::NAN),
                     policy_version: r.u64("policy_version").unwrap_or(0),
                     served: r.u64("served").unwrap_or(0),
@@ -350,12 +362,17 @@ fn draw(frame: &mut Frame, view: &RunView, dir: &Path, live: bool, now: f64) {
     };
     let success = series(&|r| r.success);
     let eval = series(&|r| r.eval_success);
+    let blocked = series(&|r| r.eval_blocked);
     let x_max = last.map_or(1.0, |r| r.iteration as f64).max(1.0);
     draw_chart(
         frame,
         left,
-        " success rate (train · eval) ",
-        &[("train", &success, Color::Cyan), ("eval", &eval, Color::Yellow)],
+        " success rate (train · eval · eval behind a wall) ",
+        &[
+            ("train", &success, Color::Cyan),
+            ("eval", &eval, Color::Yellow),
+            ("blocked", &blocked, Color::Magenta),
+        ],
         x_max,
     );
     let ret = series(&|r| Some(r.return_mean));
@@ -374,6 +391,7 @@ fn draw(frame: &mut Frame, view: &RunView, dir: &Path, live: bool, now: f64) {
                 Cell::from(format!("{:.3}", r.return_mean)),
                 Cell::from(opt(r.success, 2)),
                 Cell::from(opt(r.eval_success, 2)),
+                Cell::from(opt(r.eval_blocked, 2)),
                 Cell::from(format!("{:.4}", r.kl)),
                 Cell::from(format!("{:.2}", r.entropy)),
                 Cell::from(if r.accepted {
@@ -389,17 +407,21 @@ fn draw(frame: &mut Frame, view: &RunView, dir: &Path, live: bool, now: f64) {
         Table::new(
             rows,
             [
-                Constraint::Length(6),
-                Constraint::Length(9),
+                Constraint::Length(5),
+                Constraint::Length(8),
                 Constraint::Length(7),
-                Constraint::Length(6),
-                Constraint::Length(8),
-                Constraint::Length(8),
+                Constraint::Length(5),
+                Constraint::Length(7),
+                Constraint::Length(7),
+                Constraint::Length(7),
                 Constraint::Length(11),
                 Constraint::Length(9),
             ],
         )
-        .header(Row::new(["iter", "return", "success", "eval", "KL", "entropy", "line search", "lag"]).bold())
+        .header(
+            Row::new(["iter", "return", "success", "eval", "blocked", "KL", "entropy", "line search", "lag"])
+                .bold(),
+        )
         .block(Block::bordered().title(" iterations (newest first) ")),
         iters,
     );
@@ -448,12 +470,16 @@ fn draw(frame: &mut Frame, view: &RunView, dir: &Path, live: bool, now: f64) {
     let phi = match &view.phi {
         None => "φ: no refit yet".to_string(),
         Some(p) => format!(
-            "φ ({}) v{} from policy v{}: validation loss {}, train loss {}, refit {:.1} s, served {}, refused {}",
+            "φ ({}) v{} from policy v{}: val loss {} (fit {}, rank ρ {}), train loss {}, {} steps in {:.1} s, \
+             served {}, refused {}",
             p.method,
             p.version,
             p.policy_version,
             opt(p.val_loss, 4),
+            opt(p.val_fit, 3),
+            opt(p.val_rank_corr, 3),
             opt(p.train_loss, 4),
+            p.steps.map_or("–".into(), |s| s.to_string()),
             p.refit_s,
             p.served,
             p.refused
@@ -498,4 +524,58 @@ fn draw_chart(frame: &mut Frame, area: Rect, title: &str, series: &[Series], x_m
         .x_axis(Axis::default().bounds([0.0, x_max]).labels(["0".to_string(), format!("{x_max:.0}")]))
         .y_axis(Axis::default().bounds([lo, hi]).labels([format!("{lo:.2}"), format!("{hi:.2}")]));
     frame.render_widget(chart, area);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(line: &str) -> Record {
+        Record::parse(line).expect("a record")
+    }
+
+    /// The view of `records` drawn as text, as `--snapshot` prints it.
+    fn frame(records: &[&str]) -> String {
+        let mut view = RunView { env: "nav2d-wall".into(), total_iterations: 10, ..RunView::default() };
+        records.iter().for_each(|l| view.apply(&record(l)));
+        let mut terminal = ratatui::Terminal::new(ratatui::backend::TestBackend::new(140, 42)).unwrap();
+        terminal.draw(|f| draw(f, &view, Path::new("runs/t"), false, 1000.0)).unwrap();
+        let buffer = terminal.backend().buffer();
+        (0..buffer.area.height)
+            .map(|y| (0..buffer.area.width).map(|x| buffer[(x, y)].symbol()).collect::<String>() + "\n")
+            .collect()
+    }
+
+    const ITERATION: &str = r#"{"process":"learner","kind":"iteration","step":3,"time":10.0,"return_mean":-1.5,
+        "success_rate":0.4,"eval_success_rate":0.625,"eval_blocked_success_rate":0.125,"kl":0.01,
+        "entropy":2.8,"accepted":true,"backtracks":0,"lag_min":0,"lag_mean":0.5,"lag_max":1,
+        "env_steps":1000,"elapsed_s":2.0}"#;
+
+    #[test]
+    fn iterations_show_eval_success_behind_a_wall_next_to_eval() {
+        let f = frame(&[&ITERATION.replace('\n', "")]);
+        let header = f.lines().find(|l| l.contains("iter") && l.contains("blocked")).expect(&f);
+        assert!(header.find("eval").unwrap() < header.find("blocked").unwrap(), "{header}");
+        let row = f.lines().find(|l| l.contains("0.62") && l.contains("0.12")).expect(&f);
+        assert!(row.find("0.62").unwrap() < row.find("0.12").unwrap(), "{row}");
+        // An older learner without the field: a dash, not a number.
+        let old = ITERATION.replace('\n', "").replace(r#""eval_blocked_success_rate":0.125,"#, "");
+        let f = frame(&[&old]);
+        assert!(f.lines().any(|l| l.contains("0.62") && l.contains('–')), "{f}");
+    }
+
+    #[test]
+    fn the_phi_line_shows_the_fit_next_to_the_validation_loss() {
+        let refit = r#"{"process":"repserver","kind":"refit","step":2,"time":11.0,"version":2,"method":"arc",
+            "train_loss":0.01,"val_loss":0.0123,"val_fit":0.934,"val_rank_corr":0.951,"steps":1500,
+            "refit_s":1.3,"policy_version":20,"served":7,"refused":0}"#
+            .replace('\n', "");
+        let f = frame(&[&refit]);
+        let line = f.lines().find(|l| l.contains("φ (arc) v2")).expect(&f);
+        assert!(line.contains("val loss 0.0123 (fit 0.934, rank ρ 0.951)"), "{line}");
+        assert!(line.contains("1500 steps in 1.3 s") && line.contains("served 7, refused 0"), "{line}");
+        // No held-out data yet: the record carries nulls (NaN is not JSON).
+        let f = frame(&[&refit.replace("0.934", "null").replace("0.951", "null")]);
+        assert!(f.contains("(fit –, rank ρ –)"), "{f}");
+    }
 }
