@@ -5,8 +5,9 @@
 //!
 //! Objectives (means over a minibatch of `repr.pairs_per_step` samples; ‖·‖ is Euclidean), one
 //! file each:
-//! - [`arc`]: E[(‖φ(s_i) − φ(s_j)‖ − D_act(s_i, s_j))²] over pairs of the D_act matrix of
-//!   `dact_goals` states averaged over `dact_states` states, recomputed with the newest policy.
+//! - [`arc`]: E[(‖φ(s_i) − φ(s_j)‖ − T_ij)²] over pairs of the D_act matrix of `dact_goals`
+//!   states averaged over `dact_states` states, recomputed with the newest policy; T is D_act (the
+//!   paper) or √D_act, optionally divided by its mean (`repr.dact_target`, `repr.dact_normalise`).
 //! - [`vae`]: ‖dec(z) − ŝ‖² + β KL(q(z|s) ‖ N(0, I)), z = μ(s) + σ ⊙ ε, ŝ the standardised state.
 //! - [`slowness`]: ‖φ(s_t) − φ(s_{t+1})‖² + max(0, m − ‖φ(s_a) − φ(s_b)‖)² for random pairs (a, b).
 //! - [`predictive`]: ‖dec(φ(s_t)) − ŝ_t‖² + ‖f(φ(s_t), a_t) − φ(s_{t+1})‖² (latent forward model
