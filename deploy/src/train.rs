@@ -43,8 +43,13 @@ pub fn run(args: TrainArgs) -> Result<()> {
         let r = &rep.update;
         let succ = r.success_rate.map(|s| format!(" success {s:.2}")).unwrap_or_default();
         let eval = match rep.eval {
-            Some((ret, Some(s))) => format!(" | eval return {ret:.3} success {s:.2}"),
-            Some((ret, None)) => format!(" | eval return {ret:.1}"),
+            Some(e) => {
+                let blocked = e.blocked_success_rate.map(|b| format!(" blocked {b:.2}")).unwrap_or_default();
+                match e.success_rate {
+                    Some(s) => format!(" | eval return {:.3} success {s:.2}{blocked}", e.return_mean),
+                    None => format!(" | eval return {:.1}", e.return_mean),
+                }
+            }
             None => String::new(),
         };
         eprintln!(

@@ -217,10 +217,17 @@ fn save_policy_snapshot(dir: &RunDir, learner: &Learner) -> Result<()> {
 }
 
 /// One line of progress for the learner's log.
-fn progress_line(rep: &crate::update::UpdateReport, eval: Option<(f32, Option<f32>)>, total: u64) -> String {
+fn progress_line(
+    rep: &crate::update::UpdateReport,
+    eval: Option<crate::update::Evaluation>,
+    total: u64,
+) -> String {
     let succ = rep.success_rate.map(|s| format!(" success {s:.2}")).unwrap_or_default();
-    let ev = eval
-        .map(|(r, s)| format!(" | eval {r:.3} {}", s.map(|s| format!("success {s:.2}")).unwrap_or_default()));
+    let ev = eval.map(|e| {
+        let s = e.success_rate.map(|s| format!("success {s:.2}")).unwrap_or_default();
+        let b = e.blocked_success_rate.map(|b| format!(" blocked {b:.2}")).unwrap_or_default();
+        format!(" | eval {:.3} {s}{b}", e.return_mean)
+    });
     format!(
         "[{:>4}/{total}] steps {:>9} return {:>9.3}{succ} kl {:.4} lag {:.1}{}",
         rep.iteration,

@@ -5,7 +5,7 @@
 //! episodes in lockstep into one rollout buffer (the same layout and code an actor uses), then
 //! [`Learner::update`] on it, then an optional evaluation.
 
-use crate::update::{Evaluator, Learner, UpdateReport};
+use crate::update::{Evaluation, Evaluator, Learner, UpdateReport};
 use arcrl_shared::config::TrainConfig;
 use arcrl_shared::env::{make_env, EnvBatch};
 use arcrl_shared::metrics::MetricsWriter;
@@ -20,8 +20,8 @@ use std::time::Instant;
 pub struct IterationReport {
     /// The update.
     pub update: UpdateReport,
-    /// Deterministic-policy evaluation `(return, success)`, when run this iteration.
-    pub eval: Option<(f32, Option<f32>)>,
+    /// Deterministic-policy evaluation, when run this iteration.
+    pub eval: Option<Evaluation>,
 }
 
 /// Whether iteration `it` (1-based) of `total` is an evaluation iteration.
@@ -57,8 +57,8 @@ impl Trainer {
         })
     }
 
-    /// Mean return and success rate of the deterministic policy.
-    pub fn evaluate(&mut self) -> anyhow::Result<(f32, Option<f32>)> {
+    /// Mean return and success rates of the deterministic policy.
+    pub fn evaluate(&mut self) -> anyhow::Result<Evaluation> {
         self.evaluator.evaluate(&self.learner.policy, &self.learner.params)
     }
 
@@ -102,12 +102,15 @@ impl Trainer {
     }
 }
 
-/// Adds `eval_return_mean` / `eval_success_rate` to a metrics record.
-pub fn insert_eval(f: &mut serde_json::Map<String, serde_json::Value>, eval: Option<(f32, Option<f32>)>) {
-    if let Some((r, s)) = eval {
-        f.insert("eval_return_mean".into(), r.into());
-        if let Some(s) = s {
+/// Adds `eval_return_mean`, `eval_success_rate` and `eval_blocked_success_rate` to a metrics record.
+pub fn insert_eval(f: &mut serde_json::Map<String, serde_json::Value>, eval: Option<Evaluation>) {
+    if let Some(e) = eval {
+        f.insert("eval_return_mean".into(), e.return_mean.into());
+        if let Some(s) = e.success_rate {
             f.insert("eval_success_rate".into(), s.into());
+        }
+        if let Some(s) = e.blocked_success_rate {
+            f.insert("eval_blocked_success_rate".into(), s.into());
         }
     }
 }

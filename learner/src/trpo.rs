@@ -236,6 +236,9 @@ impl Trpo {
             for i in 0..params.len() {
                 params[i] = old[i] + frac * step_len * s[i];
             }
+            if let Some(floor) = cfg.min_log_std {
+                params[nm..].iter_mut().for_each(|ls| *ls = ls.max(floor));
+            }
             let (surr, mean_kl) = self.evaluate(policy, params, &log_std_old, batch, cfg.entropy_coef);
             stats.candidate_kl = mean_kl;
             stats.candidate_surrogate = surr;

@@ -8,6 +8,7 @@ use crate::gae::{gae, normalize};
 use crate::trpo::{PolicyBatch, Trpo, TrpoStats};
 use crate::value::ValueFunction;
 use arcrl_shared::config::TrainConfig;
+use arcrl_shared::env::nav2d::BLOCKED_DETOUR;
 use arcrl_shared::env::{make_env, EnvBatch, EnvSpec};
 use arcrl_shared::nn::{GaussianPolicy, Mlp, MlpWork, Parts};
 use arcrl_shared::rng::Rng;
@@ -192,12 +193,27 @@ impl Learner {
     }
 }
 
-/// Deterministic-policy evaluation on its own environments (seeded apart from training).
+/// What one deterministic evaluation measured.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Evaluation {
+    /// Mean return over the uniform episodes.
+    pub return_mean: f32,
+    /// Success rate over the uniform episodes (None without goals).
+    pub success_rate: Option<f32>,
+    /// Success rate over the fixed blocked pairs (None without walls or when switched off).
+    pub blocked_success_rate: Option<f32>,
+}
+
+/// Deterministic-policy evaluation on its own environments (seeded apart from training): fresh
+/// uniform episodes, and a fixed set of start/goal pairs that a wall blocks
+/// (`eval_blocked_episodes`), where a GCP that does not go around walls fails.
 pub struct Evaluator {
     /// The evaluation environments (their random streams are checkpointed).
     pub envs: EnvBatch,
     /// Noise stream (unused by the mean action, kept so the collect code is shared).
     pub rng: Rng,
+    /// Environments on the fixed blocked pairs, when the environment has walls.
+    blocked: Option<EnvBatch>,
     work: CollectWork,
     buf: Vec<f32>,
 }
@@ -206,35 +222,86 @@ pub struct Evaluator {
 const EVAL_SEED_SALT: u64 = 0x5eed_e7a1;
 
 impl Evaluator {
-    /// `episodes` environments of the run's preset.
+    /// `episodes` environments of the run's preset, plus `cfg.eval_blocked_episodes` on blocked pairs.
     pub fn new(cfg: &TrainConfig, episodes: usize) -> anyhow::Result<Self> {
-        let envs = EnvBatch::new(episodes.max(1), cfg.seed ^ EVAL_SEED_SALT, || {
-            make_env(&cfg.env, &cfg.env_config)
-        })?;
+        let make = || make_env(&cfg.env, &cfg.env_config);
+        let envs = EnvBatch::new(episodes.max(1), cfg.seed ^ EVAL_SEED_SALT, make)?;
+        let blocked = match blocked_pairs(cfg, cfg.eval_blocked_episodes)? {
+            Some((starts, goals)) => {
+                let mut batch = EnvBatch::new(cfg.eval_blocked_episodes, 0, make)?;
+                batch.fix_episodes(&starts, &goals)?;
+                Some(batch)
+            }
+            None => None,
+        };
         Ok(Self {
             envs,
             rng: Rng::stream(cfg.seed ^ EVAL_SEED_SALT, u64::MAX),
+            blocked,
             work: CollectWork::default(),
             buf: vec![],
         })
     }
 
-    /// Mean return and success rate (None without goals) of the mean action over fresh episodes.
-    pub fn evaluate(
-        &mut self,
-        policy: &GaussianPolicy,
-        params: &[f32],
-    ) -> anyhow::Result<(f32, Option<f32>)> {
-        let n = self.envs.len();
-        let layout = RolloutLayout::for_spec(self.envs.spec(), n);
-        let has_goal = layout.goal_dim > 0;
-        self.buf.resize(layout.len(), 0.0);
-        collect(&mut self.envs, policy, params, true, &mut self.rng, &mut self.work, &mut self.buf)?;
-        let view = RolloutView::new(layout, 0, &self.buf).map_err(anyhow::Error::msg)?;
-        let ret = view.rewards().iter().sum::<f32>() / n as f32;
-        let succ = has_goal.then(|| (0..n).filter(|&i| view.reached(i)).count() as f32 / n as f32);
-        Ok((ret, succ))
+    /// Mean return and success rates of the mean action over fresh and blocked episodes.
+    pub fn evaluate(&mut self, policy: &GaussianPolicy, params: &[f32]) -> anyhow::Result<Evaluation> {
+        let (return_mean, success_rate) =
+            run_episodes(&mut self.envs, policy, params, &mut self.rng, &mut self.work, &mut self.buf)?;
+        let blocked_success_rate = match &mut self.blocked {
+            Some(b) => run_episodes(b, policy, params, &mut self.rng, &mut self.work, &mut self.buf)?.1,
+            None => None,
+        };
+        Ok(Evaluation { return_mean, success_rate, blocked_success_rate })
     }
+}
+
+/// One deterministic episode in each of `envs`: mean return and success rate.
+fn run_episodes(
+    envs: &mut EnvBatch,
+    policy: &GaussianPolicy,
+    params: &[f32],
+    rng: &mut Rng,
+    work: &mut CollectWork,
+    buf: &mut Vec<f32>,
+) -> anyhow::Result<(f32, Option<f32>)> {
+    let n = envs.len();
+    let layout = RolloutLayout::for_spec(envs.spec(), n);
+    buf.resize(layout.len(), 0.0);
+    collect(envs, policy, params, true, rng, work, buf)?;
+    let view = RolloutView::new(layout, 0, buf).map_err(anyhow::Error::msg)?;
+    let ret = view.rewards().iter().sum::<f32>() / n as f32;
+    let succ = (layout.goal_dim > 0).then(|| (0..n).filter(|&i| view.reached(i)).count() as f32 / n as f32);
+    Ok((ret, succ))
+}
+
+/// `n` start/goal pairs whose detour ratio is at least [`BLOCKED_DETOUR`], drawn from the
+/// environment's own start and goal distributions with a fixed seed (the same pairs at every
+/// evaluation, so curves compare like with like); None when the environment has no walls.
+pub fn blocked_pairs(cfg: &TrainConfig, n: usize) -> anyhow::Result<Option<(Vec<f32>, Vec<f32>)>> {
+    let mut env = make_env(&cfg.env, &cfg.env_config)?;
+    let spec = env.spec().clone();
+    let (mut s, mut g) = (vec![0.0; spec.state_dim], vec![0.0; spec.goal_dim]);
+    if n == 0 || spec.goal_dim == 0 {
+        return Ok(None);
+    }
+    let mut rng = Rng::stream(cfg.seed ^ EVAL_SEED_SALT, 0xb10c);
+    let (mut starts, mut goals) = (vec![], vec![]);
+    for _ in 0..n * 1000 {
+        env.reset(&mut rng, &mut s);
+        env.sample_goal(&mut rng, &mut g);
+        match env.detour_ratio(&s, &g) {
+            None => return Ok(None),
+            Some(r) if r >= BLOCKED_DETOUR => {
+                starts.extend_from_slice(&s);
+                goals.extend_from_slice(&g);
+                if starts.len() == n * spec.state_dim {
+                    return Ok(Some((starts, goals)));
+                }
+            }
+            Some(_) => {}
+        }
+    }
+    Ok(None) // walls that almost never block: nothing to report
 }
 
 /// The φ a learner shapes its rewards with: r_t − α ‖φ(s_{t+1}) − φ(g)‖.

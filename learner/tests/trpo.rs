@@ -154,11 +154,11 @@ fn nav2d_wall_success_clearly_improves_with_a_fixed_seed() {
             .collect();
     let cfg = config::load("nav2d-wall", &overrides).unwrap();
     let mut trainer = Trainer::new(cfg).unwrap();
-    let (_, before) = trainer.evaluate().unwrap();
+    let before = trainer.evaluate().unwrap().success_rate;
     for _ in 0..40 {
         trainer.iterate().unwrap();
     }
-    let (_, after) = trainer.evaluate().unwrap();
+    let after = trainer.evaluate().unwrap().success_rate;
     let (before, after) = (before.unwrap(), after.unwrap());
     eprintln!("nav2d-wall deterministic success: {before:.2} → {after:.2}");
     assert!(after >= 0.5 && after > before + 0.3, "success {before} → {after}");
@@ -175,4 +175,25 @@ fn config_errors_name_the_key() {
     let e = config::load("nav2d-wall", &["trajectories_per_iteration=0".into()]).unwrap_err().to_string();
     assert!(e.contains("trajectories_per_iteration"), "{e}");
     assert!(config::load("no-such-preset", &[]).unwrap_err().to_string().contains("nav2d-wall"));
+}
+
+#[test]
+fn evaluation_reports_blocked_pairs_only_where_walls_block() {
+    use arcrl_learner::update::{blocked_pairs, Evaluator};
+    use arcrl_shared::env::{make_env, nav2d::BLOCKED_DETOUR};
+    let cfg = config::load("nav2d-wall", &["eval_blocked_episodes=30".to_string()]).unwrap();
+    let (starts, goals) = blocked_pairs(&cfg, 30).unwrap().expect("the wall blocks some pairs");
+    let env = make_env("nav2d-wall", &cfg.env_config).unwrap();
+    for (s, g) in starts.chunks(2).zip(goals.chunks(2)) {
+        assert!(env.detour_ratio(s, g).unwrap() >= BLOCKED_DETOUR, "{s:?} → {g:?}");
+        assert!((s[0] < 0.0) != (g[0] < 0.0), "a blocked pair of the wall layout straddles it: {s:?} {g:?}");
+    }
+    // The same pairs every time (a fixed seed), so evaluations compare like with like.
+    assert_eq!(blocked_pairs(&cfg, 30).unwrap().unwrap().0, starts);
+    let trainer = Trainer::new(cfg.clone()).unwrap();
+    let mut eval = Evaluator::new(&cfg, 20).unwrap();
+    let e = eval.evaluate(&trainer.learner.policy, &trainer.learner.params).unwrap();
+    assert!(e.blocked_success_rate.is_some() && e.success_rate.is_some());
+    let pendulum = config::load("pendulum", &[]).unwrap();
+    assert!(blocked_pairs(&pendulum, 30).unwrap().is_none());
 }

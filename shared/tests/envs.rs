@@ -264,3 +264,24 @@ fn batch_steps_in_parallel_like_single_envs() {
     }
     assert!(batch.step_all(&[0.0; 3], &goals, &mut next, &mut rew, &mut ok).is_err());
 }
+
+#[test]
+fn nav2d_geodesic_goes_through_the_gap_and_the_doorways() {
+    let wall = Nav2d::new(Layout::Wall, &EnvConfig::default()).unwrap();
+    // Across the wall's lower half: up to the gap's lower corners (±0.05, 0.3) and down again.
+    let around = 2.0 * (0.45f32.powi(2) + 0.8f32.powi(2)).sqrt() + 0.1;
+    assert!((wall.geodesic([-0.5, -0.5], [0.5, -0.5]) - around).abs() < 1e-3);
+    let ratio = wall.detour_ratio(&[-0.5, -0.5], &[0.5, -0.5]).unwrap();
+    assert!(ratio > arcrl_shared::env::nav2d::BLOCKED_DETOUR, "{ratio}");
+    // Same side, or straight through the gap: the straight line.
+    assert!((wall.geodesic([-0.8, -0.5], [-0.2, 0.5]) - (0.36f32 + 1.0).sqrt()).abs() < 1e-4);
+    assert!((wall.detour_ratio(&[-0.5, 0.5], &[0.5, 0.5]).unwrap() - 1.0).abs() < 1e-4);
+    // Rooms: bottom-left to top-right through two doorways, past the corners (0.05, −0.3) of the
+    // vertical wall and (0.3, −0.05) of the horizontal one.
+    let rooms = Nav2d::new(Layout::Rooms, &EnvConfig::default()).unwrap();
+    let via_doors = 2.0 * (0.55f32.powi(2) + 0.2f32.powi(2)).sqrt() + 0.25 * 2f32.sqrt();
+    assert!((rooms.geodesic([-0.5, -0.5], [0.5, 0.5]) - via_doors).abs() < 1e-3);
+    // The layout scales with the region.
+    let big = Nav2d::new(Layout::Wall, &EnvConfig { region: Some(8.0), ..Default::default() }).unwrap();
+    assert!((big.geodesic([-2.0, -2.0], [2.0, -2.0]) - 4.0 * around).abs() < 4e-3);
+}

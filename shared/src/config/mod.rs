@@ -44,6 +44,11 @@ pub struct TrainConfig {
     /// Episodes per evaluation (fresh uniform starts and goals).
     #[serde(default = "default_eval_episodes")]
     pub eval_episodes: usize,
+    /// Extra evaluation episodes on fixed start/goal pairs that a wall blocks (shortest free path
+    /// ≥ 1.3 × the straight line), reported as `eval_blocked_success_rate`; only for environments
+    /// with walls. Uniform pairs hide these: ~17 % of nav2d-wall's pairs are blocked. 0 = off.
+    #[serde(default = "default_eval_blocked_episodes")]
+    pub eval_blocked_episodes: usize,
     /// TRPO settings.
     #[serde(default)]
     pub trpo: TrpoConfig,
@@ -145,6 +150,9 @@ fn default_eval_every() -> usize {
 fn default_eval_episodes() -> usize {
     100
 }
+fn default_eval_blocked_episodes() -> usize {
+    100
+}
 
 /// TRPO hyperparameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -155,6 +163,10 @@ pub struct TrpoConfig {
     pub max_kl: f32,
     /// Entropy coefficient β of the objective (the paper: 1 for navigation, 0.1 for Ant/pushing).
     pub entropy_coef: f32,
+    /// Floor on each log σ of the policy (None = no floor, the paper's objective). A step's
+    /// candidate is projected onto log σ ≥ floor before the line search checks it, which only
+    /// lowers its KL. Keeps the GCP exploring and bounds D_act (∝ 1/σ²) as training goes on.
+    pub min_log_std: Option<f32>,
     /// Conjugate-gradient iterations.
     pub cg_iters: usize,
     /// Damping added to the Fisher-vector product, F + λI, for a well-conditioned CG.
@@ -173,6 +185,7 @@ impl Default for TrpoConfig {
         Self {
             max_kl: 0.01,
             entropy_coef: 0.0,
+            min_log_std: None,
             cg_iters: 10,
             cg_damping: 0.1,
             backtrack_coef: 0.8,

@@ -8,6 +8,8 @@ use rayon::prelude::*;
 struct Slot {
     env: Box<dyn Env>,
     rng: Rng,
+    /// A start state and goal every episode of this slot begins with, instead of sampled ones.
+    fixed: Option<(Vec<f32>, Vec<f32>)>,
 }
 
 /// A batch of environments of one preset, stepped in lockstep with rayon.
@@ -28,7 +30,7 @@ impl EnvBatch {
     ) -> Result<Self, EnvError> {
         let mut slots = Vec::with_capacity(n);
         for i in 0..n {
-            slots.push(Slot { env: make()?, rng: Rng::stream(seed, i as u64) });
+            slots.push(Slot { env: make()?, rng: Rng::stream(seed, i as u64), fixed: None });
         }
         let spec = match slots.first() {
             Some(s) => s.env.spec().clone(),
@@ -69,9 +71,43 @@ impl EnvBatch {
         Ok(())
     }
 
-    /// Resets every environment to a sampled start state and samples a goal for each.
+    /// Makes every episode of environment `i` start at `starts` row `i` with goal row `i` (an
+    /// evaluation on chosen pairs); refused when the counts or a state do not fit.
+    pub fn fix_episodes(&mut self, starts: &[f32], goals: &[f32]) -> Result<(), EnvError> {
+        let (sd, gd, n) = (self.spec.state_dim, self.spec.goal_dim, self.slots.len());
+        for (what, got, expected) in [("starts", starts.len(), n * sd), ("goals", goals.len(), n * gd)] {
+            if got != expected {
+                return Err(EnvError::Length { env: self.spec.name, what, got, expected });
+            }
+        }
+        for (i, slot) in self.slots.iter_mut().enumerate() {
+            let start = &starts[i * sd..(i + 1) * sd];
+            slot.env.reset_to(start)?;
+            slot.fixed = Some((start.to_vec(), goals[i * gd..(i + 1) * gd].to_vec()));
+        }
+        Ok(())
+    }
+
+    /// Resets every environment to a sampled start state and samples a goal for each (or to its
+    /// fixed pair, see [`EnvBatch::fix_episodes`]).
     pub fn reset_all(&mut self, states: &mut [f32], goals: &mut [f32]) {
         let (sd, gd) = (self.spec.state_dim, self.spec.goal_dim);
+        if self.slots.iter().any(|s| s.fixed.is_some()) {
+            for (i, slot) in self.slots.iter_mut().enumerate() {
+                match &slot.fixed {
+                    Some((start, goal)) => {
+                        slot.env.reset_to(start).expect("fixed start was checked by fix_episodes");
+                        states[i * sd..(i + 1) * sd].copy_from_slice(start);
+                        goals[i * gd..(i + 1) * gd].copy_from_slice(goal);
+                    }
+                    None => {
+                        slot.env.reset(&mut slot.rng, &mut states[i * sd..(i + 1) * sd]);
+                        slot.env.sample_goal(&mut slot.rng, &mut goals[i * gd..(i + 1) * gd]);
+                    }
+                }
+            }
+            return;
+        }
         let states = states.par_chunks_mut(sd);
         if gd == 0 {
             self.slots.par_iter_mut().zip(states).for_each(|(slot, s)| {

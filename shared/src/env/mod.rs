@@ -112,6 +112,13 @@ pub trait Env: Send {
     /// Writes a goal sampled from the goal distribution (a reachable state).
     fn sample_goal(&mut self, rng: &mut Rng, goal: &mut [f32]);
 
+    /// For environments with walls: the shortest free path from `start` to `goal` divided by
+    /// their straight-line distance (1 when nothing is in the way). Evaluation uses it to report
+    /// success on pairs a wall blocks separately ([`nav2d::BLOCKED_DETOUR`]).
+    fn detour_ratio(&self, _start: &[f32], _goal: &[f32]) -> Option<f32> {
+        None
+    }
+
     /// The goal reward; the paper's sparse reward unless the environment overrides it.
     fn goal_reward(&self, state: &[f32], goal: &[f32]) -> f32 {
         sparse_goal_reward(state, goal, self.spec().epsilon)

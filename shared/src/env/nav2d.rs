@@ -163,6 +163,84 @@ impl Nav2d {
     }
 }
 
+/// Start/goal pairs whose shortest free path is at least this many times their straight-line
+/// distance are "blocked": a wall stands between them and the policy must go around it.
+pub const BLOCKED_DETOUR: f32 = 1.3;
+
+impl Nav2d {
+    /// Length of the shortest path from `a` to `b` through free space (walls and the region's
+    /// border are obstacles). Exact for a point among axis-aligned boxes: the shortest path is a
+    /// polyline through box corners, so Dijkstra on the visibility graph of the corners finds it.
+    pub fn geodesic(&self, a: [f32; 2], b: [f32; 2]) -> f32 {
+        // Corners pushed a hair outwards, so a path may pass them without touching the interior.
+        let eps = 1e-4 * self.half;
+        let mut nodes = vec![a, b];
+        for blk in &self.blocks {
+            for (x, y) in [
+                (blk.x0 - eps, blk.y0 - eps),
+                (blk.x1 + eps, blk.y0 - eps),
+                (blk.x0 - eps, blk.y1 + eps),
+                (blk.x1 + eps, blk.y1 + eps),
+            ] {
+                if self.is_free(x, y) {
+                    nodes.push([x, y]);
+                }
+            }
+        }
+        let n = nodes.len();
+        let mut dist = vec![f32::INFINITY; n];
+        let mut done = vec![false; n];
+        dist[0] = 0.0;
+        for _ in 0..n {
+            let Some(u) = (0..n)
+                .filter(|&i| !done[i] && dist[i].is_finite())
+                .min_by(|&i, &j| dist[i].total_cmp(&dist[j]))
+            else {
+                break;
+            };
+            if u == 1 {
+                break;
+            }
+            done[u] = true;
+            for v in 0..n {
+                if !done[v] && self.visible(nodes[u], nodes[v]) {
+                    let d = dist[u]
+                        + ((nodes[u][0] - nodes[v][0]).powi(2) + (nodes[u][1] - nodes[v][1]).powi(2)).sqrt();
+                    dist[v] = dist[v].min(d);
+                }
+            }
+        }
+        dist[1]
+    }
+
+    /// Whether the straight segment `a → b` stays out of every wall's interior.
+    fn visible(&self, a: [f32; 2], b: [f32; 2]) -> bool {
+        let d = [b[0] - a[0], b[1] - a[1]];
+        !self.blocks.iter().any(|blk| segment_enters(a, d, blk))
+    }
+}
+
+/// Whether the segment `p + t·d`, t ∈ [0, 1], passes through the open interior of `b`.
+fn segment_enters(p: [f32; 2], d: [f32; 2], b: &Block) -> bool {
+    let (lo, hi) = ([b.x0, b.y0], [b.x1, b.y1]);
+    let (mut t0, mut t1) = (0.0f32, 1.0f32);
+    for k in 0..2 {
+        if d[k] == 0.0 {
+            if !(p[k] > lo[k] && p[k] < hi[k]) {
+                return false;
+            }
+            continue;
+        }
+        let (mut a, mut c) = ((lo[k] - p[k]) / d[k], (hi[k] - p[k]) / d[k]);
+        if a > c {
+            std::mem::swap(&mut a, &mut c);
+        }
+        t0 = t0.max(a);
+        t1 = t1.min(c);
+    }
+    t0 < t1
+}
+
 /// Earliest contact of the point moving from `p` by `d` with block `b`: the fraction of the move
 /// at which it touches, and the axis of the face it touches. Touching a face it is leaving, or
 /// sliding along a face it lies on, is not a contact.
@@ -248,6 +326,12 @@ impl Env for Nav2d {
 
     fn sample_goal(&mut self, rng: &mut Rng, goal: &mut [f32]) {
         self.sample_free(rng, goal);
+    }
+
+    fn detour_ratio(&self, start: &[f32], goal: &[f32]) -> Option<f32> {
+        let (a, b) = ([start[0], start[1]], [goal[0], goal[1]]);
+        let straight = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+        (straight > 0.0).then(|| self.geodesic(a, b) / straight)
     }
 }
 
