@@ -9,7 +9,7 @@ use crate::trpo::{PolicyBatch, Trpo, TrpoStats};
 use crate::value::ValueFunction;
 use arcrl_shared::config::TrainConfig;
 use arcrl_shared::env::nav2d::BLOCKED_DETOUR;
-use arcrl_shared::env::{make_env, EnvBatch, EnvSpec};
+use arcrl_shared::env::{make_env, EnvBatch, EnvConfig, EnvSpec};
 use arcrl_shared::nn::{GaussianPolicy, Mlp, MlpWork, Parts};
 use arcrl_shared::rng::Rng;
 use arcrl_shared::rollout::{collect, CollectWork, PolicyInputs, RolloutLayout, RolloutView};
@@ -224,7 +224,9 @@ const EVAL_SEED_SALT: u64 = 0x5eed_e7a1;
 impl Evaluator {
     /// `episodes` environments of the run's preset, plus `cfg.eval_blocked_episodes` on blocked pairs.
     pub fn new(cfg: &TrainConfig, episodes: usize) -> anyhow::Result<Self> {
-        let make = || make_env(&cfg.env, &cfg.env_config);
+        // Evaluation measures the paper's task: uniform goals, whatever curriculum trains.
+        let env_config = EnvConfig { blocked_goal_fraction: None, ..cfg.env_config.clone() };
+        let make = || make_env(&cfg.env, &env_config);
         let envs = EnvBatch::new(episodes.max(1), cfg.seed ^ EVAL_SEED_SALT, make)?;
         let blocked = match blocked_pairs(cfg, cfg.eval_blocked_episodes)? {
             Some((starts, goals)) => {
@@ -278,7 +280,8 @@ fn run_episodes(
 /// environment's own start and goal distributions with a fixed seed (the same pairs at every
 /// evaluation, so curves compare like with like); None when the environment has no walls.
 pub fn blocked_pairs(cfg: &TrainConfig, n: usize) -> anyhow::Result<Option<(Vec<f32>, Vec<f32>)>> {
-    let mut env = make_env(&cfg.env, &cfg.env_config)?;
+    let env_config = EnvConfig { blocked_goal_fraction: None, ..cfg.env_config.clone() };
+    let mut env = make_env(&cfg.env, &env_config)?;
     let spec = env.spec().clone();
     let (mut s, mut g) = (vec![0.0; spec.state_dim], vec![0.0; spec.goal_dim]);
     if n == 0 || spec.goal_dim == 0 {

@@ -216,6 +216,8 @@ pub fn figure4(args: &FiguresArgs, run: &RunDir, cfg: &TrainConfig) -> Result<()
         panels.push(panel(&e, &z, &outlines, &colours, title));
     }
     summary["panels"] = json!(names);
+    summary["run"] = super::run_summary(run);
+    println!("run: {}", summary["run"]);
 
     std::fs::create_dir_all(run.plots())?;
     let title = format!("Figure 4, {}: {n} held-out states in each representation", cfg.env);

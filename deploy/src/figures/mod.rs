@@ -183,6 +183,40 @@ pub fn plot_states(data: &Dataset, n: usize, rng: &mut Rng) -> Vec<f32> {
     data.sample_states(split, n, rng)
 }
 
+/// What the run's own records say about the GCP and the φ fit that a figure rests on: the mean
+/// of the last three evaluations (success, and success on blocked pairs where the environment
+/// has walls), and the last refit's held-out fit with the lowest fit of the run's second half
+/// (a fit that falls over the run shows there).
+pub fn run_summary(run: &RunDir) -> Value {
+    let records = arcrl_shared::metrics::read_records(&run.metrics());
+    let evals: Vec<_> = records
+        .iter()
+        .filter(|r| r.is("learner", "iteration") && r.f64("eval_success_rate").is_some())
+        .collect();
+    let last3 = &evals[evals.len().saturating_sub(3)..];
+    let mean = |k: &str| {
+        let v: Vec<f64> = last3.iter().filter_map(|r| r.f64(k)).collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    };
+    let refits: Vec<_> = records.iter().filter(|r| r.is("repserver", "refit")).collect();
+    let second_half = &refits[refits.len() / 2..];
+    let min_fit = second_half
+        .iter()
+        .filter_map(|r| r.f64("val_fit"))
+        .fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.min(x))));
+    let last = refits.last();
+    serde_json::json!({
+        "iterations": evals.last().and_then(|r| r.u64("iteration")),
+        "env_steps": evals.last().and_then(|r| r.u64("env_steps")),
+        "eval_success_last3": mean("eval_success_rate"),
+        "eval_blocked_success_last3": mean("eval_blocked_success_rate"),
+        "refits": refits.len(),
+        "phi_val_fit": last.and_then(|r| r.f64("val_fit")),
+        "phi_val_rank_corr": last.and_then(|r| r.f64("val_rank_corr")),
+        "phi_val_fit_min_second_half": min_fit,
+    })
+}
+
 /// Writes a figure's numbers as pretty JSON to `plots/<name>`.
 fn write_summary(run: &RunDir, name: &str, summary: &Value) -> Result<()> {
     let path = run.plot(name);

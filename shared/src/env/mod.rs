@@ -196,6 +196,10 @@ pub struct EnvConfig {
     pub horizon: Option<usize>,
     /// Pusher only: use the appendix's shaped reward `r_sparse − ‖h−o‖ − 2‖o−o_g‖`.
     pub shaped_reward: Option<bool>,
+    /// nav2d only, a training curriculum: the fraction of training episodes whose goal is
+    /// redrawn until a wall blocks the pair (detour ≥ 1.3×). Unset = uniform goals (the paper);
+    /// evaluation always uses uniform goals.
+    pub blocked_goal_fraction: Option<f32>,
 }
 
 /// Builds the environment `name` with `config` applied.

@@ -86,6 +86,7 @@ pub struct Nav2d {
     /// `blocks` plus four slabs just outside the region, so the boundary is a wall like any other.
     obstacles: Vec<Block>,
     pos: [f32; 2],
+    blocked_goal_fraction: f32,
 }
 
 impl Nav2d {
@@ -122,7 +123,24 @@ impl Nav2d {
             Block { x0: -h - w, x1: h + w, y0: -h - w, y1: -h },
             Block { x0: -h - w, x1: h + w, y0: h, y1: h + w },
         ]);
-        Ok(Self { spec, layout, half: h, max_step: MAX_STEP * side, blocks, obstacles, pos: [0.0; 2] })
+        let blocked_goal_fraction = config.blocked_goal_fraction.unwrap_or(0.0);
+        if !(0.0..=1.0).contains(&blocked_goal_fraction) {
+            return Err(EnvError::Config {
+                env: name,
+                key: "blocked_goal_fraction",
+                reason: format!("must be in [0, 1], got {blocked_goal_fraction}"),
+            });
+        }
+        Ok(Self {
+            spec,
+            layout,
+            half: h,
+            max_step: MAX_STEP * side,
+            blocks,
+            obstacles,
+            pos: [0.0; 2],
+            blocked_goal_fraction,
+        })
     }
 
     /// The layout.
@@ -326,6 +344,15 @@ impl Env for Nav2d {
 
     fn sample_goal(&mut self, rng: &mut Rng, goal: &mut [f32]) {
         self.sample_free(rng, goal);
+        if self.blocked_goal_fraction > 0.0 && rng.uniform() < self.blocked_goal_fraction as f64 {
+            // Bounded: a start from which nothing is blocked keeps its last uniform goal.
+            for _ in 0..100 {
+                if self.detour_ratio(&self.pos, goal).is_some_and(|r| r >= BLOCKED_DETOUR) {
+                    break;
+                }
+                self.sample_free(rng, goal);
+            }
+        }
     }
 
     fn detour_ratio(&self, start: &[f32], goal: &[f32]) -> Option<f32> {
