@@ -285,3 +285,29 @@ fn nav2d_geodesic_goes_through_the_gap_and_the_doorways() {
     let big = Nav2d::new(Layout::Wall, &EnvConfig { region: Some(8.0), ..Default::default() }).unwrap();
     assert!((big.geodesic([-2.0, -2.0], [2.0, -2.0]) - 4.0 * around).abs() < 4e-3);
 }
+
+#[test]
+fn nav2d_blocked_goal_curriculum_draws_goals_behind_the_wall() {
+    use arcrl_shared::env::nav2d::BLOCKED_DETOUR;
+    let blocked_share = |fraction: Option<f32>| {
+        let cfg = EnvConfig { blocked_goal_fraction: fraction, ..Default::default() };
+        let mut env = make_env("nav2d-wall", &cfg).unwrap();
+        let (mut rng, mut s, mut g) = (Rng::new(5), [0.0; 2], [0.0; 2]);
+        let blocked = (0..1000)
+            .filter(|_| {
+                env.reset(&mut rng, &mut s);
+                env.sample_goal(&mut rng, &mut g);
+                env.detour_ratio(&s, &g).unwrap() >= BLOCKED_DETOUR
+            })
+            .count();
+        blocked as f32 / 1000.0
+    };
+    let (uniform, half) = (blocked_share(None), blocked_share(Some(0.5)));
+    // Uniform pairs: ~15 % blocked; with 0.5 measured 43 % (from starts near the gap few goals
+    // are blocked, and those keep a uniform goal).
+    assert!((0.1..0.25).contains(&uniform), "{uniform}");
+    assert!(half > uniform + 0.2, "{uniform} → {half}");
+    let bad = EnvConfig { blocked_goal_fraction: Some(1.5), ..Default::default() };
+    let err = make_env("nav2d-wall", &bad).err().expect("fraction outside [0, 1]").to_string();
+    assert!(err.contains("blocked_goal_fraction"), "{err}");
+}

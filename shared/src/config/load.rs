@@ -134,8 +134,8 @@ fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
     if !(cfg.trpo.entropy_coef.is_finite() && cfg.trpo.entropy_coef >= 0.0) {
         return bad("trpo.entropy_coef", "must be a finite number ≥ 0");
     }
-    if cfg.trpo.min_log_std.is_some_and(|m| !m.is_finite()) {
-        return bad("trpo.min_log_std", "must be a finite number");
+    if cfg.trpo.min_log_std.is_some_and(|m| m.is_nan() || m == f32::INFINITY) {
+        return bad("trpo.min_log_std", "must be a number, or -inf for no floor");
     }
     if cfg.policy_hidden.contains(&0) || cfg.value.hidden.contains(&0) {
         return bad("policy_hidden/value.hidden", "layer widths must be ≥ 1");

@@ -166,6 +166,7 @@ pub struct TrpoConfig {
     /// Floor on each log σ of the policy (None = no floor, the paper's objective). A step's
     /// candidate is projected onto log σ ≥ floor before the line search checks it, which only
     /// lowers its KL. Keeps the GCP exploring and bounds D_act (∝ 1/σ²) as training goes on.
+    /// `-inf` (e.g. `--set trpo.min_log_std=-inf`) is no floor, like leaving it unset.
     pub min_log_std: Option<f32>,
     /// Conjugate-gradient iterations.
     pub cg_iters: usize,
