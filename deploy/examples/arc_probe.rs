@@ -36,7 +36,21 @@ fn main() -> anyhow::Result<()> {
     let goals = uniform(&mut env, 256, &mut rng);
     let held = uniform(&mut env, 400, &mut rng);
     let d_train = dact(&policy, &params, &states, &goals);
-    let d_held = dact(&policy, &params, &states, &held);
+    let mut d_held = dact(&policy, &params, &states, &held);
+    if std::env::var("CLIP").is_ok() {
+        // D_act of the clipped means: only what the environment can act on.
+        let p = arcrl_repserver::dact::action_profiles(&policy, &params, &states, &held);
+        let ls = policy.split(&params).1;
+        let bound: Vec<f32> = ls.iter().map(|l| (-l).exp() / (128f32).sqrt()).collect();
+        let k = p.len() / 400;
+        let p: Vec<f32> = p.iter().enumerate().map(|(i, &x)| x.clamp(-bound[i % 2], bound[i % 2])).collect();
+        for i in 0..400 {
+            for j in 0..400 {
+                d_held[i * 400 + j] = (0..k).map(|t| (p[i * k + t] - p[j * k + t]).powi(2)).sum();
+            }
+        }
+        println!("(D_act of clipped means)");
+    }
     let log_std: Vec<f32> = policy.split(&params).1.to_vec();
     println!(
         "log σ {log_std:?}, mean D_act {:.3}",
@@ -68,7 +82,34 @@ fn main() -> anyhow::Result<()> {
         };
         println!("{target:?}/{norm:?}: held-out R² {r2:.3} rank ρ {rho:.3} {shape}");
     }
-    // What D_act itself allows: √D_act's wall contrast on the held-out goals (as a "latent" of
-    // profile space, the pairwise distances are exact).
+    // What D_act itself allows: its own wall contrast over the same pairs (and √D_act's).
+    if !rooms {
+        let (mut cross, mut same) = ([0.0f64; 2], [0.0f64; 2]);
+        let (mut nc, mut ns) = (0, 0);
+        for i in 0..400 {
+            for j in i + 1..400 {
+                let (a, b) = (&held[2 * i..2 * i + 2], &held[2 * j..2 * j + 2]);
+                let dist = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt() / h;
+                if a[1] >= 0.0 || b[1] >= 0.0 || !(0.2..=0.4).contains(&dist) {
+                    continue;
+                }
+                let d = d_held[i * 400 + j] as f64;
+                let acc = if (a[0] < 0.0) != (b[0] < 0.0) {
+                    nc += 1;
+                    &mut cross
+                } else {
+                    ns += 1;
+                    &mut same
+                };
+                acc[0] += d;
+                acc[1] += d.sqrt();
+            }
+        }
+        println!(
+            "D_act itself: cross/same {:.3}, √D_act {:.3} ({nc} cross, {ns} same pairs)",
+            (cross[0] / nc as f64) / (same[0] / ns as f64),
+            (cross[1] / nc as f64) / (same[1] / ns as f64)
+        );
+    }
     Ok(())
 }

@@ -1,6 +1,6 @@
 //! `arcrl plot <run-dir>…`: learning-curve PNGs from `metrics.jsonl` into each run's `plots/`:
-//! return, success (train and evaluation), KL, entropy, policy lag (min/mean/max) and φ's
-//! validation and training loss, each drawn by [`crate::draw::line_chart`].
+//! return, success (train, evaluation and evaluation on blocked pairs), KL, entropy, policy lag (min/mean/max) and φ's
+//! validation and training loss and its held-out fit, each drawn by [`crate::draw::line_chart`].
 
 use crate::draw::{line_chart, Curve, LineChart, BLUE, GREEN, ORANGE};
 use anyhow::{bail, Context, Result};
@@ -74,6 +74,7 @@ pub fn plot_run(dir: &Path) -> Result<Vec<String>> {
             vec![
                 curve("train (behaviour policy)", BLUE, series(&its, "success_rate")),
                 curve("evaluation", ORANGE, series(&its, "eval_success_rate")),
+                curve("evaluation, pairs a wall blocks", GREEN, series(&its, "eval_blocked_success_rate")),
             ],
         ),
         per_iteration(
@@ -108,6 +109,16 @@ pub fn plot_run(dir: &Path) -> Result<Vec<String>> {
             curves: vec![
                 curve("validation (held-out trajectories)", ORANGE, series(&refits, "val_loss")),
                 curve("train", BLUE, series(&refits, "train_loss")),
+            ],
+        });
+        figures.push(Figure {
+            file: "phi_fit.png",
+            title: "How well φ fits D_act on held-out trajectories, at each refit",
+            x_label: "φ version",
+            y_label: "score (1 = perfect)",
+            curves: vec![
+                curve("R² of ‖φ_i − φ_j‖ against the target", ORANGE, series(&refits, "val_fit")),
+                curve("rank correlation with D_act", BLUE, series(&refits, "val_rank_corr")),
             ],
         });
     }

@@ -154,12 +154,23 @@ pub fn figure5(args: &FiguresArgs, run: &RunDir, cfg: &TrainConfig) -> Result<()
         "secondary": p.secondary_factor, "base_state": base, "vae_steps": args.vae_steps});
     // Rows as in `Perturbations::stacked`: the base, the important cloud, the secondary cloud.
     let colours: Vec<Rgb> = std::iter::repeat_n(BLUE, n).chain(std::iter::repeat_n(ORANGE, n)).collect();
+    // wheeled-rooms: do the rooms cluster in each map? Its state also holds heading and
+    // velocities, so raw-state clusters need not follow the rooms (the k-means the hierarchical
+    // tasks use, scored against each held-out state's true room).
+    let held_out =
+        if cfg.env == "wheeled-rooms" { plot_states(&data, args.states, &mut rng) } else { vec![] };
+    let positions: Vec<f32> = held_out.chunks_exact(6).flat_map(|s| [s[0], s[1]]).collect();
     let (mut panels, mut names) = (vec![], vec![]);
     for e in subjects.encoders() {
         let z = e.embed(&points);
         let ratio = spread_ratio(&z, e.k(), n);
         summary[e.method.name()] = json!(ratio);
         println!("secondary/important spread ratio {:>8}: {ratio:.3}", e.method.name());
+        if !held_out.is_empty() {
+            let purity = super::fig4::room_purity(&positions, &e.embed(&held_out), e.k(), cfg.seed ^ 0x6b6d);
+            summary["room_purity"][e.method.name()] = json!(purity);
+            println!("room_purity {:>8}: {purity:.3}", e.method.name());
+        }
         names.push(e.method.name());
         let plane = classical_mds(&z, e.k());
         panels.push(ScatterPanel {
@@ -173,6 +184,7 @@ pub fn figure5(args: &FiguresArgs, run: &RunDir, cfg: &TrainConfig) -> Result<()
         });
     }
     summary["panels"] = json!(names);
+    summary["run"] = super::run_summary(run);
 
     std::fs::create_dir_all(run.plots())?;
     let title = format!(

@@ -200,10 +200,12 @@ pub fn run_summary(run: &RunDir) -> Value {
     };
     let refits: Vec<_> = records.iter().filter(|r| r.is("repserver", "refit")).collect();
     let second_half = &refits[refits.len() / 2..];
-    let min_fit = second_half
-        .iter()
-        .filter_map(|r| r.f64("val_fit"))
-        .fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.min(x))));
+    let lowest = |k: &str| {
+        second_half
+            .iter()
+            .filter_map(|r| r.f64(k))
+            .fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.min(x))))
+    };
     let last = refits.last();
     serde_json::json!({
         "iterations": evals.last().and_then(|r| r.u64("iteration")),
@@ -213,7 +215,8 @@ pub fn run_summary(run: &RunDir) -> Value {
         "refits": refits.len(),
         "phi_val_fit": last.and_then(|r| r.f64("val_fit")),
         "phi_val_rank_corr": last.and_then(|r| r.f64("val_rank_corr")),
-        "phi_val_fit_min_second_half": min_fit,
+        "phi_val_fit_min_second_half": lowest("val_fit"),
+        "phi_val_rank_corr_min_second_half": lowest("val_rank_corr"),
     })
 }
 
