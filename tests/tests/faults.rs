@@ -108,6 +108,11 @@ fn actors_killed_at_random_are_restarted_and_training_goes_on() {
         "pipeline.actors=4",
         "pipeline.max_policy_lag=1",
         "pipeline.batches_per_version=2",
+        // The GCP objective the noise below was calibrated with (the paper's: no σ floor, uniform
+        // goals). With the preset's floor and curriculum, two undisturbed runs of this seed gave
+        // 0.93 and 0.65 at iteration 100: too noisy to tell harm from chance.
+        "trpo.min_log_std=-inf",
+        "env_config.blocked_goal_fraction=0",
     ];
     let calm_run = TestRun::new("ac");
     calm_run.up_to_end("nav2d-wall", &sets, &[]);
