@@ -197,3 +197,26 @@ fn evaluation_reports_blocked_pairs_only_where_walls_block() {
     let pendulum = config::load("pendulum", &[]).unwrap();
     assert!(blocked_pairs(&pendulum, 30).unwrap().is_none());
 }
+
+#[test]
+fn a_log_std_floor_holds_and_the_step_stays_inside_the_trust_region() {
+    // The fixture's advantages favour actions near the mean, so an unconstrained step shrinks σ.
+    let f = fixture();
+    let inputs = Dense::new(&f.inputs, 3);
+    let batch = on_policy_batch(&f, &inputs);
+    let nm = f.policy.mean.num_params();
+    let free_cfg = TrpoConfig { max_kl: 0.05, ..TrpoConfig::default() };
+    let mut free = f.params.clone();
+    assert!(Trpo::default().step(&f.policy, &mut free, &batch, &free_cfg).accepted);
+    let floor = -0.01;
+    assert!(
+        free[nm..].iter().any(|&ls| ls < floor),
+        "the fixture must push log σ below {floor}: {:?}",
+        &free[nm..]
+    );
+    let cfg = TrpoConfig { min_log_std: Some(floor), ..free_cfg.clone() };
+    let mut floored = f.params.clone();
+    let stats = Trpo::default().step(&f.policy, &mut floored, &batch, &cfg);
+    assert!(stats.accepted && stats.kl <= cfg.max_kl, "{stats:?}");
+    assert!(floored[nm..].iter().all(|&ls| ls >= floor), "{:?}", &floored[nm..]);
+}
