@@ -18,6 +18,11 @@ fn two_actor_processes_train_nav2d_wall_through_shared_memory() {
             "pipeline.max_policy_lag=0",
             "pipeline.batches_per_version=1",
             "repr.enabled=false",
+            // The GCP objective the threshold below was calibrated with (the paper's). The
+            // preset's curriculum spends half of the first 30 iterations' goals behind the wall,
+            // which slows early uniform-goal success (0.17 at iteration 30 in one run).
+            "trpo.min_log_std=-inf",
+            "env_config.blocked_goal_fraction=0",
         ],
         &["--actors", "2", "--verify-zero-copy"],
     );
