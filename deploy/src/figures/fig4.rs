@@ -210,7 +210,7 @@ pub fn figure4(args: &FiguresArgs, run: &RunDir, cfg: &TrainConfig) -> Result<()
             let p = room_purity(&states, &z, e.k(), kmeans_seed);
             summary["room_purity"][e.method.name()] = json!(p);
             println!("room_purity {:>8}: {p:.3}", e.method.name());
-            title += &format!(", k-means room purity {p:.2}");
+            title += &format!(", k-means purity {p:.2}");
         }
         names.push(e.method.name());
         panels.push(panel(&e, &z, &outlines, &colours, title));
