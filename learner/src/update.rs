@@ -283,10 +283,10 @@ pub fn blocked_pairs(cfg: &TrainConfig, n: usize) -> anyhow::Result<Option<(Vec<
     let env_config = EnvConfig { blocked_goal_fraction: None, ..cfg.env_config.clone() };
     let mut env = make_env(&cfg.env, &env_config)?;
     let spec = env.spec().clone();
-    let (mut s, mut g) = (vec![0.0; spec.state_dim], vec![0.0; spec.goal_dim]);
     if n == 0 || spec.goal_dim == 0 {
         return Ok(None);
     }
+    let (mut s, mut g) = (vec![0.0; spec.state_dim], vec![0.0; spec.goal_dim]);
     let mut rng = Rng::stream(cfg.seed ^ EVAL_SEED_SALT, 0xb10c);
     let (mut starts, mut goals) = (vec![], vec![]);
     for _ in 0..n * 1000 {

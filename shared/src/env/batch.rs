@@ -8,8 +8,6 @@ use rayon::prelude::*;
 struct Slot {
     env: Box<dyn Env>,
     rng: Rng,
-    /// A start state and goal every episode of this slot begins with, instead of sampled ones.
-    fixed: Option<(Vec<f32>, Vec<f32>)>,
 }
 
 /// A batch of environments of one preset, stepped in lockstep with rayon.
@@ -19,6 +17,9 @@ struct Slot {
 pub struct EnvBatch {
     slots: Vec<Slot>,
     spec: EnvSpec,
+    /// Start states and goals (one row per environment) every episode begins with, instead of
+    /// sampled ones (see [`EnvBatch::fix_episodes`]).
+    fixed: Option<(Vec<f32>, Vec<f32>)>,
 }
 
 impl EnvBatch {
@@ -30,13 +31,13 @@ impl EnvBatch {
     ) -> Result<Self, EnvError> {
         let mut slots = Vec::with_capacity(n);
         for i in 0..n {
-            slots.push(Slot { env: make()?, rng: Rng::stream(seed, i as u64), fixed: None });
+            slots.push(Slot { env: make()?, rng: Rng::stream(seed, i as u64) });
         }
         let spec = match slots.first() {
             Some(s) => s.env.spec().clone(),
             None => make()?.spec().clone(),
         };
-        Ok(Self { slots, spec })
+        Ok(Self { slots, spec, fixed: None })
     }
 
     /// The shared spec of every environment in the batch.
@@ -80,11 +81,10 @@ impl EnvBatch {
                 return Err(EnvError::Length { env: self.spec.name, what, got, expected });
             }
         }
-        for (i, slot) in self.slots.iter_mut().enumerate() {
-            let start = &starts[i * sd..(i + 1) * sd];
+        for (slot, start) in self.slots.iter_mut().zip(starts.chunks_exact(sd.max(1))) {
             slot.env.reset_to(start)?;
-            slot.fixed = Some((start.to_vec(), goals[i * gd..(i + 1) * gd].to_vec()));
         }
+        self.fixed = Some((starts.to_vec(), goals.to_vec()));
         Ok(())
     }
 
@@ -92,20 +92,12 @@ impl EnvBatch {
     /// fixed pair, see [`EnvBatch::fix_episodes`]).
     pub fn reset_all(&mut self, states: &mut [f32], goals: &mut [f32]) {
         let (sd, gd) = (self.spec.state_dim, self.spec.goal_dim);
-        if self.slots.iter().any(|s| s.fixed.is_some()) {
-            for (i, slot) in self.slots.iter_mut().enumerate() {
-                match &slot.fixed {
-                    Some((start, goal)) => {
-                        slot.env.reset_to(start).expect("fixed start was checked by fix_episodes");
-                        states[i * sd..(i + 1) * sd].copy_from_slice(start);
-                        goals[i * gd..(i + 1) * gd].copy_from_slice(goal);
-                    }
-                    None => {
-                        slot.env.reset(&mut slot.rng, &mut states[i * sd..(i + 1) * sd]);
-                        slot.env.sample_goal(&mut slot.rng, &mut goals[i * gd..(i + 1) * gd]);
-                    }
-                }
+        if let Some((starts, fixed_goals)) = &self.fixed {
+            for (slot, start) in self.slots.iter_mut().zip(starts.chunks_exact(sd.max(1))) {
+                slot.env.reset_to(start).expect("fixed starts were checked by fix_episodes");
             }
+            states[..starts.len()].copy_from_slice(starts);
+            goals.copy_from_slice(fixed_goals);
             return;
         }
         let states = states.par_chunks_mut(sd);
