@@ -5,11 +5,14 @@
 use crate::checkpoint;
 use crate::inbox::BatchInbox;
 use crate::trainer::{insert_eval, is_eval_iteration};
+use crate::update::ShapingPhi;
 use crate::update::{Evaluator, Learner};
 use anyhow::{Context, Result};
-use arcrl_shared::config::{ProcessArgs, TrainConfig};
+use arcrl_shared::config::{ProcessArgs, ShapingWith, TrainConfig};
+use arcrl_shared::env::make_env;
 use arcrl_shared::ipc::{self, Limits, RolloutHeader, Transport, Wake, WeightsHeader};
 use arcrl_shared::metrics::{fields, read_records, MetricsWriter};
+use arcrl_shared::nn::checkpoint::load_policy;
 use arcrl_shared::nn::checkpoint::save_policy;
 use arcrl_shared::rollout::RolloutView;
 use arcrl_shared::run_dir::RunDir;
@@ -66,8 +69,10 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
     let want = cfg.trajectories_per_iteration;
     let total = cfg.iterations as u64;
 
-    // Interleaved GCP/ARC: follow the newest φ and shape with it after the warm-up.
-    let mut phi = if cfg.shaping.alpha > 0.0 {
+    // Interleaved GCP/ARC: follow the newest φ and shape with it after the warm-up. Downstream:
+    // the same, with the frozen φ the run's serve-only server publishes.
+    let shape_with_phi = cfg.shaping.alpha > 0.0 && cfg.shaping.with == ShapingWith::Phi;
+    let mut phi = if shape_with_phi {
         Some(arcrl_shared::phi::PhiClient::new(&t, learner.spec.state_dim, &cfg.repr)?)
     } else {
         None
@@ -87,7 +92,14 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
         metrics.beat();
         inbox.receive(learner.version, &mut metrics)?;
         inbox.drop_stale(learner.version, cfg.pipeline.max_policy_lag);
-        if !inbox.has(want) {
+        // A downstream run shapes from its first iteration: no update before its φ arrived.
+        let phi_missing = cfg.downstream.is_downstream() && shape_with_phi && learner.shaping.is_none();
+        if phi_missing {
+            if let Some(client) = &mut phi {
+                follow_shaping_phi(client, &mut learner, cfg.shaping.warmup_iterations)?;
+            }
+        }
+        if !inbox.has(want) || (phi_missing && learner.shaping.is_none()) {
             // An actor that connected after the last publish gets the newest weights (history 1)
             // only when the publisher updates its connections: do so while waiting, or it waits forever.
             weights.update_connections().map_err(|e| anyhow::anyhow!("policy update_connections: {e:?}"))?;
@@ -162,7 +174,12 @@ fn start(
     metrics: &mut MetricsWriter,
 ) -> Result<(Learner, Evaluator, checkpoint::Counters)> {
     if !resume {
-        return Ok((Learner::new(cfg.clone())?, Evaluator::new(cfg, cfg.eval_episodes)?, Default::default()));
+        let mut learner = Learner::new(cfg.clone())?;
+        let mut evaluator = Evaluator::new(cfg, cfg.eval_episodes)?;
+        if cfg.downstream.is_downstream() {
+            start_downstream(cfg, dir, &mut learner, &mut evaluator, metrics)?;
+        }
+        return Ok((learner, evaluator, Default::default()));
     }
     let state_path = dir.learner_state();
     let (l, e, c) = checkpoint::load_learner(&state_path, cfg)
@@ -176,6 +193,53 @@ fn start(
     metrics.write("resume", l.version, fields(json!({"version": l.version, "env_steps": l.env_steps})))?;
     eprintln!("learner: resumed at version {} ({} env steps)", l.version, l.env_steps);
     Ok((l, e, c))
+}
+
+/// A fresh downstream learner: the source's GCP as the starting policy (`downstream.init_policy`,
+/// copied into the run by `arcrl up`), the hand-specified shaping when asked for, and an
+/// evaluation of the starting policy as iteration 0, so every curve starts from what the
+/// un-fine-tuned GCP does on the task.
+fn start_downstream(
+    cfg: &TrainConfig,
+    dir: &RunDir,
+    learner: &mut Learner,
+    evaluator: &mut Evaluator,
+    metrics: &mut MetricsWriter,
+) -> Result<()> {
+    if cfg.downstream.init_policy {
+        let path = dir.initial_policy();
+        let (policy, params, version) = load_policy(&path)
+            .with_context(|| format!("the downstream run's starting policy {}", path.display()))?;
+        if policy != learner.policy {
+            anyhow::bail!(
+                "{}: the source GCP has layers {:?} and {} actions; this run's policy needs {:?} and {}",
+                path.display(),
+                policy.mean.sizes,
+                policy.act_dim,
+                learner.policy.mean.sizes,
+                learner.policy.act_dim
+            );
+        }
+        learner.params = params;
+        eprintln!("learner: starting from the source GCP (its version {version})");
+    }
+    if cfg.shaping.alpha > 0.0 && cfg.shaping.with == ShapingWith::Com {
+        let dims = make_env(&cfg.env, &cfg.env_config)?
+            .com_dims()
+            .context("`shaping.with = \"com\"` needs an environment with a centre-of-mass position")?;
+        learner.shaping = Some(ShapingPhi::centre_of_mass(learner.spec.state_dim, dims));
+    }
+    if cfg.eval_every > 0 {
+        let eval = evaluator.evaluate(&learner.policy, &learner.params)?;
+        let mut f = serde_json::Map::new();
+        f.insert("iteration".into(), 0.into());
+        f.insert("env_steps".into(), 0.into());
+        insert_eval(&mut f, Some(eval));
+        metrics.write("iteration", 0, f)?;
+        let s = eval.success_rate.map(|s| format!(" success {s:.2}")).unwrap_or_default();
+        eprintln!("learner: starting policy on the task: eval {:.3}{s}", eval.return_mean);
+    }
+    Ok(())
 }
 
 /// Where a used batch's bytes were read from and their checksum (the zero-copy evidence).
@@ -199,7 +263,7 @@ fn follow_shaping_phi(
     if newer && learner.version >= warmup_iterations {
         let (net, params) = client.network();
         if let Some(params) = params {
-            learner.shaping = Some(crate::update::ShapingPhi {
+            learner.shaping = Some(ShapingPhi {
                 net: net.clone(),
                 params: params.to_vec(),
                 version: client.local_version().unwrap_or(0),

@@ -102,7 +102,8 @@ impl Trainer {
     }
 }
 
-/// Adds `eval_return_mean`, `eval_success_rate` and `eval_blocked_success_rate` to a metrics record.
+/// Adds `eval_return_mean`, `eval_success_rate`, `eval_blocked_success_rate` and
+/// `eval_final_distance` to a metrics record.
 pub fn insert_eval(f: &mut serde_json::Map<String, serde_json::Value>, eval: Option<Evaluation>) {
     if let Some(e) = eval {
         f.insert("eval_return_mean".into(), e.return_mean.into());
@@ -111,6 +112,9 @@ pub fn insert_eval(f: &mut serde_json::Map<String, serde_json::Value>, eval: Opt
         }
         if let Some(s) = e.blocked_success_rate {
             f.insert("eval_blocked_success_rate".into(), s.into());
+        }
+        if let Some(d) = e.final_distance {
+            f.insert("eval_final_distance".into(), d.into());
         }
     }
 }

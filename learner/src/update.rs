@@ -202,6 +202,9 @@ pub struct Evaluation {
     pub success_rate: Option<f32>,
     /// Success rate over the fixed blocked pairs (None without walls or when switched off).
     pub blocked_success_rate: Option<f32>,
+    /// Mean distance ‖CoM(s_T) − CoM(g)‖ at the end of the uniform episodes, in metres (None for
+    /// environments without a centre-of-mass position): how close a policy that misses gets.
+    pub final_distance: Option<f32>,
 }
 
 /// Deterministic-policy evaluation on its own environments (seeded apart from training): fresh
@@ -247,17 +250,29 @@ impl Evaluator {
 
     /// Mean return and success rates of the mean action over fresh and blocked episodes.
     pub fn evaluate(&mut self, policy: &GaussianPolicy, params: &[f32]) -> anyhow::Result<Evaluation> {
-        let (return_mean, success_rate) =
+        let uniform =
             run_episodes(&mut self.envs, policy, params, &mut self.rng, &mut self.work, &mut self.buf)?;
         let blocked_success_rate = match &mut self.blocked {
-            Some(b) => run_episodes(b, policy, params, &mut self.rng, &mut self.work, &mut self.buf)?.1,
+            Some(b) => run_episodes(b, policy, params, &mut self.rng, &mut self.work, &mut self.buf)?.success,
             None => None,
         };
-        Ok(Evaluation { return_mean, success_rate, blocked_success_rate })
+        Ok(Evaluation {
+            return_mean: uniform.return_mean,
+            success_rate: uniform.success,
+            blocked_success_rate,
+            final_distance: uniform.final_distance,
+        })
     }
 }
 
-/// One deterministic episode in each of `envs`: mean return and success rate.
+/// What one set of deterministic episodes measured.
+struct EpisodeStats {
+    return_mean: f32,
+    success: Option<f32>,
+    final_distance: Option<f32>,
+}
+
+/// One deterministic episode in each of `envs`.
 fn run_episodes(
     envs: &mut EnvBatch,
     policy: &GaussianPolicy,
@@ -265,15 +280,28 @@ fn run_episodes(
     rng: &mut Rng,
     work: &mut CollectWork,
     buf: &mut Vec<f32>,
-) -> anyhow::Result<(f32, Option<f32>)> {
+) -> anyhow::Result<EpisodeStats> {
     let n = envs.len();
     let layout = RolloutLayout::for_spec(envs.spec(), n);
     buf.resize(layout.len(), 0.0);
     collect(envs, policy, params, true, rng, work, buf)?;
     let view = RolloutView::new(layout, 0, buf).map_err(anyhow::Error::msg)?;
-    let ret = view.rewards().iter().sum::<f32>() / n as f32;
-    let succ = (layout.goal_dim > 0).then(|| (0..n).filter(|&i| view.reached(i)).count() as f32 / n as f32);
-    Ok((ret, succ))
+    let return_mean = view.rewards().iter().sum::<f32>() / n as f32;
+    let has_goal = layout.goal_dim > 0;
+    let success = has_goal.then(|| (0..n).filter(|&i| view.reached(i)).count() as f32 / n as f32);
+    let com = envs.env_mut(0).com_dims().filter(|_| has_goal);
+    let final_distance = com.map(|[x, y]| {
+        let (last, goals, sd) = (view.states_at(layout.n_steps), view.goals(), layout.state_dim);
+        let gd = layout.goal_dim;
+        let total: f32 = (0..n)
+            .map(|i| {
+                let (s, g) = (&last[i * sd..(i + 1) * sd], &goals[i * gd..(i + 1) * gd]);
+                ((s[x] - g[x]).powi(2) + (s[y] - g[y]).powi(2)).sqrt()
+            })
+            .sum();
+        total / n as f32
+    });
+    Ok(EpisodeStats { return_mean, success, final_distance })
 }
 
 /// `n` start/goal pairs whose detour ratio is at least [`BLOCKED_DETOUR`], drawn from the
@@ -318,6 +346,17 @@ pub struct ShapingPhi {
 }
 
 impl ShapingPhi {
+    /// The hand-specified shaping of the paper's §6.5: φ(s) = (x, y) of the centre of mass, a
+    /// linear map picking the state coordinates `dims` (version 0: it never changes).
+    pub fn centre_of_mass(state_dim: usize, dims: [usize; 2]) -> Self {
+        let net = Mlp::new(&[state_dim, 2], arcrl_shared::nn::Activation::Relu);
+        // One linear layer: a row-major state_dim × 2 weight matrix, then 2 zero biases.
+        let mut params = vec![0.0; state_dim * 2 + 2];
+        params[dims[0] * 2] = 1.0;
+        params[dims[1] * 2 + 1] = 1.0;
+        Self { net, params, version: 0 }
+    }
+
     /// The shaped rewards of `batch` (`T × n`), its sparse rewards left untouched in place.
     pub fn shape(&self, batch: &RolloutView, alpha: f32) -> Vec<f32> {
         let l = batch.layout;
@@ -340,5 +379,20 @@ impl ShapingPhi {
             *r -= alpha * d.sqrt();
         }
         r
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn centre_of_mass_shaping_reads_the_position_coordinates() {
+        // A wheeled-car state: x, y, cos θ, sin θ, speed, yaw rate.
+        let com = ShapingPhi::centre_of_mass(6, [0, 1]);
+        let states = [1.5, -2.0, 0.6, 0.8, 3.0, -1.0, 0.0, 0.25, 1.0, 0.0, 0.0, 0.0];
+        let mut z = [0.0; 4];
+        com.net.forward(&com.params, &states, 2, &mut MlpWork::default(), &mut z);
+        assert_eq!(z, [1.5, -2.0, 0.0, 0.25]);
     }
 }

@@ -98,6 +98,12 @@ impl Server {
         let mut repr = methods::make(sd, ad, &rc, &mut rng);
         let mut version = 0u64;
         let mut data = Dataset::new(sd, ad, &rc);
+        if rc.serve_only && rc.method != Method::State && !run.phi().exists() {
+            bail!(
+                "serve-only: no φ to serve at {} (a downstream run copies its source's φ there)",
+                run.phi().display()
+            );
+        }
         resume(&run, &rc, repr.as_mut(), &mut version, &mut rng, &mut data)?;
         let n_params = repr.params().len();
 
@@ -116,10 +122,11 @@ impl Server {
         let service = PhiService::start(&cfg.pipeline.prefix, limits, sd, rc.max_request_states, initial)?;
         let worker = RefitWorker::spawn()?;
         eprintln!(
-            "repserver: {} φ for {} (state {sd} → {}), version {version}",
+            "repserver: {} φ for {} (state {sd} → {}), version {version}{}",
             rc.method.name(),
             spec.name,
-            repr.encoder().output_dim()
+            repr.encoder().output_dim(),
+            if rc.serve_only { ", serve-only (frozen, no refits)" } else { "" }
         );
         Ok(Self {
             parked: Some((repr, rng)),
@@ -378,7 +385,7 @@ impl RefitSchedule {
         let have_policy = policy_version.is_some() || rc.method != Method::Arc;
         let due = self.new_train >= rc.refit_min_new_trajectories.min(train.max(1))
             || (pv >= self.versions_at_refit + rc.refit_every_versions && self.new_train > 0);
-        let can = have_policy && train >= 2 && rc.method != Method::State;
+        let can = have_policy && train >= 2 && rc.method != Method::State && !rc.serve_only;
         if self.finished && (!can || self.new_train == 0) {
             return Decision::Finish;
         }
@@ -431,6 +438,15 @@ mod tests {
         assert_eq!(s.decide(&cfg(Method::State), Some(1), 50), Decision::Wait);
         assert_eq!(s.decide(&cfg(Method::Arc), Some(1), 1), Decision::Wait, "one trajectory");
         assert_eq!(s.decide(&cfg(Method::Arc), Some(1), 50), Decision::Refit);
+    }
+
+    #[test]
+    fn a_serve_only_server_never_refits_and_stops_with_the_learner() {
+        let rc = ReprConfig { serve_only: true, ..cfg(Method::Arc) };
+        let mut s = RefitSchedule { new_train: 100, ..RefitSchedule::default() };
+        assert_eq!(s.decide(&rc, Some(30), 100), Decision::Wait);
+        s.finished = true;
+        assert_eq!(s.decide(&rc, Some(31), 100), Decision::Finish);
     }
 
     #[test]

@@ -94,6 +94,9 @@ pub enum DactNormalise {
 pub struct ReprConfig {
     /// Start the representation server with the run (`arcrl up`).
     pub enabled: bool,
+    /// Serve the φ in the run's `checkpoints/phi.safetensors` and never refit it: a downstream
+    /// run's server (set by `arcrl up --phi-from`).
+    pub serve_only: bool,
     /// Which objective learns φ.
     pub method: Method,
     /// Latent dimension (2 for the 2-D maps of the paper's figure 4).
@@ -140,6 +143,7 @@ impl Default for ReprConfig {
     fn default() -> Self {
         Self {
             enabled: false,
+            serve_only: false,
             method: Method::Arc,
             latent_dim: 2,
             hidden: vec![128, 128],

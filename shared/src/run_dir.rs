@@ -78,6 +78,17 @@ impl RunDir {
         self.checkpoints().join("phi.safetensors")
     }
 
+    /// A baseline representation fitted offline on this run's dataset by `arcrl source`, beside
+    /// the server's own φ; downstream runs serve it with `downstream.representation`.
+    pub fn phi_of(&self, method: crate::repr::Method) -> PathBuf {
+        self.checkpoints().join(format!("phi-{}.safetensors", method.name()))
+    }
+
+    /// A downstream run's starting policy: the source's GCP, copied in when the run starts.
+    pub fn initial_policy(&self) -> PathBuf {
+        self.checkpoints().join("initial_policy.safetensors")
+    }
+
     /// The representation server's whole state (optimisers, random stream, dataset).
     pub fn repserver_state(&self) -> PathBuf {
         self.checkpoints().join("repserver.safetensors")

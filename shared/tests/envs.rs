@@ -311,3 +311,35 @@ fn nav2d_blocked_goal_curriculum_draws_goals_behind_the_wall() {
     let err = make_env("nav2d-wall", &bad).err().expect("fraction outside [0, 1]").to_string();
     assert!(err.contains("blocked_goal_fraction"), "{err}");
 }
+
+#[test]
+fn the_large_region_task_keeps_the_step_length_and_scales_the_walls() {
+    // The shaping task: 8 m square, 0.1 m per full-action step, ε 0.1 m, uniform goals.
+    let cfg =
+        EnvConfig { region: Some(8.0), step_length: Some(0.1), horizon: Some(150), ..Default::default() };
+    let mut env = make_env("nav2d-wall", &cfg).unwrap();
+    assert_eq!((env.spec().horizon, env.spec().epsilon), (150, 0.1));
+    let big = Nav2d::new(Layout::Wall, &cfg).unwrap();
+    assert_eq!(big.half_side(), 4.0);
+    // The wall (0.4 m thick) and its gap (y in [1.2, 2.8], 1.6 m wide) scale with the region.
+    assert!(
+        !big.is_free(0.15, -2.0)
+            && !big.is_free(0.0, 3.0)
+            && big.is_free(0.0, 2.0)
+            && big.is_free(0.25, -2.0)
+    );
+    env.reset_to(&[-3.0, -3.0]).unwrap();
+    let mut s = [0.0; 2];
+    let r = env.step(&[1.0, 0.0], &[3.0, 3.0], &mut s).unwrap();
+    assert!((s[0] + 2.9).abs() < 1e-6 && (s[1] + 3.0).abs() < 1e-6, "a full step moves 0.1 m: {s:?}");
+    assert_eq!((r.reward, r.success), (0.0, false));
+    // Inside the ε-box of the goal the sparse reward is ε − ‖s − g‖∞.
+    env.reset_to(&[2.95, 3.0]).unwrap();
+    let r = env.step(&[0.0, 0.0], &[3.0, 3.0], &mut s).unwrap();
+    assert!(r.success && (r.reward - 0.05).abs() < 1e-6, "{r:?}");
+    assert_eq!(env.com_dims(), Some([0, 1]));
+    for bad in [0.0, -1.0, f32::NAN] {
+        let e = make_env("nav2d-wall", &EnvConfig { step_length: Some(bad), ..Default::default() });
+        assert!(e.err().expect("a bad step length").to_string().contains("step_length"));
+    }
+}

@@ -15,6 +15,7 @@ const PRESETS: &[(&str, &str)] = &[
     ("pendulum", include_str!("../../presets/pendulum.toml")),
     ("nav2d-wall-shaped", include_str!("../../presets/nav2d-wall-shaped.toml")),
     ("nav2d-rooms-shaped", include_str!("../../presets/nav2d-rooms-shaped.toml")),
+    ("shaping-nav2d-wall", include_str!("../../presets/shaping-nav2d-wall.toml")),
 ];
 
 /// A configuration error naming the key and the reason.
@@ -110,8 +111,18 @@ fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
     if !(cfg.shaping.alpha.is_finite() && cfg.shaping.alpha >= 0.0) {
         return bad("shaping.alpha", "must be a finite number ≥ 0");
     }
-    if cfg.shaping.alpha > 0.0 && !cfg.repr.enabled {
+    let shaping_with_phi = cfg.shaping.alpha > 0.0 && cfg.shaping.with == super::ShapingWith::Phi;
+    if shaping_with_phi && !cfg.repr.enabled {
         return bad("shaping.alpha", "> 0 needs the representation server (`repr.enabled = true`)");
+    }
+    if cfg.shaping.alpha > 0.0 && cfg.shaping.with == super::ShapingWith::Com && env.com_dims().is_none() {
+        return bad("shaping.with", &format!("`com`: {} has no centre-of-mass position", spec.name));
+    }
+    if cfg.repr.serve_only && !cfg.downstream.is_downstream() {
+        return bad(
+            "repr.serve_only",
+            "is for downstream runs (`downstream.phi_from`), which bring a φ to serve",
+        );
     }
     if cfg.shaping.alpha > 0.0 && spec.goal_dim != spec.state_dim {
         return bad("shaping.alpha", "> 0 needs goals in state space (φ(g) is evaluated on the goal)");

@@ -61,15 +61,64 @@ pub struct TrainConfig {
     /// The representation server (ARC or a baseline), when `repr.enabled`.
     #[serde(default)]
     pub repr: ReprConfig,
-    /// Reward shaping of the GCP with the newest φ (interleaved GCP/ARC training).
+    /// Reward shaping of the GCP with the newest φ (interleaved GCP/ARC training) or, in a
+    /// downstream run, with the source's φ.
     #[serde(default)]
     pub shaping: ShapingConfig,
+    /// A downstream run: the learner uses a representation (and a GCP) another run learned.
+    #[serde(default)]
+    pub downstream: DownstreamConfig,
+}
+
+/// What a shaped reward measures the distance to the goal in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ShapingWith {
+    /// ‖φ(s') − φ(g)‖ with the φ the representation server publishes.
+    #[default]
+    Phi,
+    /// ‖CoM(s') − CoM(g)‖, the hand-specified baseline of the paper's §6.5 (x, y of the body's
+    /// centre of mass; no representation server needed).
+    Com,
+}
+
+/// A downstream run (`arcrl up <preset> --phi-from <source>`): the run's representation server
+/// serves, without refitting, a φ that another run learned, and the learner starts from that
+/// run's GCP. The source is a GCP run directory or a pretrained source (`arcrl source`), which
+/// has the same layout.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DownstreamConfig {
+    /// The source directory; empty = not a downstream run. A relative path that does not exist
+    /// from the working directory is looked up from the repository root (for shipped sources).
+    pub phi_from: String,
+    /// Which of the source's representations to serve: the one its server fitted
+    /// (`checkpoints/phi.safetensors`) or a baseline fitted on its dataset by `arcrl source`
+    /// (`checkpoints/phi-<method>.safetensors`); `state` needs no file.
+    pub representation: crate::repr::Method,
+    /// Start the policy from the source's GCP (`checkpoints/policy.safetensors`), as the paper's
+    /// shaping experiments do; false = a fresh policy.
+    pub init_policy: bool,
+}
+
+impl Default for DownstreamConfig {
+    fn default() -> Self {
+        Self { phi_from: String::new(), representation: crate::repr::Method::Arc, init_policy: true }
+    }
+}
+
+impl DownstreamConfig {
+    /// Whether this is a downstream run.
+    pub fn is_downstream(&self) -> bool {
+        !self.phi_from.is_empty()
+    }
 }
 
 /// Reward shaping with the representation: r = r_sparse − α ‖φ(s_{t+1}) − φ(g)‖, applied by the
-/// learner to every batch once `warmup_iterations` have passed and a φ has arrived (the paper's
-/// "recursive ARC": the GCP trains on the representation learned from its own earlier self).
-/// α = 0 (the default) switches shaping off.
+/// learner to every batch once `warmup_iterations` have passed and a φ has arrived (interleaved:
+/// the paper's "recursive ARC", the GCP trains on the representation learned from its own earlier
+/// self; downstream: the paper's §6.5 with the source's frozen φ). α = 0 (the default) switches
+/// shaping off.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ShapingConfig {
@@ -77,11 +126,13 @@ pub struct ShapingConfig {
     pub alpha: f32,
     /// Iterations trained on the sparse reward alone before shaping starts.
     pub warmup_iterations: u64,
+    /// What the distance is measured in: `phi` (the served φ) or `com` (hand-specified).
+    pub with: ShapingWith,
 }
 
 impl Default for ShapingConfig {
     fn default() -> Self {
-        Self { alpha: 0.0, warmup_iterations: 50 }
+        Self { alpha: 0.0, warmup_iterations: 50, with: ShapingWith::Phi }
     }
 }
 

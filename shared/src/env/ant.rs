@@ -222,6 +222,11 @@ impl Env for Ant {
         &self.spec
     }
 
+    /// The torso centre, the paper's "centre of mass" of the Ant for shaping.
+    fn com_dims(&self) -> Option<[usize; 2]> {
+        Some([0, 1])
+    }
+
     /// Gym's start: init_qpos at the origin with U(−0.1, 0.1) noise on the joints (kept in range).
     fn reset(&mut self, rng: &mut Rng, state: &mut [f32]) {
         let mut q = init_joint_angles();

@@ -119,6 +119,13 @@ pub trait Env: Send {
         None
     }
 
+    /// Which two state coordinates are the horizontal position (x, y) of the body's centre of
+    /// mass, for environments that move through a plane: what the hand-specified shaping baseline
+    /// and the final-distance metric of large-region goal reaching measure. None for the others.
+    fn com_dims(&self) -> Option<[usize; 2]> {
+        None
+    }
+
     /// The goal reward; the paper's sparse reward unless the environment overrides it.
     fn goal_reward(&self, state: &[f32], goal: &[f32]) -> f32 {
         sparse_goal_reward(state, goal, self.spec().epsilon)
@@ -200,6 +207,10 @@ pub struct EnvConfig {
     /// redrawn until a wall blocks the pair (detour ≥ 1.3×). Unset = uniform goals (the paper);
     /// evaluation always uses uniform goals.
     pub blocked_goal_fraction: Option<f32>,
+    /// nav2d only: metres moved per step at full action. Unset = 5 % of the region side (0.1 m in
+    /// the 2 m square), so the whole task scales with the region; the shaping task sets 0.1 m in
+    /// the 8 m square, so the small-region GCP meets the same dynamics over a larger space.
+    pub step_length: Option<f32>,
 }
 
 /// Builds the environment `name` with `config` applied.

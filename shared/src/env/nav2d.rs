@@ -131,16 +131,15 @@ impl Nav2d {
                 reason: format!("must be in [0, 1], got {blocked_goal_fraction}"),
             });
         }
-        Ok(Self {
-            spec,
-            layout,
-            half: h,
-            max_step: MAX_STEP * side,
-            blocks,
-            obstacles,
-            pos: [0.0; 2],
-            blocked_goal_fraction,
-        })
+        let max_step = config.step_length.unwrap_or(MAX_STEP * side);
+        if !(max_step.is_finite() && max_step > 0.0) {
+            return Err(EnvError::Config {
+                env: name,
+                key: "step_length",
+                reason: format!("must be a finite length > 0 m, got {max_step}"),
+            });
+        }
+        Ok(Self { spec, layout, half: h, max_step, blocks, obstacles, pos: [0.0; 2], blocked_goal_fraction })
     }
 
     /// The layout.
@@ -312,6 +311,11 @@ fn sweep(p: &mut [f32; 2], mut d: [f32; 2], blocks: &[Block]) {
 impl Env for Nav2d {
     fn spec(&self) -> &EnvSpec {
         &self.spec
+    }
+
+    /// The point itself.
+    fn com_dims(&self) -> Option<[usize; 2]> {
+        Some([0, 1])
     }
 
     fn reset(&mut self, rng: &mut Rng, state: &mut [f32]) {

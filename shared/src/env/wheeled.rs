@@ -163,6 +163,11 @@ impl Env for Wheeled {
         &self.spec
     }
 
+    /// The chassis position (the car's mass is almost all chassis).
+    fn com_dims(&self) -> Option<[usize; 2]> {
+        Some([0, 1])
+    }
+
     fn reset(&mut self, rng: &mut Rng, state: &mut [f32]) {
         let (x, y) = loop {
             let (x, y) = (rng.range(-self.half, self.half), rng.range(-self.half, self.half));
