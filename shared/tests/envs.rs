@@ -343,3 +343,28 @@ fn the_large_region_task_keeps_the_step_length_and_scales_the_walls() {
         assert!(e.err().expect("a bad step length").to_string().contains("step_length"));
     }
 }
+
+#[test]
+fn nav2d_walls_meet_the_border_without_a_gap() {
+    // Sliding along the border must not pass the end of a wall that meets it (it did: the wall's
+    // end face and the border's face lay on one line, and both interiors were open).
+    for (layout, start, push) in [
+        (Layout::Wall, [-0.5, -0.9], [1.0, -1.0]), // along the bottom edge, under the wall
+        (Layout::Wall, [-0.5, 0.9], [1.0, 1.0]),   // along the top edge, over it
+        (Layout::Rooms, [-0.9, -0.5], [-1.0, 1.0]), // up the left edge, past the horizontal wall
+        (Layout::Rooms, [0.5, -0.9], [-1.0, -1.0]), // along the bottom, past the vertical wall
+    ] {
+        let mut env = Nav2d::new(layout, &EnvConfig::default()).unwrap();
+        env.reset_to(&start).unwrap();
+        let mut s = start;
+        for _ in 0..100 {
+            env.step(&push, &[0.0, 0.0], &mut s).unwrap();
+        }
+        let crossed =
+            if layout == Layout::Wall { s[0] > 0.0 } else { s[0] * start[0] < 0.0 || s[1] * start[1] < 0.0 };
+        assert!(!crossed, "{layout:?} from {start:?} pushed {push:?} crossed to {s:?}");
+        assert!(!env.is_free(0.0, -1.0) || layout == Layout::Rooms, "the wall's foot on the border is wall");
+    }
+    let wall = Nav2d::new(Layout::Wall, &EnvConfig::default()).unwrap();
+    assert!(wall.geodesic([-0.5, -0.99], [0.5, -0.99]) > 2.5, "no shortcut under the wall");
+}

@@ -82,8 +82,11 @@ pub struct Nav2d {
     layout: Layout,
     half: f32,
     max_step: f32,
+    /// The walls as drawn: inside the region.
     blocks: Vec<Block>,
-    /// `blocks` plus four slabs just outside the region, so the boundary is a wall like any other.
+    /// The walls as they act: `blocks` run on through the border where they meet it.
+    solid: Vec<Block>,
+    /// `solid` plus four slabs just outside the region, so the boundary is a wall like any other.
     obstacles: Vec<Block>,
     pos: [f32; 2],
     blocked_goal_fraction: f32,
@@ -116,7 +119,19 @@ impl Nav2d {
         let half = side / 2.0;
         let blocks = layout_blocks(layout, half, radius);
         let (h, w) = (half - radius, side);
-        let mut obstacles = blocks.clone();
+        // Walls that meet the border run on through it. Otherwise a wall's end face and the
+        // border slab's face lie on one line and a point sliding along the border passes between
+        // them (interiors are open): measured, (−0.5, −0.9) pushed by (1, −1) went under the wall.
+        let solid: Vec<Block> = blocks
+            .iter()
+            .map(|b| Block {
+                x0: if b.x0 <= -h { -h - w } else { b.x0 },
+                x1: if b.x1 >= h { h + w } else { b.x1 },
+                y0: if b.y0 <= -h { -h - w } else { b.y0 },
+                y1: if b.y1 >= h { h + w } else { b.y1 },
+            })
+            .collect();
+        let mut obstacles = solid.clone();
         obstacles.extend([
             Block { x0: -h - w, x1: -h, y0: -h - w, y1: h + w },
             Block { x0: h, x1: h + w, y0: -h - w, y1: h + w },
@@ -139,7 +154,17 @@ impl Nav2d {
                 reason: format!("must be a finite length > 0 m, got {max_step}"),
             });
         }
-        Ok(Self { spec, layout, half: h, max_step, blocks, obstacles, pos: [0.0; 2], blocked_goal_fraction })
+        Ok(Self {
+            spec,
+            layout,
+            half: h,
+            max_step,
+            blocks,
+            solid,
+            obstacles,
+            pos: [0.0; 2],
+            blocked_goal_fraction,
+        })
     }
 
     /// The layout.
@@ -164,7 +189,7 @@ impl Nav2d {
 
     /// Whether `(x, y)` is free space (inside the region, outside every wall).
     pub fn is_free(&self, x: f32, y: f32) -> bool {
-        x.abs() <= self.half && y.abs() <= self.half && !self.blocks.iter().any(|b| b.contains(x, y))
+        x.abs() <= self.half && y.abs() <= self.half && !self.solid.iter().any(|b| b.contains(x, y))
     }
 
     fn sample_free(&self, rng: &mut Rng, out: &mut [f32]) {
@@ -192,7 +217,7 @@ impl Nav2d {
         // Corners pushed a hair outwards, so a path may pass them without touching the interior.
         let eps = 1e-4 * self.half;
         let mut nodes = vec![a, b];
-        for blk in &self.blocks {
+        for blk in &self.solid {
             for (x, y) in [
                 (blk.x0 - eps, blk.y0 - eps),
                 (blk.x1 + eps, blk.y0 - eps),
@@ -233,7 +258,7 @@ impl Nav2d {
     /// Whether the straight segment `a → b` stays out of every wall's interior.
     fn visible(&self, a: [f32; 2], b: [f32; 2]) -> bool {
         let d = [b[0] - a[0], b[1] - a[1]];
-        !self.blocks.iter().any(|blk| segment_enters(a, d, blk))
+        !self.solid.iter().any(|blk| segment_enters(a, d, blk))
     }
 }
 
