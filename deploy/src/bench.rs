@@ -281,6 +281,7 @@ fn bench_pipeline(
         preset: Some(preset.into()),
         resume: None,
         actors: Some(actors),
+        phi_from: None,
         overrides,
         run_dir: Some(tmp.path().join("up")),
         verify_zero_copy: false,

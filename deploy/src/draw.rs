@@ -1,7 +1,7 @@
-//! The one drawing module of the `arcrl` figures, on `plotters`: learning curves ([`line_chart`])
-//! and multi-panel scatter maps ([`scatter_panels`]) share the title, axis, tick and legend styles
-//! here, so every PNG the run command writes reads the same way: a title, titled panels, labelled
-//! axes and a legend.
+//! The one drawing module of the `arcrl` figures, on `plotters`: learning curves ([`line_chart`]),
+//! curves with a band over seeds ([`band_chart`]) and multi-panel scatter maps ([`scatter_panels`])
+//! share the title, axis, tick and legend styles here, so every PNG the run command writes reads
+//! the same way: a title, titled panels, labelled axes and a legend.
 //!
 //! Text is drawn with DejaVu Sans compiled into the binary (`deploy/assets/fonts`, with its
 //! licence), so drawing needs no system font library and looks the same on every machine.
@@ -29,7 +29,8 @@ pub const BLACK_RGB: Rgb = [0, 0, 0];
 pub const GREY: Rgb = [150, 150, 150];
 
 const FONT_BYTES: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
-const FONT: &str = "sans-serif";
+/// The font family every figure's text uses (the bundled DejaVu Sans, see [`register_font`]).
+pub(crate) const FONT: &str = "sans-serif";
 const TITLE_SIZE: u32 = 22;
 const PANEL_TITLE_SIZE: u32 = 18;
 const AXIS_SIZE: u32 = 16;
@@ -40,7 +41,7 @@ const LEGEND_STRIP: u32 = 34;
 
 /// Registers the bundled font under the family plotters asks for; once per process, since the
 /// registry is global and `ab_glyph` draws nothing without it.
-fn register_font() -> Result<()> {
+pub(crate) fn register_font() -> Result<()> {
     static REGISTERED: OnceLock<bool> = OnceLock::new();
     let ok = *REGISTERED
         .get_or_init(|| plotters::style::register_font(FONT, FontStyle::Normal, FONT_BYTES).is_ok());
@@ -50,11 +51,13 @@ fn register_font() -> Result<()> {
     Ok(())
 }
 
-fn colour(c: Rgb) -> RGBColor {
+/// A plotters colour.
+pub(crate) fn colour(c: Rgb) -> RGBColor {
     RGBColor(c[0], c[1], c[2])
 }
 
-fn text(size: u32) -> TextStyle<'static> {
+/// Black text of `size` px in the figures' font.
+pub(crate) fn text(size: u32) -> TextStyle<'static> {
     (FONT, size).into_font().color(&BLACK)
 }
 
@@ -275,6 +278,102 @@ pub fn line_chart(path: &Path, chart: &LineChart) -> Result<()> {
     Ok(())
 }
 
+/// Ten distinguishable colours (matplotlib's "tab10"; [`BLUE`], [`ORANGE`] and [`GREEN`] first),
+/// for charts with one curve per method, where the count is not known in advance.
+pub const PALETTE: [Rgb; 10] = [
+    BLUE,
+    ORANGE,
+    GREEN,
+    [214, 39, 40],
+    [148, 103, 189],
+    [140, 86, 75],
+    [227, 119, 194],
+    [127, 127, 127],
+    [188, 189, 34],
+    [23, 190, 207],
+];
+
+/// One point of a [`Band`]: where the line is, and how far the shading reaches below and above it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BandPoint {
+    /// Horizontal position.
+    pub x: f64,
+    /// The line (e.g. the mean over seeds).
+    pub y: f64,
+    /// Lower edge of the shading (e.g. mean − one standard deviation).
+    pub low: f64,
+    /// Upper edge of the shading (e.g. mean + one standard deviation).
+    pub high: f64,
+}
+
+/// A curve with a shaded band around it: a mean over seeds and its spread, so that a reader sees
+/// whether two methods differ by more than their seeds do.
+#[derive(Debug, Clone)]
+pub struct Band {
+    /// Legend name.
+    pub name: String,
+    /// Line colour; the shading is a light tint of it.
+    pub colour: Rgb,
+    /// Points in drawing order.
+    pub points: Vec<BandPoint>,
+}
+
+/// A line chart of [`Band`]s: titled, axes named, one legend entry per band.
+#[derive(Debug, Clone)]
+pub struct BandChart<'a> {
+    /// Title above the chart (say what the band is, e.g. "± 1 sd over 3 seeds").
+    pub title: &'a str,
+    /// Name of the horizontal axis.
+    pub x_label: &'a str,
+    /// Name of the vertical axis (with its unit).
+    pub y_label: &'a str,
+    /// The bands; empty ones are left out of the legend.
+    pub bands: &'a [Band],
+}
+
+/// Draws `chart` to the PNG `path`: every band's shading first, then every line over them, so
+/// no shading hides another method's line. A band of one point is drawn as a dot with an error bar.
+pub fn band_chart(path: &Path, chart: &BandChart) -> Result<()> {
+    let (root, body) = titled_canvas(path, LINE_CHART, chart.title)?;
+    let (legend, plot) = body.split_vertically(LEGEND_STRIP);
+    let finite = |p: &&BandPoint| [p.x, p.y, p.low, p.high].iter().all(|v| v.is_finite());
+    let bands: Vec<(&Band, Vec<BandPoint>)> = chart
+        .bands
+        .iter()
+        .map(|b| (b, b.points.iter().filter(finite).copied().collect::<Vec<_>>()))
+        .filter(|(_, p)| !p.is_empty())
+        .collect();
+    let (xs, ys) = bounds(
+        bands.iter().flat_map(|(_, ps)| ps.iter().flat_map(|p| [(p.x, p.low), (p.x, p.high), (p.x, p.y)])),
+    );
+    let mut ctx = chart_builder(&plot).build_cartesian_2d(xs, ys)?;
+    draw_axes(&mut ctx, chart.x_label, chart.y_label)?;
+    for (b, ps) in &bands {
+        if ps.len() >= 2 {
+            let outline: Vec<(f64, f64)> =
+                ps.iter().map(|p| (p.x, p.high)).chain(ps.iter().rev().map(|p| (p.x, p.low))).collect();
+            ctx.draw_series(std::iter::once(Polygon::new(outline, colour(b.colour).mix(0.2).filled())))?;
+        } else {
+            let p = ps[0];
+            let bar = PathElement::new(vec![(p.x, p.low), (p.x, p.high)], colour(b.colour).stroke_width(2));
+            ctx.draw_series(std::iter::once(bar))?;
+        }
+    }
+    for (i, (b, ps)) in bands.iter().enumerate() {
+        // As in `line_chart`: each line a pixel narrower than the one before, so coinciding ones stay visible.
+        let style = colour(b.colour).stroke_width(2 + (bands.len() - 1 - i) as u32);
+        ctx.draw_series(LineSeries::new(ps.iter().map(|p| (p.x, p.y)), style))?;
+        if let [p] = ps[..] {
+            ctx.draw_series(std::iter::once(Circle::new((p.x, p.y), 4, colour(b.colour).filled())))?;
+        }
+    }
+    let entries: Vec<LegendEntry> =
+        bands.iter().map(|(b, _)| LegendEntry::new(&b.name, b.colour, Mark::Line)).collect();
+    legend_strip(&legend, &entries)?;
+    root.present()?;
+    Ok(())
+}
+
 /// A polyline drawn over a scatter panel (a wall, the region's border, or their image under φ).
 #[derive(Debug, Clone)]
 pub struct Polyline {
@@ -385,5 +484,21 @@ mod tests {
         for p in [path, maps] {
             assert!(std::fs::metadata(&p).unwrap().len() > 1000, "{} is empty", p.display());
         }
+    }
+
+    #[test]
+    fn band_charts_are_written_with_their_shading() {
+        let dir = tempfile::tempdir().unwrap();
+        let point = |x: f64, y: f64| BandPoint { x, y, low: y - 0.1, high: y + 0.1 };
+        let bands = [
+            Band { name: "arc".into(), colour: PALETTE[0], points: vec![point(1.0, 0.2), point(2.0, 0.6)] },
+            Band { name: "one seed, one point".into(), colour: PALETTE[1], points: vec![point(2.0, 0.4)] },
+            Band { name: "empty".into(), colour: PALETTE[2], points: vec![] },
+        ];
+        let path = dir.path().join("b.png");
+        let chart =
+            BandChart { title: "success, mean ± 1 sd", x_label: "iteration", y_label: "s", bands: &bands };
+        band_chart(&path, &chart).unwrap();
+        assert!(std::fs::metadata(&path).unwrap().len() > 1000);
     }
 }

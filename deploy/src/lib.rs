@@ -5,12 +5,16 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 pub mod bench;
+pub mod downstream;
 pub mod draw;
 pub mod embed;
+pub mod experiment;
 pub mod figures;
 pub mod monitor;
 pub mod plot;
+pub mod render;
 pub mod shm;
+pub mod source;
 pub mod supervisor;
 pub mod train;
 pub mod up;
@@ -40,14 +44,20 @@ enum Command {
     Learner(arcrl_learner::pipeline::LearnerArgs),
     /// The representation server (what `arcrl up` starts with `repr.enabled`; also `arcrl-repserver`).
     Repserver(arcrl_repserver::server::RepserverArgs),
+    /// Make a finished GCP run a source for downstream runs: fit the baseline representations on its dataset, and with --out write a self-contained pretrained source.
+    Source(source::SourceArgs),
     /// Embed states (CSV on stdin, one state a line) with a run's newest φ checkpoint; CSV on stdout.
     Embed(embed::EmbedArgs),
     /// Live terminal dashboard of a run (attaches to a running one, replays a finished one).
     Monitor(monitor::MonitorArgs),
     /// Learning-curve PNGs (return, success, KL, entropy, lag, φ loss) into each run's plots/.
     Plot(plot::PlotArgs),
+    /// Draw a run's policy at work: deterministic evaluation episodes top-down (paths, starts, goal boxes, walls) as plots/render.png and an animated plots/render.gif.
+    Render(render::RenderArgs),
     /// The paper's figures from a finished run, with their numbers: figure 4 (latent maps) for nav2d runs, figure 5 (perturbation analysis) for wheeled, ant and pusher runs.
     Figures(figures::FiguresArgs),
+    /// Run a grid of runs (method × sweep value × seed) from an experiment file, resumably and in shards, and report it (best sweep value per method, mean ± sd over seeds, curves with bands).
+    Experiment(experiment::ExperimentArgs),
 }
 
 /// Parses the command line and runs the command it names.
@@ -60,8 +70,11 @@ pub fn main() -> Result<()> {
         Command::Learner(args) => arcrl_learner::pipeline::run(args),
         Command::Repserver(args) => arcrl_repserver::server::run(args),
         Command::Embed(args) => embed::run(args),
+        Command::Source(args) => source::run(args),
         Command::Figures(args) => figures::run(args),
         Command::Monitor(args) => monitor::run(args),
         Command::Plot(args) => plot::run(args),
+        Command::Render(args) => render::run(args),
+        Command::Experiment(args) => experiment::run(args),
     }
 }

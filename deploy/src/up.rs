@@ -31,6 +31,10 @@ pub struct UpArgs {
     /// Actor processes (overrides `pipeline.actors`).
     #[arg(long)]
     pub actors: Option<usize>,
+    /// A downstream run: serve the φ of this GCP run directory or pretrained source (frozen, the
+    /// method `downstream.representation`) and start from its GCP (overrides `downstream.phi_from`).
+    #[arg(long, value_name = "SOURCE_DIR")]
+    pub phi_from: Option<PathBuf>,
     /// Override a config value, e.g. `--set iterations=50`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
@@ -53,6 +57,12 @@ pub fn resolve(args: &UpArgs) -> Result<TrainConfig> {
     let mut overrides = args.overrides.clone();
     if let Some(n) = args.actors {
         overrides.push(format!("pipeline.actors={n}"));
+    }
+    if let Some(src) = &args.phi_from {
+        if args.resume.is_some() {
+            anyhow::bail!("--phi-from applies to a new run; a resumed run keeps the source it started with");
+        }
+        overrides.push(format!("downstream.phi_from={}", toml::Value::String(src.display().to_string())));
     }
     if let Some(dir) = &args.resume {
         let path = RunDir::new(dir).config();
@@ -92,6 +102,14 @@ impl Status {
             return format!("starting… {alive}/{actors} actors up, {elapsed:.0} s");
         };
         let f = |k: &str| v.f64(k).unwrap_or(f64::NAN);
+        if v.step == 0 {
+            // A downstream run's evaluation of its starting policy, before any update.
+            let eval =
+                v.f64("eval_success_rate").map(|s| format!(", eval success {s:.2}")).unwrap_or_default();
+            return format!(
+                "[   0/{total}] starting policy{eval} | actors {alive}/{actors} | {elapsed:.0} s"
+            );
+        }
         let succ = v.f64("success_rate").map(|s| format!(" success {s:.2}")).unwrap_or_default();
         let eval = v.f64("eval_success_rate").map(|s| format!(" (eval {s:.2})")).unwrap_or_default();
         format!(
@@ -140,6 +158,7 @@ pub fn run(args: UpArgs) -> Result<()> {
             run_dir.display()
         );
     }
+    let cfg = if cfg.downstream.is_downstream() { crate::downstream::prepare(cfg, &run_dir)? } else { cfg };
     run_resolved(cfg, &run_dir, args.verify_zero_copy, args.quiet)
 }
 
@@ -225,7 +244,7 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
                 Health::Running => {}
                 Health::Finished => {
                     learner_done = Some(Instant::now());
-                    if !quiet && repserver.as_ref().is_some_and(Proc::is_running) {
+                    if !quiet && !cfg.repr.serve_only && repserver.as_ref().is_some_and(Proc::is_running) {
                         eprintln!(
                             "{}arcrl up: training done; waiting for the final φ refit",
                             if tty { "\n" } else { "" }

@@ -32,6 +32,7 @@ use arcrl_shared::rng::Rng;
 use arcrl_shared::rollout::{RolloutLayout, RolloutView};
 use arcrl_shared::run_dir::RunDir;
 use clap::Args;
+use iceoryx2::port::update_connections::UpdateConnections;
 use serde_json::json;
 use std::path::Path;
 use std::sync::Arc;
@@ -150,6 +151,9 @@ impl Server {
     /// one when it is due, then wait for rollouts. `Some(outcome)` when the server should stop.
     fn step(&mut self) -> Result<Option<Result<()>>> {
         self.metrics.beat();
+        // A consumer that connected after the last publish gets the newest φ (history 1) only
+        // when the publisher updates its connections; a serve-only server never publishes again.
+        self.phi_pub.update_connections().map_err(|e| anyhow::anyhow!("φ update_connections: {e:?}"))?;
         self.schedule.new_train += self.inbox.ingest_rollouts(&mut self.data)?;
         if let Some((policy, finished)) = self.inbox.newest_policy() {
             self.schedule.finished |= finished;

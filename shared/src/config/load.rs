@@ -16,6 +16,7 @@ const PRESETS: &[(&str, &str)] = &[
     ("nav2d-wall-shaped", include_str!("../../presets/nav2d-wall-shaped.toml")),
     ("nav2d-rooms-shaped", include_str!("../../presets/nav2d-rooms-shaped.toml")),
     ("shaping-nav2d-wall", include_str!("../../presets/shaping-nav2d-wall.toml")),
+    ("shaping-wheeled", include_str!("../../presets/shaping-wheeled.toml")),
 ];
 
 /// A configuration error naming the key and the reason.

@@ -1,0 +1,226 @@
+//! Downstream runs (`arcrl up <preset> --phi-from <source>`): what a run takes from its source
+//! before any process starts.
+//!
+//! The source is a GCP run directory or a pretrained source written by `arcrl source` (the same
+//! layout). [`prepare`] checks it against the downstream task, copies the chosen φ into the run's
+//! `checkpoints/phi.safetensors` (served frozen by the run's representation server) and the GCP
+//! into `checkpoints/initial_policy.safetensors` (the learner's start), and rewrites the run's
+//! config so that every process rebuilds the same networks: the source's `[repr]` (with the chosen
+//! method, serve-only) and its policy widths. The run directory then holds everything it used, so
+//! it can be resumed or inspected without the source.
+
+use anyhow::{bail, Context, Result};
+use arcrl_shared::config::{self, ShapingWith, TrainConfig};
+use arcrl_shared::env::make_env;
+use arcrl_shared::nn::checkpoint::load_policy;
+use arcrl_shared::phi::load_phi;
+use arcrl_shared::repr::{phi_network, Method, ReprConfig};
+use arcrl_shared::run_dir::RunDir;
+use std::path::{Path, PathBuf};
+
+/// The repository root this command was built from, where shipped pretrained sources live.
+fn repository_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// `path` as given when it exists from the working directory; else, for a relative path, the
+/// same path under the repository root (so presets can name shipped sources).
+pub fn locate_source(path: &str) -> Result<PathBuf> {
+    let p = PathBuf::from(path);
+    if p.is_dir() {
+        return Ok(p);
+    }
+    let shipped = repository_root().join(&p);
+    if p.is_relative() && shipped.is_dir() {
+        return Ok(shipped);
+    }
+    bail!("--phi-from {path}: no such directory (a GCP run directory or a pretrained source)")
+}
+
+/// Which φ file of `source` holds `method`: the server's own φ when the source fitted that
+/// method, else the baseline `arcrl source` fitted on its dataset; None for the raw state.
+fn phi_file(source: &RunDir, source_cfg: &TrainConfig, method: Method) -> Result<Option<PathBuf>> {
+    if method == Method::State {
+        return Ok(None);
+    }
+    let own = source.phi();
+    if source_cfg.repr.method == method && own.exists() {
+        return Ok(Some(own));
+    }
+    let baseline = source.phi_of(method);
+    if baseline.exists() {
+        return Ok(Some(baseline));
+    }
+    bail!(
+        "{} has no φ for `{}` (neither its server's {} nor {}); fit it with `arcrl source {} --methods {}`",
+        source.root().display(),
+        method.name(),
+        own.display(),
+        baseline.display(),
+        source.root().display(),
+        method.name()
+    )
+}
+
+/// Checks `cfg`'s source, copies what the run uses into `run_dir`, and returns the run's config.
+pub fn prepare(mut cfg: TrainConfig, run_dir: &Path) -> Result<TrainConfig> {
+    let source_path = locate_source(&cfg.downstream.phi_from)?;
+    let source = RunDir::new(&source_path);
+    let source_cfg_path = source.config();
+    if !source_cfg_path.exists() {
+        bail!(
+            "--phi-from {}: no config.toml there; is it a run directory or a pretrained source?",
+            source_path.display()
+        );
+    }
+    let source_cfg = config::load(&source_cfg_path.display().to_string(), &[])
+        .with_context(|| format!("the source's config {}", source_cfg_path.display()))?;
+    let spec = make_env(&cfg.env, &cfg.env_config)?.spec().clone();
+    let source_spec = make_env(&source_cfg.env, &source_cfg.env_config)?.spec().clone();
+    if (spec.state_dim, spec.action_dim) != (source_spec.state_dim, source_spec.action_dim) {
+        bail!(
+            "--phi-from {}: its GCP was trained on {} (state {}, action {}); this run's task {} has state {}, action {}",
+            source_path.display(),
+            source_spec.name,
+            source_spec.state_dim,
+            source_spec.action_dim,
+            spec.name,
+            spec.state_dim,
+            spec.action_dim
+        );
+    }
+    let dir = RunDir::new(run_dir);
+    std::fs::create_dir_all(dir.checkpoints())?;
+
+    let method = cfg.downstream.representation;
+    let serves_phi = cfg.shaping.alpha > 0.0 && cfg.shaping.with == ShapingWith::Phi;
+    cfg.repr = ReprConfig { enabled: serves_phi, serve_only: serves_phi, method, ..source_cfg.repr.clone() };
+    if serves_phi {
+        if let Some(file) = phi_file(&source, &source_cfg, method)? {
+            let (net, _, version) = load_phi(&file).with_context(|| format!("reading {}", file.display()))?;
+            if net.input_dim() != spec.state_dim {
+                bail!(
+                    "{}: this φ takes states of dimension {}, but {} has states of dimension {}",
+                    file.display(),
+                    net.input_dim(),
+                    spec.name,
+                    spec.state_dim
+                );
+            }
+            let expected = phi_network(spec.state_dim, &cfg.repr);
+            if net != expected {
+                bail!(
+                    "{}: φ has layers {:?}, the source's config describes {:?}",
+                    file.display(),
+                    net.sizes,
+                    expected.sizes
+                );
+            }
+            copy(&file, &dir.phi())?;
+            eprintln!("arcrl up: serving {} φ v{version} from {}", method.name(), file.display());
+        }
+    }
+    if cfg.downstream.init_policy {
+        let policy = source.policy();
+        let (p, _, version) =
+            load_policy(&policy).with_context(|| format!("the source's GCP {}", policy.display()))?;
+        if p.mean.input_dim() != spec.state_dim + spec.goal_dim {
+            bail!(
+                "{}: the GCP takes inputs of dimension {}, {} gives state + goal = {}",
+                policy.display(),
+                p.mean.input_dim(),
+                spec.name,
+                spec.state_dim + spec.goal_dim
+            );
+        }
+        cfg.policy_hidden = source_cfg.policy_hidden.clone();
+        copy(&policy, &dir.initial_policy())?;
+        eprintln!("arcrl up: starting from the source's GCP v{version} ({})", policy.display());
+    }
+    // The resolved source, so the run's config says exactly where its φ came from.
+    cfg.downstream.phi_from = std::fs::canonicalize(&source_path)?.display().to_string();
+    Ok(cfg)
+}
+
+/// Copies a checkpoint, naming both ends on failure.
+fn copy(from: &Path, to: &Path) -> Result<()> {
+    std::fs::copy(from, to).with_context(|| format!("copying {} to {}", from.display(), to.display()))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use arcrl_shared::nn::checkpoint::save_policy;
+    use arcrl_shared::nn::{Activation, GaussianPolicy, Mlp};
+    use arcrl_shared::phi::save_phi;
+    use arcrl_shared::rng::Rng;
+
+    /// A nav2d-wall source in a temporary directory: config, GCP and the server's ARC φ.
+    fn source() -> (tempfile::TempDir, TrainConfig) {
+        let tmp = tempfile::tempdir().unwrap();
+        let src = RunDir::new(tmp.path());
+        std::fs::create_dir_all(src.checkpoints()).unwrap();
+        let mut cfg = config::load("nav2d-wall", &[]).unwrap();
+        cfg.policy_hidden = vec![8, 8];
+        std::fs::write(src.config(), toml::to_string(&cfg).unwrap()).unwrap();
+        let policy = GaussianPolicy::new(4, 2, &cfg.policy_hidden);
+        let params = policy.init(&mut Rng::new(1));
+        save_policy(&src.policy(), &policy, &params, 7).unwrap();
+        let phi = phi_network(2, &cfg.repr);
+        save_phi(&src.phi(), &phi, &vec![0.1; phi.num_params()], 3).unwrap();
+        (tmp, cfg)
+    }
+
+    fn downstream(src: &Path, sets: &[&str]) -> TrainConfig {
+        let mut o = vec![format!("downstream.phi_from={}", toml::Value::String(src.display().to_string()))];
+        o.extend(sets.iter().map(|s| s.to_string()));
+        config::load("shaping-nav2d-wall", &o).unwrap()
+    }
+
+    #[test]
+    fn a_source_is_copied_in_and_the_config_rebuilds_its_networks() {
+        let (src, _) = source();
+        let run = tempfile::tempdir().unwrap();
+        let cfg = prepare(downstream(src.path(), &[]), run.path()).unwrap();
+        let dir = RunDir::new(run.path());
+        assert!(dir.phi().exists() && dir.initial_policy().exists());
+        assert!(cfg.repr.enabled && cfg.repr.serve_only);
+        assert_eq!(cfg.repr.method, Method::Arc);
+        assert_eq!(cfg.policy_hidden, vec![8, 8], "the source's policy widths");
+        // Sparse-only: no server at all.
+        let run2 = tempfile::tempdir().unwrap();
+        let sparse = prepare(downstream(src.path(), &["shaping.alpha=0"]), run2.path()).unwrap();
+        assert!(!sparse.repr.enabled && !RunDir::new(run2.path()).phi().exists());
+    }
+
+    #[test]
+    fn bad_sources_are_refused_with_what_is_wrong() {
+        let run = tempfile::tempdir().unwrap();
+        let missing = downstream(Path::new("/nonexistent/source"), &[]);
+        let e = prepare(missing, run.path()).unwrap_err().to_string();
+        assert!(e.contains("/nonexistent/source") && e.contains("no such directory"), "{e}");
+
+        let empty = tempfile::tempdir().unwrap();
+        let e = prepare(downstream(empty.path(), &[]), run.path()).unwrap_err().to_string();
+        assert!(e.contains("no config.toml"), "{e}");
+
+        let (src, _) = source();
+        let vae = downstream(src.path(), &["downstream.representation=\"vae\""]);
+        let e = format!("{:#}", prepare(vae, run.path()).unwrap_err());
+        assert!(e.contains("no φ for `vae`") && e.contains("arcrl source"), "{e}");
+
+        // A φ of the wrong input dimension under the baseline's name.
+        let wrong = Mlp::new(&[3, 4, 2], Activation::Relu);
+        save_phi(
+            &RunDir::new(src.path()).phi_of(Method::Slowness),
+            &wrong,
+            &vec![0.0; wrong.num_params()],
+            1,
+        )
+        .unwrap();
+        let slow = downstream(src.path(), &["downstream.representation=\"slowness\""]);
+        let e = format!("{:#}", prepare(slow, run.path()).unwrap_err());
+        assert!(e.contains("dimension 3") && e.contains("dimension 2"), "{e}");
+    }
+}

@@ -1,0 +1,192 @@
+//! `arcrl source <run-dir>`: makes a finished GCP run a source for downstream runs, as model zoos
+//! ship checkpoints. It fits each baseline representation offline on the run's own dataset (the
+//! paper gives every method the same data), writing `checkpoints/phi-<method>.safetensors`, and
+//! with `--out` writes a self-contained pretrained source: the run's config, GCP, φ, the
+//! baselines (and with `--with-dataset` the dataset), `summary.json` (the run's evaluation and fit
+//! numbers, its budget against the paper's) and `SOURCE.md` (the same in words, with the exact
+//! commands that made it).
+
+use crate::figures::{fit_offline, run_summary};
+use anyhow::{bail, Context, Result};
+use arcrl_repserver::dataset::load_run_dataset;
+use arcrl_shared::config::{self, TrainConfig};
+use arcrl_shared::phi::save_phi;
+use arcrl_shared::repr::{Method, ReprConfig};
+use arcrl_shared::run_dir::RunDir;
+use clap::Args;
+use serde_json::{json, Value};
+use std::path::{Path, PathBuf};
+
+/// Arguments of `arcrl source`.
+#[derive(Args, Debug, Clone)]
+pub struct SourceArgs {
+    /// A finished GCP run directory (config.toml, checkpoints/policy.safetensors and phi.safetensors,
+    /// repr/dataset.safetensors).
+    pub run_dir: PathBuf,
+    /// Write a self-contained source here (e.g. deploy/pretrained/nav2d-wall); without it the
+    /// baselines are written into the run directory itself.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Baselines to fit on the run's dataset, comma-separated (`state` needs no fit).
+    #[arg(long, value_delimiter = ',', default_value = "vae,slowness,predictive,inverse")]
+    pub methods: Vec<String>,
+    /// Adam steps of each baseline fit.
+    #[arg(long, default_value_t = 3000)]
+    pub steps: usize,
+    /// Samples per Adam step of the baseline fits (as `arcrl figures` fits its VAE).
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    /// Also copy the run's dataset (`repr/dataset.safetensors`, 0.4–2 MB) into the source, so
+    /// baselines can be refitted from it; downstream runs do not need it.
+    #[arg(long)]
+    pub with_dataset: bool,
+}
+
+/// The paper's GCP budget for an environment: (iterations, trajectories per iteration, steps).
+fn paper_budget(env: &str) -> Option<(u64, u64, u64)> {
+    match env {
+        "nav2d-wall" | "nav2d-rooms" => Some((200, 100, 50)),
+        "wheeled" | "wheeled-rooms" => Some((1000, 200, 100)),
+        "ant" => Some((2000, 250, 200)),
+        "pusher" => Some((2000, 500, 100)),
+        _ => None,
+    }
+}
+
+/// Runs `arcrl source`.
+pub fn run(args: SourceArgs) -> Result<()> {
+    let run = RunDir::new(&args.run_dir);
+    let cfg_path = run.config();
+    let cfg = config::load(&cfg_path.display().to_string(), &[]).with_context(|| {
+        format!("{}: not a run directory (reading its config.toml)", args.run_dir.display())
+    })?;
+    let methods: Vec<Method> = args
+        .methods
+        .iter()
+        .map(|m| Method::parse(m.trim()).map_err(anyhow::Error::msg))
+        .collect::<Result<_>>()?;
+    for needed in [run.policy(), run.phi(), run.dataset()] {
+        if !needed.exists() {
+            bail!("{}: {} is missing; is the run finished?", args.run_dir.display(), needed.display());
+        }
+    }
+    let out = RunDir::new(args.out.clone().unwrap_or_else(|| args.run_dir.clone()));
+    std::fs::create_dir_all(out.checkpoints())?;
+    if args.with_dataset {
+        std::fs::create_dir_all(out.repr())?;
+    }
+    let data = load_run_dataset(run.root(), &cfg)?;
+    let repr = ReprConfig { pairs_per_step: args.batch, ..cfg.repr.clone() };
+    let mut fits = serde_json::Map::new();
+    for method in methods.into_iter().filter(|m| *m != Method::State && *m != cfg.repr.method) {
+        let bar = indicatif::ProgressBar::new(args.steps.div_ceil(repr.steps_per_refit.max(1)) as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(&format!(
+                "fitting {:<10} {{bar:40}} {{pos}}/{{len}} refits {{msg}} [{{elapsed}}<{{eta}}]",
+                method.name()
+            ))
+            .expect("a valid template"),
+        );
+        let mut last = None;
+        let fitted = fit_offline(method, &data, &repr, args.steps, cfg.seed ^ 0x50c, &mut |_, _, rep| {
+            bar.set_message(format!("val loss {:.4}", rep.val_loss));
+            bar.inc(1);
+            last = Some(*rep);
+        });
+        bar.finish();
+        if let Some(i) = fitted.params().iter().position(|x| !x.is_finite()) {
+            bail!("the {} fit produced a non-finite parameter ({i}); nothing written", method.name());
+        }
+        let path = out.phi_of(method);
+        save_phi(&path, fitted.encoder(), fitted.params(), args.steps as u64)
+            .with_context(|| format!("writing {}", path.display()))?;
+        let rep = last.expect("at least one refit");
+        fits.insert(
+            method.name().into(),
+            json!({"steps": args.steps, "train_loss": rep.train_loss, "val_loss": rep.val_loss}),
+        );
+        eprintln!("arcrl source: wrote {}", path.display());
+    }
+    if out.root() != run.root() {
+        let mut files =
+            vec![(run.config(), out.config()), (run.policy(), out.policy()), (run.phi(), out.phi())];
+        if args.with_dataset {
+            files.push((run.dataset(), out.dataset()));
+        }
+        for (from, to) in files {
+            std::fs::copy(&from, &to)
+                .with_context(|| format!("copying {} to {}", from.display(), to.display()))?;
+        }
+        let summary = summary(&cfg, &run, fits);
+        std::fs::write(out.root().join("summary.json"), serde_json::to_string_pretty(&summary)? + "\n")?;
+        std::fs::write(out.root().join("SOURCE.md"), source_page(&cfg, &summary, &args))?;
+        eprintln!("arcrl source: wrote the pretrained source {}", out.root().display());
+    }
+    Ok(())
+}
+
+/// The numbers a source is judged by: the run's own summary, the baselines' fits, the budget.
+fn summary(cfg: &TrainConfig, run: &RunDir, fits: serde_json::Map<String, Value>) -> Value {
+    let horizon =
+        arcrl_shared::env::make_env(&cfg.env, &cfg.env_config).map(|e| e.spec().horizon).unwrap_or(0);
+    let steps = cfg.iterations as u64 * cfg.trajectories_per_iteration as u64 * horizon as u64;
+    let paper = paper_budget(&cfg.env).map(|(i, t, h)| {
+        json!({"iterations": i, "trajectories_per_iteration": t,
+        "horizon": h, "env_steps": i * t * h})
+    });
+    json!({
+        "env": cfg.env, "seed": cfg.seed, "representation": cfg.repr.method.name(),
+        "budget": {"iterations": cfg.iterations, "trajectories_per_iteration": cfg.trajectories_per_iteration,
+            "horizon": horizon, "env_steps": steps},
+        "paper_budget": paper,
+        "run": run_summary(run),
+        "baselines": fits,
+    })
+}
+
+/// `SOURCE.md`: what the source is, how it was made, how well it does.
+fn source_page(cfg: &TrainConfig, summary: &Value, args: &SourceArgs) -> String {
+    let command: Vec<String> = std::iter::once("arcrl".to_string()).chain(std::env::args().skip(1)).collect();
+    let fmt = |v: &Value| v.as_f64().map(|x| format!("{x:.3}")).unwrap_or_else(|| "n/a".into());
+    let run = &summary["run"];
+    let b = &summary["budget"];
+    let paper = &summary["paper_budget"];
+    format!(
+        "# Pretrained source: {env}\n\n\
+         A goal-conditioned policy (GCP) and its {repr} representation φ, with baselines fitted on the same\n\
+         dataset, for downstream runs: `arcrl up <preset> --phi-from {out}`.\n\n\
+         - GCP: `checkpoints/policy.safetensors`; φ: `checkpoints/phi.safetensors`; baselines:\n  \
+           `checkpoints/phi-<method>.safetensors` ({steps} Adam steps each on the run's dataset).\n\
+         - Resolved config: `config.toml` (seed {seed}). Numbers: `summary.json`.\n\n\
+         ## Budget\n\n\
+         {it} iterations × {traj} trajectories × {h} steps = {es} environment steps; the paper: {pit} × {ptraj} × {ph} = {pes}.\n\n\
+         ## How well it does (mean of the last three evaluations of the run)\n\n\
+         - deterministic success on uniform start/goal pairs: {succ}\n\
+         - on pairs a wall blocks: {blocked}\n\
+         - φ's held-out fit at the last refit: R² {fit}, rank correlation {rho}\n\n\
+         ## Made with\n\n\
+         ```\n\
+         arcrl up {env} --run-dir {run} --set seed={seed}\n\
+         {cmd}\n\
+         ```\n",
+        env = cfg.env,
+        repr = cfg.repr.method.name(),
+        out = args.out.as_deref().map(Path::display).map(|d| d.to_string()).unwrap_or_default(),
+        steps = args.steps,
+        seed = cfg.seed,
+        it = b["iterations"],
+        traj = b["trajectories_per_iteration"],
+        h = b["horizon"],
+        es = b["env_steps"],
+        pit = paper["iterations"],
+        ptraj = paper["trajectories_per_iteration"],
+        ph = paper["horizon"],
+        pes = paper["env_steps"],
+        succ = fmt(&run["eval_success_last3"]),
+        blocked = fmt(&run["eval_blocked_success_last3"]),
+        fit = fmt(&run["phi_val_fit"]),
+        rho = fmt(&run["phi_val_rank_corr"]),
+        cmd = command.join(" "),
+        run = args.run_dir.display(),
+    )
+}

@@ -1,0 +1,144 @@
+//! Downstream runs through real processes: a reward-shaping run on the 8 m nav2d-wall task fed by
+//! the shipped pretrained source, and the sources it refuses.
+
+use arcrl_shared::phi::load_phi;
+use arcrl_shared::run_dir::RunDir;
+use arcrl_tests::{finish, learner_iterations, TestRun};
+use std::path::PathBuf;
+
+/// The pretrained nav2d-wall source shipped in the repository.
+fn shipped_source() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/pretrained/nav2d-wall")
+}
+
+/// A small shaping run's settings (the task itself is the preset's).
+const SMALL: &[&str] = &[
+    "iterations=3",
+    "trajectories_per_iteration=20",
+    "eval_every=3",
+    "eval_episodes=40",
+    "eval_blocked_episodes=10",
+    "pipeline.actors=1",
+];
+
+#[test]
+fn a_shaping_run_serves_the_sources_phi_frozen_and_starts_from_its_gcp() {
+    let source = shipped_source();
+    let (_, _, source_phi_version) = load_phi(&RunDir::new(&source).phi()).expect("the shipped φ");
+    let run = TestRun::new("shape");
+    let src = source.display().to_string();
+    let err = finish(run.up("shaping-nav2d-wall", SMALL, &["--phi-from", &src]));
+    let recs = run.records();
+    let its = learner_iterations(&recs);
+    assert_eq!(its.iter().map(|r| r.step).collect::<Vec<_>>(), [0, 1, 2, 3], "{err}");
+
+    // Iteration 0 evaluates the source's GCP on the 8 m task before any update: a fresh policy
+    // reaches almost no goal there, the small-region GCP about half (0.55 measured with 100 episodes).
+    let start = its[0].f64("eval_success_rate").expect("an evaluation of the starting policy");
+    assert!(start > 0.25, "the starting policy is the source's GCP: success {start}");
+    assert!(its[0].f64("eval_final_distance").is_some());
+
+    // Every update is shaped with the source's φ, which the serve-only server never refits.
+    for r in &its[1..] {
+        assert_eq!(r.u64("shaping_phi_version"), Some(source_phi_version), "{r:?}");
+    }
+    assert!(!recs.iter().any(|r| r.is("repserver", "refit")), "a serve-only server does not refit");
+    let cfg = arcrl_shared::config::load(&run.dir.config().display().to_string(), &[]).unwrap();
+    assert!(cfg.repr.serve_only && cfg.repr.enabled);
+    assert!(PathBuf::from(&cfg.downstream.phi_from).is_absolute());
+    assert!(run.dir.initial_policy().exists() && run.dir.phi().exists());
+    run.assert_no_leftovers();
+}
+
+#[test]
+fn downstream_runs_refuse_sources_that_do_not_fit() {
+    // A source without the baseline asked for: copy the shipped one without its VAE.
+    let tmp = tempfile::tempdir().unwrap();
+    let (from, to) = (RunDir::new(shipped_source()), RunDir::new(tmp.path()));
+    std::fs::create_dir_all(to.checkpoints()).unwrap();
+    for (a, b) in [(from.config(), to.config()), (from.policy(), to.policy()), (from.phi(), to.phi())] {
+        std::fs::copy(a, b).unwrap();
+    }
+    let run = TestRun::new("novae");
+    let out = run
+        .up_command("shaping-nav2d-wall", &[SMALL, &["downstream.representation=\"vae\""]].concat(), &[])
+        .args(["--phi-from", &tmp.path().display().to_string()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("no φ for `vae`"), "{err}");
+
+    // A source of another state space: the 2-D GCP cannot drive the 6-D car.
+    let run = TestRun::new("wrongenv");
+    let out = run
+        .up_command(
+            "wheeled",
+            &["iterations=1", "shaping.alpha=1", "repr.enabled=true", "shaping.warmup_iterations=0"],
+            &[],
+        )
+        .args(["--phi-from", &shipped_source().display().to_string()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("nav2d-wall (state 2"), "{err}");
+
+    // No source at all.
+    let run = TestRun::new("nosrc");
+    let out =
+        run.up_command("shaping-nav2d-wall", SMALL, &["--phi-from", "/nonexistent/source"]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("/nonexistent/source"), "{err}");
+}
+
+#[test]
+fn a_tiny_shaping_grid_runs_through_real_processes_and_reports_both_methods() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("grid.toml");
+    let mut set: Vec<String> = SMALL.iter().map(|s| format!("{s:?}")).collect();
+    set[0] = "\"iterations=2\"".into();
+    set.push(format!("{:?}", format!("downstream.phi_from={:?}", shipped_source().display().to_string())));
+    let grid = format!(
+        r#"name = "tiny-shaping"
+preset = "shaping-nav2d-wall"
+seeds = [1]
+set = [{}]
+extra_metrics = ["eval_final_distance"]
+
+[[methods]]
+name = "arc"
+set = ["downstream.representation=\"arc\""]
+sweep = {{ key = "shaping.alpha", values = [4] }}
+
+[[methods]]
+name = "com"
+set = ["shaping.with=\"com\"", "shaping.alpha=4"]
+"#,
+        set.join(", ")
+    );
+    std::fs::write(&file, grid).unwrap();
+    let out = tmp.path().join("out");
+    let run =
+        arcrl_tests::arcrl().args(["experiment", "run", "--out"]).arg(&out).arg(&file).output().unwrap();
+    assert!(
+        run.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&run.stdout),
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let rep = arcrl_tests::arcrl().args(["experiment", "report"]).arg(&out).output().unwrap();
+    assert!(rep.status.success(), "{}", String::from_utf8_lossy(&rep.stderr));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report/report.json")).unwrap()).unwrap();
+    let methods = json["methods"].as_array().unwrap();
+    assert_eq!(methods.iter().map(|m| m["name"].as_str().unwrap()).collect::<Vec<_>>(), ["arc", "com"]);
+    for m in methods {
+        assert_eq!(m["status"], "ok", "{m}");
+        assert!(m.to_string().contains("eval_final_distance"), "{m}");
+    }
+    // Each run is a downstream run: its iteration 0 evaluated the source's GCP.
+    for name in ["arc-alpha4-s1", "com-s1"] {
+        let recs = arcrl_shared::metrics::read_records(&RunDir::new(out.join(name)).metrics());
+        let steps: Vec<u64> = learner_iterations(&recs).iter().map(|r| r.step).collect();
+        assert_eq!(steps, [0, 1, 2], "{name}");
+    }
+}
