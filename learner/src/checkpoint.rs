@@ -50,6 +50,8 @@ pub fn save_learner(
         ("version".to_string(), learner.version.to_string()),
         ("env_steps".to_string(), learner.env_steps.to_string()),
         ("value_adam_t".to_string(), v.adam.t.to_string()),
+        ("value_shift".to_string(), v.shift.to_string()),
+        ("value_scale".to_string(), v.scale.to_string()),
         ("rng".to_string(), learner.rng.to_hex()),
         ("eval_rng".to_string(), evaluator.rng.to_hex()),
         ("eval_env_rngs".to_string(), rngs_hex(&evaluator.envs.rngs())),
@@ -109,6 +111,17 @@ pub fn load_learner(
     learner.value.adam.m = take("value_adam_m", n_value)?;
     learner.value.adam.v = take("value_adam_v", n_value)?;
     learner.value.adam.t = num("value_adam_t")?;
+    // The output statistics of `value.normalise_targets` (absent in older checkpoints: 0 and 1).
+    let stat = |k: &str, default: f32| match get(k) {
+        Ok(text) => text
+            .parse::<f32>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| bad(format!("metadata `{k}` is not a number"))),
+        Err(_) => Ok(default),
+    };
+    learner.value.shift = stat("value_shift", 0.0)?;
+    learner.value.scale = stat("value_scale", 1.0)?;
     learner.version = num("version")?;
     learner.env_steps = num("env_steps")?;
     let one =

@@ -259,10 +259,16 @@ pub struct ValueConfig {
     pub epochs: usize,
     /// Samples per Adam step.
     pub minibatch: usize,
+    /// Fit V on returns standardised by the mean and sd of each iteration's targets (outputs
+    /// rescaled so predictions are kept, as PopArt does) and predict in reward units. Makes the
+    /// baseline indifferent to the reward's scale, which the shaping weight α changes 256-fold;
+    /// the paper's rllab linear baseline, fitted by least squares, is indifferent to it too.
+    /// Off (false) keeps the plain regression the GCP presets were measured with.
+    pub normalise_targets: bool,
 }
 
 impl Default for ValueConfig {
     fn default() -> Self {
-        Self { hidden: vec![64, 64], lr: 1e-3, epochs: 5, minibatch: 256 }
+        Self { hidden: vec![64, 64], lr: 1e-3, epochs: 5, minibatch: 256, normalise_targets: false }
     }
 }
