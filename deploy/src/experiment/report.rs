@@ -3,7 +3,9 @@
 //! learning curves with a band over seeds; as Markdown, JSON and PNG under `<out>/report/`.
 //!
 //! A run's final score is the mean of its last [`FINAL_WINDOW`] values of the metric: evaluations
-//! are noisy, and one lucky evaluation should not pick a sweep value.
+//! are noisy, and one lucky evaluation should not pick a sweep value. Its learning speed is the
+//! mean of every value after iteration 0 ([`RunData::curve_mean`]): "learns faster" is a claim
+//! about the whole curve, not its end.
 
 use super::spec::{short_key, ExperimentFile, GridRun, SweepValue};
 use super::state::{run_state, RunState};
@@ -101,6 +103,15 @@ impl RunData {
         })
     }
 
+    /// How fast it learned on `metric`: the mean of every value after iteration 0, the area under
+    /// its learning curve over the curve's length (None without any). Iteration 0, a downstream
+    /// run's starting policy, is the same for every method and left out.
+    pub fn curve_mean(&self, metric: &str) -> Option<f64> {
+        let v: Vec<f64> =
+            self.curves.get(metric)?.iter().filter(|p| p.iteration > 0).map(|p| p.value).collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    }
+
     /// Its final score on `metric`: the mean of its last [`FINAL_WINDOW`] values (None without any).
     pub fn final_score(&self, metric: &str) -> Option<f64> {
         let points = self.curves.get(metric)?;
@@ -177,6 +188,8 @@ pub struct ValueSummary {
     pub seeds_complete: usize,
     /// Final score on the metric over the seeds found.
     pub metric: Stat,
+    /// Learning speed on the metric over the seeds found ([`RunData::curve_mean`]).
+    pub speed: Stat,
     /// Final score on each extra metric over the seeds that have it.
     pub extras: BTreeMap<String, Stat>,
     /// Its runs, one per seed.
@@ -220,6 +233,8 @@ pub struct MethodSummary {
     pub seeds_complete: usize,
     /// Final score on the metric at the best value.
     pub metric: Stat,
+    /// Learning speed on the metric at the best value ([`RunData::curve_mean`]).
+    pub speed: Stat,
     /// Final score on each extra metric at the best value.
     pub extras: BTreeMap<String, Stat>,
     /// Every sweep value, in file order.
@@ -357,6 +372,7 @@ pub fn summarise(file: &ExperimentFile, runs: &[RunData]) -> Report {
             seeds_found: at_best.map(|v| v.seeds_found).unwrap_or(0),
             seeds_complete: at_best.map(|v| v.seeds_complete).unwrap_or(0),
             metric: at_best.map(|v| v.metric).unwrap_or(Stat::of(&[])),
+            speed: at_best.map(|v| v.speed).unwrap_or(Stat::of(&[])),
             extras: at_best.map(|v| v.extras.clone()).unwrap_or_default(),
             values,
             curves,
@@ -397,6 +413,7 @@ fn value_summary(file: &ExperimentFile, v: Option<&SweepValue>, group: &[&RunDat
         seeds_found: found.len(),
         seeds_complete: group.iter().filter(|r| r.complete).count(),
         metric: stat_of(&found, metric),
+        speed: Stat::of(&found.iter().filter_map(|r| r.curve_mean(metric)).collect::<Vec<_>>()),
         extras: file.extra_metrics.iter().map(|e| (e.clone(), stat_of(&found, e))).collect(),
         runs,
     }
@@ -432,10 +449,10 @@ impl Report {
     pub fn methods_table(&self) -> String {
         let mut s = String::new();
         let mut head = format!(
-            "| method | best sweep value | {} (final, mean ± sd) | seeds found/complete |",
+            "| method | best sweep value | {0} (final, mean ± sd) | {0} (mean over the run) | seeds found/complete |",
             self.metric
         );
-        let mut rule = "|---|---|---|---|".to_string();
+        let mut rule = "|---|---|---|---|---|".to_string();
         for e in &self.extra_metrics {
             head.push_str(&format!(" {e} |"));
             rule.push_str("---|");
@@ -449,9 +466,10 @@ impl Report {
             };
             let runs = m.best.map(|b| m.values[b].runs.as_slice()).unwrap_or(&[]);
             let mut row = format!(
-                "| {} | {best} | {} | {} |",
+                "| {} | {best} | {} | {} | {} |",
                 m.name,
                 m.metric.text(),
+                m.speed.text(),
                 seeds_text(m.seeds_found, m.seeds_complete, m.seeds_expected, runs)
             );
             for e in &self.extra_metrics {
@@ -493,8 +511,8 @@ impl Report {
         let mut s = format!("# Experiment `{}`\n\n", self.experiment);
         let _ = writeln!(
             s,
-            "A run's final score is the mean of its last {} values of `{}` (learner `iteration` records). \
-             Per method: mean ± sample standard deviation over seeds at its best sweep value, the one \
+            "A run's final score is the mean of its last {} values of `{}` (learner `iteration` records); \
+             its mean over the run, of every value after iteration 0 (how fast it learned). Per method: mean ± sample standard deviation over seeds at its best sweep value, the one \
              with the highest mean final score (the first on ties). Seeds: found (with a value) / \
              complete (every iteration) of those in the grid; `*`: an incomplete run is included.\n",
             self.final_window, self.metric
@@ -662,6 +680,15 @@ name = "never"
         assert!((r.final_score("eval_success_rate").unwrap() - 0.6).abs() < 1e-12);
         assert_eq!(data(&file.grid()[0], &[0.4], true).final_score("eval_success_rate"), Some(0.4));
         assert_eq!(data(&file.grid()[0], &[], false).final_score("eval_success_rate"), None);
+        // The speed averages the whole curve; a starting point at iteration 0 is left out.
+        assert!((r.curve_mean("eval_success_rate").unwrap() - 10.8 / 5.0).abs() < 1e-12);
+        let mut with_start = r.clone();
+        with_start
+            .curves
+            .get_mut("eval_success_rate")
+            .unwrap()
+            .insert(0, MetricPoint { iteration: 0, env_steps: Some(0.0), value: 100.0 });
+        assert_eq!(with_start.curve_mean("eval_success_rate"), r.curve_mean("eval_success_rate"));
         let s = Stat::of(&[1.0, 2.0, 3.0]);
         assert_eq!((s.mean, s.sd, s.n), (Some(2.0), Some(1.0), 3));
         assert_eq!(Stat::of(&[2.0]).sd, None);
@@ -727,9 +754,13 @@ name = "never"
         assert!(w.contains("method `never`"), "{w}");
         assert!(!w.contains("never-s1"), "a missing method is warned about once: {w}");
         let md = report.markdown();
-        assert!(md.contains("| arc | alpha = 4 | 0.900 ± 0.100 | 3/3 of 3 | 9.000 ± 1.000 |"), "{md}");
-        assert!(md.contains("| sparse | – | 0.300 ± 0.141 | 2/1 of 3 * |"), "{md}");
-        assert!(md.contains("| never | missing | – | 0/0 of 3 |"), "{md}");
+        // The speed column: α = 4's curves average 0.6, 0.675 and 0.75 over iterations 1–4.
+        assert!(
+            md.contains("| arc | alpha = 4 | 0.900 ± 0.100 | 0.675 ± 0.075 | 3/3 of 3 | 9.000 ± 1.000 |"),
+            "{md}"
+        );
+        assert!(md.contains("| sparse | – | 0.300 ± 0.141 | 0.300 ± 0.141 | 2/1 of 3 * |"), "{md}");
+        assert!(md.contains("| never | missing | – | – | 0/0 of 3 |"), "{md}");
         assert!(md.contains("| arc | alpha = 4 | 0.900 ± 0.100 | 3/3 of 3 | yes |"), "{md}");
 
         let json: serde_json::Value = serde_json::to_value(&report).unwrap();
