@@ -92,35 +92,73 @@ impl LegendEntry {
     }
 }
 
-/// Draws `entries` in one centred row across `area`.
-fn legend_strip(area: &DrawingArea<BitMapBackend, Shift>, entries: &[LegendEntry]) -> Result<()> {
-    const MARK: i32 = 22;
-    const SPACE: i32 = 26;
+/// Legend entries laid out in lines that fit `width`: each line's entries and their widths (px).
+fn legend_lines<'e>(
+    area: &DrawingArea<BitMapBackend, Shift>,
+    entries: &'e [LegendEntry],
+) -> Result<Vec<Vec<(&'e LegendEntry, i32)>>> {
     let style = text(LEGEND_SIZE);
-    let widths = entries
-        .iter()
-        .map(|e| Ok(area.estimate_text_size(&e.label, &style)?.0 as i32))
-        .collect::<Result<Vec<_>>>()?;
-    let mark_width = |m: &Mark| if let Mark::Dots(c) = m { 10 * c.len() as i32 } else { MARK };
-    let total: i32 = entries.iter().zip(&widths).map(|(e, w)| mark_width(&e.mark) + 6 + w).sum::<i32>()
-        + SPACE * (entries.len() as i32 - 1);
-    let (w, h) = area.dim_in_pixel();
-    let (mut x, y) = ((w as i32 - total).max(0) / 2, h as i32 / 2);
-    for (e, width) in entries.iter().zip(widths) {
-        let c = colour(e.colour);
-        match &e.mark {
-            Mark::Line => area.draw(&PathElement::new(vec![(x, y), (x + MARK, y)], c.stroke_width(3)))?,
-            Mark::Dot => area.draw(&Circle::new((x + MARK / 2, y), 5, c.filled()))?,
-            Mark::Cross => area.draw(&Cross::new((x + MARK / 2, y), 6, c.stroke_width(3)))?,
-            Mark::Dots(cs) => {
-                for (i, &d) in cs.iter().enumerate() {
-                    area.draw(&Circle::new((x + 5 + 10 * i as i32, y), 4, colour(d).filled()))?;
+    let width = area.dim_in_pixel().0 as i32;
+    let mut lines: Vec<Vec<(&LegendEntry, i32)>> = vec![vec![]];
+    let mut used = 0;
+    for e in entries {
+        let w = legend_mark_width(&e.mark) + 6 + area.estimate_text_size(&e.label, &style)?.0 as i32;
+        let last = lines.last_mut().expect("at least one line");
+        if !last.is_empty() && used + LEGEND_SPACE + w > width {
+            lines.push(vec![(e, w)]);
+            used = w;
+        } else {
+            used += if last.is_empty() { w } else { LEGEND_SPACE + w };
+            last.push((e, w));
+        }
+    }
+    Ok(lines)
+}
+
+/// Horizontal space between legend entries (px).
+const LEGEND_SPACE: i32 = 26;
+/// Width of a legend entry's line or mark (px).
+const LEGEND_MARK: i32 = 22;
+
+fn legend_mark_width(m: &Mark) -> i32 {
+    if let Mark::Dots(c) = m {
+        10 * c.len() as i32
+    } else {
+        LEGEND_MARK
+    }
+}
+
+/// The height a legend of `entries` needs in `area`: one strip per line of entries.
+fn legend_height(area: &DrawingArea<BitMapBackend, Shift>, entries: &[LegendEntry]) -> Result<u32> {
+    Ok(LEGEND_STRIP * legend_lines(area, entries)?.len() as u32)
+}
+
+/// Draws `entries` centred in `area`, in as many lines as they need (see [`legend_height`]).
+fn legend_strip(area: &DrawingArea<BitMapBackend, Shift>, entries: &[LegendEntry]) -> Result<()> {
+    let style = text(LEGEND_SIZE);
+    let w = area.dim_in_pixel().0 as i32;
+    for (row, line) in legend_lines(area, entries)?.iter().enumerate() {
+        let total: i32 = line.iter().map(|(_, w)| w).sum::<i32>() + LEGEND_SPACE * (line.len() as i32 - 1);
+        let (mut x, y) =
+            ((w - total).max(0) / 2, (LEGEND_STRIP as i32) * row as i32 + LEGEND_STRIP as i32 / 2);
+        for (e, width) in line {
+            let c = colour(e.colour);
+            match &e.mark {
+                Mark::Line => {
+                    area.draw(&PathElement::new(vec![(x, y), (x + LEGEND_MARK, y)], c.stroke_width(3)))?
+                }
+                Mark::Dot => area.draw(&Circle::new((x + LEGEND_MARK / 2, y), 5, c.filled()))?,
+                Mark::Cross => area.draw(&Cross::new((x + LEGEND_MARK / 2, y), 6, c.stroke_width(3)))?,
+                Mark::Dots(cs) => {
+                    for (i, &d) in cs.iter().enumerate() {
+                        area.draw(&Circle::new((x + 5 + 10 * i as i32, y), 4, colour(d).filled()))?;
+                    }
                 }
             }
+            let x_text = x + legend_mark_width(&e.mark) + 6;
+            area.draw_text(&e.label, &style.pos(Pos::new(HPos::Left, VPos::Center)), (x_text, y))?;
+            x += width + LEGEND_SPACE;
         }
-        let x_text = x + mark_width(&e.mark) + 6;
-        area.draw_text(&e.label, &style.pos(Pos::new(HPos::Left, VPos::Center)), (x_text, y))?;
-        x = x_text + width + SPACE;
     }
     Ok(())
 }
@@ -257,8 +295,10 @@ const LINE_CHART: (u32, u32) = (800, 480);
 /// Draws `chart` to the PNG `path`.
 pub fn line_chart(path: &Path, chart: &LineChart) -> Result<()> {
     let (root, body) = titled_canvas(path, LINE_CHART, chart.title)?;
-    let (legend, plot) = body.split_vertically(LEGEND_STRIP);
     let curves: Vec<&Curve> = chart.curves.iter().filter(|c| !c.points.is_empty()).collect();
+    let entries: Vec<LegendEntry> =
+        curves.iter().map(|c| LegendEntry::new(&c.name, c.colour, Mark::Line)).collect();
+    let (legend, plot) = body.split_vertically(legend_height(&body, &entries)?);
     let (xs, ys) = bounds(curves.iter().flat_map(|c| c.points.iter().copied()));
     let mut ctx = chart_builder(&plot).build_cartesian_2d(xs, ys)?;
     draw_axes(&mut ctx, chart.x_label, chart.y_label)?;
@@ -271,8 +311,6 @@ pub fn line_chart(path: &Path, chart: &LineChart) -> Result<()> {
             ctx.draw_series(std::iter::once(Circle::new(p, 4, colour(c.colour).filled())))?;
         }
     }
-    let entries: Vec<LegendEntry> =
-        curves.iter().map(|c| LegendEntry::new(&c.name, c.colour, Mark::Line)).collect();
     legend_strip(&legend, &entries)?;
     root.present()?;
     Ok(())
@@ -335,7 +373,6 @@ pub struct BandChart<'a> {
 /// no shading hides another method's line. A band of one point is drawn as a dot with an error bar.
 pub fn band_chart(path: &Path, chart: &BandChart) -> Result<()> {
     let (root, body) = titled_canvas(path, LINE_CHART, chart.title)?;
-    let (legend, plot) = body.split_vertically(LEGEND_STRIP);
     let finite = |p: &&BandPoint| [p.x, p.y, p.low, p.high].iter().all(|v| v.is_finite());
     let bands: Vec<(&Band, Vec<BandPoint>)> = chart
         .bands
@@ -343,6 +380,9 @@ pub fn band_chart(path: &Path, chart: &BandChart) -> Result<()> {
         .map(|b| (b, b.points.iter().filter(finite).copied().collect::<Vec<_>>()))
         .filter(|(_, p)| !p.is_empty())
         .collect();
+    let entries: Vec<LegendEntry> =
+        bands.iter().map(|(b, _)| LegendEntry::new(&b.name, b.colour, Mark::Line)).collect();
+    let (legend, plot) = body.split_vertically(legend_height(&body, &entries)?);
     let (xs, ys) = bounds(
         bands.iter().flat_map(|(_, ps)| ps.iter().flat_map(|p| [(p.x, p.low), (p.x, p.high), (p.x, p.y)])),
     );
@@ -367,8 +407,6 @@ pub fn band_chart(path: &Path, chart: &BandChart) -> Result<()> {
             ctx.draw_series(std::iter::once(Circle::new((p.x, p.y), 4, colour(b.colour).filled())))?;
         }
     }
-    let entries: Vec<LegendEntry> =
-        bands.iter().map(|(b, _)| LegendEntry::new(&b.name, b.colour, Mark::Line)).collect();
     legend_strip(&legend, &entries)?;
     root.present()?;
     Ok(())
