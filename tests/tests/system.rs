@@ -31,9 +31,11 @@ fn two_actor_processes_train_nav2d_wall_through_shared_memory() {
     assert_eq!(iterations.len(), 30, "one record per iteration");
 
     // Learning across processes: from ≈0.1 (random policy) to clearly better in 30 iterations.
+    // Measured with these settings: 0.08 → 0.32 since walls meet the border solidly (the floor
+    // was 0.35 while a point could slip under the wall along the border, which made it easier).
     let first = iterations[0].f64("success_rate").unwrap();
     let last = iterations[29].f64("eval_success_rate").unwrap();
-    assert!(last >= 0.35 && last > first + 0.2, "success {first} → {last}");
+    assert!(last >= 0.28 && last > first + 0.2, "success {first} → {last}");
 
     // Zero copy: every batch the learner used was read in place from the run's shared memory,
     // and its bytes hash to what the actor computed when it wrote them.
