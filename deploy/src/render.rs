@@ -16,19 +16,19 @@
 //! each path drawn up to that step with the agent's position marked, a goal box filled once its
 //! episode has reached it.
 //!
-//! The episodes are the evaluator's: the same environment batch (seeded `seed ^ EVAL_SEED_SALT`,
+//! The episodes are the evaluator's: the same environment batch (seeded like the evaluator's,
 //! episode i from stream i) rolled out by [`arcrl_shared::rollout::collect`] with the mean action,
 //! so with the run's seed episode i is episode i of the run's first evaluation, and a rendering is
 //! reproducible byte for byte.
 
 use crate::draw::{colour, register_font, text, Rgb, BLACK_RGB, GREY, PALETTE};
 use anyhow::{bail, Context, Result};
+use arcrl_learner::update::{eval_env_config, evaluation_envs};
 use arcrl_shared::config::{self, TrainConfig};
 use arcrl_shared::env::nav2d::{layout_blocks, Layout, Nav2d};
-use arcrl_shared::env::{ant, linf_distance, make_env, wheeled, EnvBatch, EnvConfig, EnvSpec};
+use arcrl_shared::env::{ant, linf_distance, make_env, wheeled, EnvSpec};
 use arcrl_shared::nn::checkpoint::load_policy;
 use arcrl_shared::nn::GaussianPolicy;
-use arcrl_shared::rng::Rng;
 use arcrl_shared::rollout::{collect, CollectWork, RolloutLayout, RolloutView};
 use arcrl_shared::run_dir::RunDir;
 use clap::Args;
@@ -58,9 +58,6 @@ pub struct RenderArgs {
     pub frame_every: Option<usize>,
 }
 
-/// Seed offset of the evaluation environments: `learner::update::EVAL_SEED_SALT` (private there),
-/// so the rendered episodes are the evaluator's and never replay training episodes.
-const EVAL_SEED_SALT: u64 = 0x5eed_e7a1;
 /// Most frames the default `--frame-every` gives a horizon.
 pub const MAX_DEFAULT_FRAMES: usize = 60;
 /// Delay between GIF frames (ms).
@@ -127,11 +124,6 @@ pub fn obstacles(cfg: &TrainConfig) -> Result<Vec<Shape>> {
 /// Half side of the wheeled car's region (its boundary walls stand just outside it).
 fn wheeled_half(cfg: &TrainConfig) -> f32 {
     cfg.env_config.region.unwrap_or(wheeled::DEFAULT_REGION) / 2.0
-}
-
-/// The evaluator's environment settings: the run's, without the training-only goal curriculum.
-fn eval_env_config(cfg: &TrainConfig) -> EnvConfig {
-    EnvConfig { blocked_goal_fraction: None, ..cfg.env_config.clone() }
 }
 
 /// How an environment is seen from above.
@@ -315,9 +307,7 @@ fn roll_out(
     n: usize,
     seed: u64,
 ) -> Result<(EnvSpec, Vec<Episode>)> {
-    let env_config = eval_env_config(cfg);
-    let make = || make_env(&cfg.env, &env_config);
-    let mut envs = EnvBatch::new(n, seed ^ EVAL_SEED_SALT, make)?;
+    let (mut envs, mut rng) = evaluation_envs(cfg, seed, n)?;
     let spec = envs.spec().clone();
     let (sd, gd) = (spec.state_dim, spec.goal_dim);
     if policy.input_dim() != sd + gd || policy.act_dim != spec.action_dim {
@@ -333,7 +323,6 @@ fn roll_out(
     }
     let layout = RolloutLayout::for_spec(&spec, n);
     let mut buf = vec![0.0; layout.len()];
-    let mut rng = Rng::stream(seed ^ EVAL_SEED_SALT, u64::MAX);
     collect(&mut envs, policy, params, true, &mut rng, &mut CollectWork::default(), &mut buf)?;
     let v = RolloutView::new(layout, 0, &buf).map_err(anyhow::Error::msg)?;
     let t_max = layout.n_steps;
@@ -736,7 +725,9 @@ fn draw_frame(root: &DrawingArea<BitMapBackend, Shift>, scene: &Scene, t: usize)
 #[cfg(test)]
 mod tests {
     use super::*;
+    use arcrl_shared::env::EnvConfig;
     use arcrl_shared::nn::checkpoint::save_policy;
+    use arcrl_shared::rng::Rng;
 
     /// A run directory holding a nav2d-wall config (horizon `horizon`) and a fresh policy with
     /// `input_dim` inputs.

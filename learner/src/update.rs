@@ -224,13 +224,26 @@ pub struct Evaluator {
 /// Seed offset of evaluation environments, so they never replay training episodes.
 const EVAL_SEED_SALT: u64 = 0x5eed_e7a1;
 
+/// The task evaluation measures: the run's environment with uniform goals, whatever curriculum
+/// trains (`blocked_goal_fraction` removed).
+pub fn eval_env_config(cfg: &TrainConfig) -> EnvConfig {
+    EnvConfig { blocked_goal_fraction: None, ..cfg.env_config.clone() }
+}
+
+/// `n` evaluation environments of `cfg`'s task and their noise stream, seeded from `seed` apart
+/// from training; with `seed = cfg.seed` they are the [`Evaluator`]'s (what `arcrl render` draws).
+pub fn evaluation_envs(cfg: &TrainConfig, seed: u64, n: usize) -> anyhow::Result<(EnvBatch, Rng)> {
+    let env_config = eval_env_config(cfg);
+    let envs = EnvBatch::new(n.max(1), seed ^ EVAL_SEED_SALT, || make_env(&cfg.env, &env_config))?;
+    Ok((envs, Rng::stream(seed ^ EVAL_SEED_SALT, u64::MAX)))
+}
+
 impl Evaluator {
     /// `episodes` environments of the run's preset, plus `cfg.eval_blocked_episodes` on blocked pairs.
     pub fn new(cfg: &TrainConfig, episodes: usize) -> anyhow::Result<Self> {
-        // Evaluation measures the paper's task: uniform goals, whatever curriculum trains.
-        let env_config = EnvConfig { blocked_goal_fraction: None, ..cfg.env_config.clone() };
+        let (envs, rng) = evaluation_envs(cfg, cfg.seed, episodes)?;
+        let env_config = eval_env_config(cfg);
         let make = || make_env(&cfg.env, &env_config);
-        let envs = EnvBatch::new(episodes.max(1), cfg.seed ^ EVAL_SEED_SALT, make)?;
         let blocked = match blocked_pairs(cfg, cfg.eval_blocked_episodes)? {
             Some((starts, goals)) => {
                 let mut batch = EnvBatch::new(cfg.eval_blocked_episodes, 0, make)?;
@@ -239,13 +252,7 @@ impl Evaluator {
             }
             None => None,
         };
-        Ok(Self {
-            envs,
-            rng: Rng::stream(cfg.seed ^ EVAL_SEED_SALT, u64::MAX),
-            blocked,
-            work: CollectWork::default(),
-            buf: vec![],
-        })
+        Ok(Self { envs, rng, blocked, work: CollectWork::default(), buf: vec![] })
     }
 
     /// Mean return and success rates of the mean action over fresh and blocked episodes.
@@ -308,8 +315,7 @@ fn run_episodes(
 /// environment's own start and goal distributions with a fixed seed (the same pairs at every
 /// evaluation, so curves compare like with like); None when the environment has no walls.
 pub fn blocked_pairs(cfg: &TrainConfig, n: usize) -> anyhow::Result<Option<(Vec<f32>, Vec<f32>)>> {
-    let env_config = EnvConfig { blocked_goal_fraction: None, ..cfg.env_config.clone() };
-    let mut env = make_env(&cfg.env, &env_config)?;
+    let mut env = make_env(&cfg.env, &eval_env_config(cfg))?;
     let spec = env.spec().clone();
     if n == 0 || spec.goal_dim == 0 {
         return Ok(None);
