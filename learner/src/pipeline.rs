@@ -45,7 +45,7 @@ pub fn run(args: LearnerArgs) -> Result<()> {
 }
 
 /// The newest learner iteration recorded in `metrics.jsonl` (0 if none).
-fn last_logged_iteration(run_dir: &RunDir) -> u64 {
+pub fn last_logged_iteration(run_dir: &RunDir) -> u64 {
     read_records(&run_dir.metrics())
         .iter()
         .filter(|r| r.is("learner", "iteration"))

@@ -3,7 +3,6 @@
 
 use anyhow::{Context, Result};
 use arcrl_shared::config;
-use arcrl_shared::metrics::read_records;
 use arcrl_shared::run_dir::RunDir;
 use std::path::Path;
 
@@ -45,16 +44,6 @@ impl RunState {
     }
 }
 
-/// The newest learner iteration in a run's `metrics.jsonl` (0 if none).
-pub fn last_iteration(dir: &RunDir) -> u64 {
-    read_records(&dir.metrics())
-        .iter()
-        .filter(|r| r.is("learner", "iteration"))
-        .map(|r| r.step)
-        .max()
-        .unwrap_or(0)
-}
-
 /// The resolved `iterations` of the run in `dir`, from its `config.toml` (None if it has none).
 pub fn configured_iterations(dir: &RunDir) -> Result<Option<u64>> {
     let path = dir.config();
@@ -79,7 +68,7 @@ pub fn run_state(root: &Path) -> Result<RunState> {
     }
     let dir = RunDir::new(root);
     let iterations = configured_iterations(&dir)?;
-    let done = last_iteration(&dir);
+    let done = arcrl_learner::pipeline::last_logged_iteration(&dir);
     if let Some(of) = iterations {
         if done >= of {
             return Ok(RunState::Complete { iterations: of });
