@@ -60,6 +60,13 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
     std::fs::create_dir_all(dir.checkpoints())?;
     let mut metrics = MetricsWriter::open(run_dir, "learner")?;
     let (mut learner, mut evaluator, counters) = start(&cfg, &dir, resume, &mut metrics)?;
+    // Hand-specified shaping is fixed, so a fresh and a resumed learner both set it here.
+    if cfg.shaping.alpha > 0.0 && cfg.shaping.with == ShapingWith::Com {
+        let dims = make_env(&cfg.env, &cfg.env_config)?
+            .com_dims()
+            .context("`shaping.with = \"com\"` needs an environment with a centre-of-mass position")?;
+        learner.shaping = Some(ShapingPhi::centre_of_mass(learner.spec.state_dim, dims));
+    }
     let limits = Limits { actors: cfg.pipeline.actors };
     let t = Transport::new(&cfg.pipeline.prefix, "learner", limits)?;
     metrics.go_live(&t)?;
@@ -196,8 +203,7 @@ fn start(
 }
 
 /// A fresh downstream learner: the source's GCP as the starting policy (`downstream.init_policy`,
-/// copied into the run by `arcrl up`), the hand-specified shaping when asked for, and an
-/// evaluation of the starting policy as iteration 0, so every curve starts from what the
+/// copied into the run by `arcrl up`) and an evaluation of the starting policy as iteration 0, so every curve starts from what the
 /// un-fine-tuned GCP does on the task.
 fn start_downstream(
     cfg: &TrainConfig,
@@ -222,12 +228,6 @@ fn start_downstream(
         }
         learner.params = params;
         eprintln!("learner: starting from the source GCP (its version {version})");
-    }
-    if cfg.shaping.alpha > 0.0 && cfg.shaping.with == ShapingWith::Com {
-        let dims = make_env(&cfg.env, &cfg.env_config)?
-            .com_dims()
-            .context("`shaping.with = \"com\"` needs an environment with a centre-of-mass position")?;
-        learner.shaping = Some(ShapingPhi::centre_of_mass(learner.spec.state_dim, dims));
     }
     if cfg.eval_every > 0 {
         let eval = evaluator.evaluate(&learner.policy, &learner.params)?;
