@@ -32,6 +32,9 @@ pub const DAMPING: f32 = 1.0;
 /// iteration 1); at ±2.5 m about 16 % of goals are within ε of the start, like nav2d's share.
 pub const GOAL_HALF: f32 = 2.5;
 
+/// Torso height of goal states (m): standing on the floor.
+pub const GOAL_HEIGHT: f32 = 0.55;
+
 const CAPSULE_RADIUS: f32 = 0.08;
 const DEG: f32 = std::f32::consts::PI / 180.0;
 
@@ -297,11 +300,20 @@ impl Env for Ant {
         0.0
     }
 
-    /// Torso anywhere in the 2 × 2 m square at standing height, upright, joints near init_qpos.
+    /// Standing, upright, joints at init_qpos: the goal distribution's centre (the heading is
+    /// not commanded: every learned goal has the upright torso).
+    fn goal_at(&self, xy: [f32; 2], _heading: f32, goal: &mut [f32]) -> bool {
+        goal[..3].copy_from_slice(&[xy[0], xy[1], GOAL_HEIGHT]);
+        goal[3..7].copy_from_slice(&[1.0, 0.0, 0.0, 0.0]);
+        goal[7..15].copy_from_slice(&init_joint_angles());
+        true
+    }
+
+    /// Torso anywhere in the 5 × 5 m square at standing height, upright, joints near init_qpos.
     fn sample_goal(&mut self, rng: &mut Rng, goal: &mut [f32]) {
         goal[0] = rng.range(-GOAL_HALF, GOAL_HALF);
         goal[1] = rng.range(-GOAL_HALF, GOAL_HALF);
-        goal[2] = 0.55;
+        goal[2] = GOAL_HEIGHT;
         goal[3..7].copy_from_slice(&[1.0, 0.0, 0.0, 0.0]);
         let q = init_joint_angles();
         for k in 0..8 {

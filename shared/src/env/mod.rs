@@ -10,6 +10,7 @@ pub mod nav2d;
 pub mod pendulum;
 pub mod physics;
 pub mod pusher;
+pub mod reach_avoid;
 pub mod wheeled;
 
 use crate::rng::Rng;
@@ -126,6 +127,18 @@ pub trait Env: Send {
         None
     }
 
+    /// Writes a goal state with the centre of mass at rest at `xy` (facing `heading`, for bodies
+    /// whose heading is part of the state): what a task with a fixed goal position commands a GCP
+    /// with. False (and `goal` untouched) for environments that cannot.
+    fn goal_at(&self, _xy: [f32; 2], _heading: f32, _goal: &mut [f32]) -> bool {
+        false
+    }
+
+    /// For tasks with a region to stay out of: whether `state` is inside it. None for the others.
+    fn forbidden(&self, _state: &[f32]) -> Option<bool> {
+        None
+    }
+
     /// The goal reward; the paper's sparse reward unless the environment overrides it.
     fn goal_reward(&self, state: &[f32], goal: &[f32]) -> f32 {
         sparse_goal_reward(state, goal, self.spec().epsilon)
@@ -211,6 +224,18 @@ pub struct EnvConfig {
     /// the 2 m square), so the whole task scales with the region; the shaping task sets 0.1 m in
     /// the 8 m square, so the small-region GCP meets the same dynamics over a larger space.
     pub step_length: Option<f32>,
+    /// A downstream task on top of the environment (wheeled, ant); unset = the environment's
+    /// own goal reaching.
+    pub task: Option<Task>,
+}
+
+/// Downstream tasks that wrap an environment, keeping its state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Task {
+    /// Reach a fixed goal while staying out of a disc on the straight path
+    /// ([`reach_avoid`], the paper's §6.6).
+    ReachAvoid,
 }
 
 /// Builds the environment `name` with `config` applied.
@@ -225,7 +250,13 @@ pub fn make_env(name: &str, config: &EnvConfig) -> Result<Box<dyn Env>, EnvError
         "pendulum" => Box::new(pendulum::Pendulum::new(config)?),
         other => return Err(EnvError::Unknown(other.to_string())),
     };
-    Ok(env)
+    match config.task {
+        None => Ok(env),
+        Some(Task::ReachAvoid) => {
+            let geometry = reach_avoid::Geometry::for_env(env.spec().name, config.region)?;
+            Ok(Box::new(reach_avoid::ReachAvoid::new(env, geometry)?))
+        }
+    }
 }
 
 /// Validates the settings common to every environment and applies them to `spec`.

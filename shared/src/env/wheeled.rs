@@ -222,6 +222,11 @@ impl Env for Wheeled {
         0.0
     }
 
+    fn goal_at(&self, xy: [f32; 2], heading: f32, goal: &mut [f32]) -> bool {
+        goal[..6].copy_from_slice(&[xy[0], xy[1], heading.cos(), heading.sin(), 0.0, 0.0]);
+        true
+    }
+
     /// A free position, any heading, at rest.
     fn sample_goal(&mut self, rng: &mut Rng, goal: &mut [f32]) {
         let (x, y) = loop {
