@@ -7,13 +7,14 @@
 //! stops when the learner marks them finished or on SIGINT/SIGTERM.
 
 use anyhow::{Context, Result};
-use arcrl_shared::config::{ProcessArgs, TrainConfig};
+use arcrl_shared::config::{PolicyInput, ProcessArgs, TrainConfig};
 use arcrl_shared::env::{make_env, EnvBatch};
 use arcrl_shared::ipc::{self, Limits, RolloutHeader, Transport, Waiter, Wake, WeightsHeader};
 use arcrl_shared::metrics::{fields, MetricsWriter};
 use arcrl_shared::nn::GaussianPolicy;
+use arcrl_shared::phi::PhiClient;
 use arcrl_shared::rng::Rng;
-use arcrl_shared::rollout::{checksum, collect, CollectWork, RolloutLayout};
+use arcrl_shared::rollout::{checksum, collect, CollectWork, InputMap, RolloutLayout};
 use clap::Args;
 use serde_json::json;
 use std::time::{Duration, Instant};
@@ -49,7 +50,7 @@ pub fn run_with(cfg: TrainConfig, actor_id: u32, incarnation: u32, run_dir: &std
     let seed = actor_seed(cfg.seed, actor_id, incarnation);
     let mut envs = EnvBatch::new(n, seed, || make_env(&cfg.env, &cfg.env_config))?;
     let spec = envs.spec().clone();
-    let policy = GaussianPolicy::new(spec.state_dim + spec.goal_dim, spec.action_dim, &cfg.policy_hidden);
+    let policy = GaussianPolicy::new(cfg.policy_input_dim(&spec), spec.action_dim, &cfg.policy_hidden);
     let layout = RolloutLayout::for_spec(&spec, n);
     let limits = Limits { actors: cfg.pipeline.actors };
     let t = Transport::new(&cfg.pipeline.prefix, &format!("actor-{actor_id}"), limits)?;
@@ -59,6 +60,11 @@ pub fn run_with(cfg: TrainConfig, actor_id: u32, incarnation: u32, run_dir: &std
     let policy_ready = Waiter::new(t.listener("arcrl/policy/ready")?)?;
     let mut metrics = MetricsWriter::open(run_dir, &format!("actor-{actor_id}"))?;
     metrics.go_live(&t)?;
+    // A policy that sees φ(s) acts only once the first φ arrived, and keeps it (as the learner does).
+    let mut phi = match cfg.policy_input {
+        PolicyInput::Phi => Some(InputPhi::new(PhiClient::new(&t, spec.state_dim, &cfg.repr)?)),
+        _ => None,
+    };
     let mut rng = Rng::stream(seed, u64::MAX);
     let mut work = CollectWork::default();
 
@@ -85,6 +91,14 @@ pub fn run_with(cfg: TrainConfig, actor_id: u32, incarnation: u32, run_dir: &std
         if header.flags & WeightsHeader::FINISHED != 0 {
             break;
         }
+        if let Some(p) = &mut phi {
+            if !p.ready()? {
+                if policy_ready.wait(Duration::from_millis(200))? == Wake::Terminate {
+                    break;
+                }
+                continue;
+            }
+        }
         if same_version >= cfg.pipeline.batches_per_version {
             // Enough batches of this version are in flight: wait for the learner's next one.
             if policy_ready.wait(Duration::from_millis(200))? == Wake::Terminate {
@@ -97,7 +111,12 @@ pub fn run_with(cfg: TrainConfig, actor_id: u32, incarnation: u32, run_dir: &std
             publisher.loan_slice_uninit(layout.len()).map_err(|e| anyhow::anyhow!("rollout loan: {e:?}"))?;
         // Zero-fill once so the payload is initialised memory; `collect` then overwrites every float.
         let mut sample = sample.write_from_fn(|_| 0.0f32);
-        collect(&mut envs, &policy, theta, false, &mut rng, &mut work, sample.payload_mut())
+        let inputs = match &phi {
+            Some(p) => p.map(),
+            None if cfg.policy_input == PolicyInput::State => InputMap::State,
+            None => InputMap::StateGoal,
+        };
+        collect(&mut envs, &policy, theta, inputs, false, &mut rng, &mut work, sample.payload_mut())
             .context("rollout")?;
         let sum = checksum(sample.payload());
         let mut h = RolloutHeader::new(actor_id, seq, header.version, &layout);
@@ -122,4 +141,37 @@ pub fn run_with(cfg: TrainConfig, actor_id: u32, incarnation: u32, run_dir: &std
         same_version += 1;
     }
     Ok(())
+}
+
+/// The frozen φ a policy that sees φ(s) acts through: the first version the run's server published.
+struct InputPhi {
+    client: PhiClient,
+    params: Option<Vec<f32>>,
+}
+
+impl InputPhi {
+    fn new(client: PhiClient) -> Self {
+        Self { client, params: None }
+    }
+
+    /// Whether φ has arrived (taking it if it just did).
+    fn ready(&mut self) -> Result<bool> {
+        if self.params.is_none() {
+            self.client.follow()?;
+            if let (_, Some(p)) = self.client.network() {
+                self.params = Some(p.to_vec());
+                eprintln!(
+                    "actor: the policy sees φ(s) of φ version {}",
+                    self.client.local_version().unwrap_or(0)
+                );
+            }
+        }
+        Ok(self.params.is_some())
+    }
+
+    /// The input map (after [`InputPhi::ready`] said yes).
+    fn map(&self) -> InputMap<'_> {
+        let (net, _) = self.client.network();
+        InputMap::Phi { net, params: self.params.as_deref().expect("φ arrived before acting") }
+    }
 }

@@ -10,7 +10,7 @@
 //! it can be resumed or inspected without the source.
 
 use anyhow::{bail, Context, Result};
-use arcrl_shared::config::{self, ShapingWith, TrainConfig};
+use arcrl_shared::config::{self, PolicyInput, ShapingWith, TrainConfig};
 use arcrl_shared::env::make_env;
 use arcrl_shared::nn::checkpoint::load_policy;
 use arcrl_shared::phi::load_phi;
@@ -93,7 +93,19 @@ pub fn prepare(mut cfg: TrainConfig, run_dir: &Path) -> Result<TrainConfig> {
     std::fs::create_dir_all(dir.checkpoints())?;
 
     let method = cfg.downstream.representation;
-    let serves_phi = cfg.shaping.alpha > 0.0 && cfg.shaping.with == ShapingWith::Phi;
+    if cfg.downstream.follow && method != source_cfg.repr.method {
+        bail!(
+            "downstream.follow: {} serves `{}` live; `{}` was fitted offline and has no live versions to follow",
+            source_path.display(),
+            source_cfg.repr.method.name(),
+            method.name()
+        );
+    }
+    if cfg.downstream.follow && !source_cfg.repr.enabled {
+        bail!("downstream.follow: {} has no representation server to follow", source_path.display());
+    }
+    let shapes_with_phi = cfg.shaping.alpha > 0.0 && cfg.shaping.with == ShapingWith::Phi;
+    let serves_phi = shapes_with_phi || cfg.policy_input == PolicyInput::Phi;
     cfg.repr = ReprConfig { enabled: serves_phi, serve_only: serves_phi, method, ..source_cfg.repr.clone() };
     if serves_phi {
         if let Some(file) = phi_file(&source, &source_cfg, method)? {

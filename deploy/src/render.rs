@@ -24,12 +24,16 @@
 use crate::draw::{colour, register_font, text, Rgb, BLACK_RGB, GREY, PALETTE};
 use anyhow::{bail, Context, Result};
 use arcrl_learner::update::{eval_env_config, evaluation_envs};
-use arcrl_shared::config::{self, TrainConfig};
+use arcrl_shared::config::{self, PolicyInput, TrainConfig};
 use arcrl_shared::env::nav2d::{layout_blocks, Layout, Nav2d};
+use arcrl_shared::env::reach_avoid::Geometry;
+use arcrl_shared::env::Task;
 use arcrl_shared::env::{ant, linf_distance, make_env, wheeled, EnvSpec};
 use arcrl_shared::nn::checkpoint::load_policy;
-use arcrl_shared::nn::GaussianPolicy;
-use arcrl_shared::rollout::{collect, CollectWork, RolloutLayout, RolloutView};
+use arcrl_shared::nn::{GaussianPolicy, Mlp};
+use arcrl_shared::phi::load_phi;
+use arcrl_shared::repr::{identity_params, phi_network, Method};
+use arcrl_shared::rollout::{collect, CollectWork, InputMap, RolloutLayout, RolloutView};
 use arcrl_shared::run_dir::RunDir;
 use clap::Args;
 use plotters::coord::types::RangedCoordf64;
@@ -111,14 +115,25 @@ pub enum Shape {
 /// environments. The one place a new obstacle (a disc, another layout) is added to the drawing.
 pub fn obstacles(cfg: &TrainConfig) -> Result<Vec<Shape>> {
     let block = |b: &arcrl_shared::env::nav2d::Block| Shape::Block { x0: b.x0, x1: b.x1, y0: b.y0, y1: b.y1 };
-    Ok(match cfg.env.as_str() {
+    let layout_shapes: Vec<Shape> = match cfg.env.as_str() {
         "nav2d-wall" | "nav2d-rooms" => {
             let layout = if cfg.env == "nav2d-rooms" { Layout::Rooms } else { Layout::Wall };
             Nav2d::new(layout, &eval_env_config(cfg))?.blocks().iter().map(block).collect()
         }
         "wheeled-rooms" => layout_blocks(Layout::Rooms, wheeled_half(cfg), 0.0).iter().map(block).collect(),
         _ => vec![],
-    })
+    };
+    Ok(layout_shapes.into_iter().chain(task_disc(cfg)?).collect())
+}
+
+/// Reach-while-avoid's disc, for runs of that task.
+fn task_disc(cfg: &TrainConfig) -> Result<Option<Shape>> {
+    if cfg.env_config.task != Some(Task::ReachAvoid) {
+        return Ok(None);
+    }
+    let env = make_env(&cfg.env, &cfg.env_config)?;
+    let g = Geometry::for_env(env.spec().name, cfg.env_config.region)?;
+    Ok(Some(Shape::Disc { x: g.disc_centre[0], y: g.disc_centre[1], r: g.disc_radius }))
 }
 
 /// Half side of the wheeled car's region (its boundary walls stand just outside it).
@@ -137,6 +152,9 @@ struct View {
     border: Option<(f32, &'static str)>,
     /// Walls and other obstacles.
     obstacles: Vec<Shape>,
+    /// Tasks whose success is a position test (reach-while-avoid): the radius around the goal
+    /// position that counts as reached, drawn as a circle instead of the ε box.
+    goal_radius: Option<f32>,
 }
 
 /// The top-down view of the run's environment; refuses environments with no plane to draw.
@@ -154,7 +172,13 @@ fn view(cfg: &TrainConfig) -> Result<View> {
         "ant" => (None, Some((ant::GOAL_HALF, "area goals are drawn from"))),
         _ => (None, None),
     };
-    Ok(View { pos, heading, border, obstacles: obstacles(cfg)? })
+    let goal_radius = match cfg.env_config.task {
+        Some(Task::ReachAvoid) => {
+            Some(Geometry::for_env(env.spec().name, cfg.env_config.region)?.success_radius)
+        }
+        None => None,
+    };
+    Ok(View { pos, heading, border, obstacles: obstacles(cfg)?, goal_radius })
 }
 
 /// One rendered episode.
@@ -278,9 +302,19 @@ fn prepare(args: &RenderArgs) -> Result<Scene> {
     }
     let (policy, params, version) =
         load_policy(&policy_path).with_context(|| format!("reading the policy {}", policy_path.display()))?;
+    let input_phi = match cfg.policy_input {
+        PolicyInput::Phi => Some(run_phi(&run, &cfg)?),
+        _ => None,
+    };
+    let inputs = match (&input_phi, cfg.policy_input) {
+        (Some((net, p)), _) => InputMap::Phi { net, params: p },
+        (None, PolicyInput::State) => InputMap::State,
+        (None, _) => InputMap::StateGoal,
+    };
     let view = view(&cfg)?;
     let seed = args.seed.unwrap_or(cfg.seed);
-    let (spec, episodes) = roll_out(&cfg, &policy, &params, &policy_path, &view, args.episodes, seed)?;
+    let (spec, episodes) =
+        roll_out(&cfg, &policy, &params, inputs, &policy_path, &view, args.episodes, seed)?;
 
     let run_name = std::fs::canonicalize(&args.run_dir)
         .ok()
@@ -296,12 +330,27 @@ fn prepare(args: &RenderArgs) -> Result<Scene> {
     Ok(Scene { title, view, spec, episodes, tick_every })
 }
 
+/// The φ a run's policy sees states through: the run's frozen `checkpoints/phi.safetensors`
+/// (the identity for the `state` representation).
+fn run_phi(run: &RunDir, cfg: &TrainConfig) -> Result<(Mlp, Vec<f32>)> {
+    let sd = make_env(&cfg.env, &cfg.env_config)?.spec().state_dim;
+    if cfg.repr.method == Method::State {
+        return Ok((phi_network(sd, &cfg.repr), identity_params(sd)));
+    }
+    let path = run.phi();
+    let (net, params, _) = load_phi(&path)
+        .with_context(|| format!("reading the φ the policy sees states through, {}", path.display()))?;
+    Ok((net, params))
+}
+
 /// `n` deterministic episodes of the run's task (the evaluator's environments and code path),
 /// after checking that the policy fits the environment.
+#[allow(clippy::too_many_arguments)]
 fn roll_out(
     cfg: &TrainConfig,
     policy: &GaussianPolicy,
     params: &[f32],
+    inputs: InputMap,
     policy_path: &Path,
     view: &View,
     n: usize,
@@ -310,20 +359,25 @@ fn roll_out(
     let (mut envs, mut rng) = evaluation_envs(cfg, seed, n)?;
     let spec = envs.spec().clone();
     let (sd, gd) = (spec.state_dim, spec.goal_dim);
-    if policy.input_dim() != sd + gd || policy.act_dim != spec.action_dim {
+    let want = inputs.width(sd, gd);
+    if policy.input_dim() != want || policy.act_dim != spec.action_dim {
+        let what = match inputs {
+            InputMap::StateGoal => format!("state {sd} + goal {gd}"),
+            InputMap::State => format!("state {sd}"),
+            InputMap::Phi { .. } => format!("φ(s) of width {want}"),
+        };
         bail!(
-            "{}: the policy takes {} inputs and gives {} actions, but {} needs {} inputs (state {sd} + goal {gd}) and {} actions",
+            "{}: the policy takes {} inputs and gives {} actions, but {} needs {want} inputs ({what}) and {} actions",
             policy_path.display(),
             policy.input_dim(),
             policy.act_dim,
             spec.name,
-            sd + gd,
             spec.action_dim
         );
     }
     let layout = RolloutLayout::for_spec(&spec, n);
     let mut buf = vec![0.0; layout.len()];
-    collect(&mut envs, policy, params, true, &mut rng, &mut CollectWork::default(), &mut buf)?;
+    collect(&mut envs, policy, params, inputs, true, &mut rng, &mut CollectWork::default(), &mut buf)?;
     let v = RolloutView::new(layout, 0, &buf).map_err(anyhow::Error::msg)?;
     let t_max = layout.n_steps;
     let [px, py] = view.pos;
@@ -391,7 +445,7 @@ fn tick_format(range: &Range<f64>) -> impl Fn(&f64) -> String {
 
 /// The box the panel shows: the border, every obstacle, path and goal box, padded by 4 %.
 fn extent(scene: &Scene) -> (Range<f64>, Range<f64>) {
-    let eps = scene.spec.epsilon as f64;
+    let eps = scene.view.goal_radius.unwrap_or(scene.spec.epsilon) as f64;
     let mut pts: Vec<(f64, f64)> = vec![];
     if let Some((h, _)) = scene.view.border {
         pts.extend([(-h as f64, -h as f64), (h as f64, h as f64)]);
@@ -496,11 +550,15 @@ fn draw_panel(
     for (i, e) in scene.episodes.iter().enumerate() {
         let c = colour(episode_colour(i));
         if let Some((gx, gy)) = e.goal {
-            if e.reached_after.is_some_and(|t| t <= upto) {
-                let corners = [(gx - eps, gy - eps), (gx + eps, gy + eps)];
-                ctx.draw_series(std::iter::once(Rectangle::new(corners, c.mix(0.3).filled())))?;
+            let reached = e.reached_after.is_some_and(|t| t <= upto);
+            let outline = match scene.view.goal_radius {
+                Some(r) => circle_points(gx, gy, r as f64),
+                None => box_points(gx, gy, eps),
+            };
+            if reached {
+                ctx.draw_series(std::iter::once(Polygon::new(outline.clone(), c.mix(0.3).filled())))?;
             }
-            ctx.draw_series(std::iter::once(PathElement::new(box_points(gx, gy, eps), c.stroke_width(2))))?;
+            ctx.draw_series(std::iter::once(PathElement::new(outline, c.stroke_width(2))))?;
             ctx.draw_series(std::iter::once(Cross::new((gx, gy), sizes.dot, c.stroke_width(2))))?;
             if let Some((hc, hs)) = e.goal_heading {
                 let len = 1.8 * tick_length(scene);
@@ -609,7 +667,10 @@ fn draw_legend(area: &DrawingArea<BitMapBackend, Shift>, scene: &Scene) -> Resul
     }
     let eps = scene.spec.epsilon;
     let mut key: Vec<(Key, String)> = vec![(Key::Dot, "start".into()), (Key::Ring, "end".into())];
-    if scene.episodes.iter().any(|e| e.goal.is_some()) {
+    if let (Some(r), true) = (scene.view.goal_radius, scene.episodes.iter().any(|e| e.goal.is_some())) {
+        key.push((Key::GoalBox, format!("goal, reached within {r:.2} m")));
+        key.push((Key::Continued, "(filled once reached)".into()));
+    } else if scene.episodes.iter().any(|e| e.goal.is_some()) {
         key.push((Key::GoalBox, format!("goal, box |x − gx|, |y − gy| < ε = {eps}")));
         if scene.spec.state_dim > 2 {
             key.push((Key::Continued, "(reached: all of ‖s − g‖∞ < ε)".into()));
@@ -621,7 +682,9 @@ fn draw_legend(area: &DrawingArea<BitMapBackend, Shift>, scene: &Scene) -> Resul
         key.push((Key::Wall, "wall".into()));
     }
     if scene.view.obstacles.iter().any(|s| matches!(s, Shape::Disc { .. })) {
-        key.push((Key::Disc, "obstacle".into()));
+        let what =
+            if scene.view.goal_radius.is_some() { "disc to avoid (−4 a step inside)" } else { "obstacle" };
+        key.push((Key::Disc, what.into()));
     }
     if let Some((h, what)) = scene.view.border {
         key.push((Key::Border, format!("{what}, ±{h} m")));
@@ -883,5 +946,16 @@ mod tests {
     fn pendulum_is_refused_for_having_no_plane() {
         let e = view(&config::load("pendulum", &[]).unwrap()).unwrap_err().to_string();
         assert!(e.contains("pendulum"), "{e}");
+    }
+
+    #[test]
+    fn reach_while_avoid_draws_its_disc_and_a_round_goal() {
+        let cfg = config::load("features-wheeled", &[]).unwrap();
+        let v = view(&cfg).unwrap();
+        assert!(matches!(v.obstacles[..], [Shape::Disc { x: 0.0, y: 0.0, r }] if (r - 0.6).abs() < 1e-6));
+        assert!(v.goal_radius.is_some_and(|r| (r - 0.3).abs() < 1e-6));
+        // The plain car has neither.
+        let plain = view(&config::load("wheeled", &[]).unwrap()).unwrap();
+        assert!(plain.obstacles.is_empty() && plain.goal_radius.is_none());
     }
 }

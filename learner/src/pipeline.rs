@@ -5,10 +5,10 @@
 use crate::checkpoint;
 use crate::inbox::BatchInbox;
 use crate::trainer::{insert_eval, is_eval_iteration};
-use crate::update::ShapingPhi;
+use crate::update::PhiSnapshot;
 use crate::update::{Evaluator, Learner};
 use anyhow::{Context, Result};
-use arcrl_shared::config::{ProcessArgs, ShapingWith, TrainConfig};
+use arcrl_shared::config::{PolicyInput, ProcessArgs, ShapingWith, TrainConfig};
 use arcrl_shared::env::make_env;
 use arcrl_shared::ipc::{self, Limits, RolloutHeader, Transport, Wake, WeightsHeader};
 use arcrl_shared::metrics::{fields, read_records, MetricsWriter};
@@ -65,7 +65,7 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
         let dims = make_env(&cfg.env, &cfg.env_config)?
             .com_dims()
             .context("`shaping.with = \"com\"` needs an environment with a centre-of-mass position")?;
-        learner.shaping = Some(ShapingPhi::centre_of_mass(learner.spec.state_dim, dims));
+        learner.shaping = Some(PhiSnapshot::centre_of_mass(learner.spec.state_dim, dims));
     }
     let limits = Limits { actors: cfg.pipeline.actors };
     let t = Transport::new(&cfg.pipeline.prefix, "learner", limits)?;
@@ -77,13 +77,23 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
     let total = cfg.iterations as u64;
 
     // Interleaved GCP/ARC: follow the newest φ and shape with it after the warm-up. Downstream:
-    // the same, with the frozen φ the run's serve-only server publishes.
+    // the same, with the frozen φ the run's serve-only server publishes. A policy that sees φ(s)
+    // keeps the first φ it gets (its actors do the same).
     let shape_with_phi = cfg.shaping.alpha > 0.0 && cfg.shaping.with == ShapingWith::Phi;
-    let mut phi = if shape_with_phi {
+    let sees_phi = cfg.policy_input == PolicyInput::Phi;
+    let mut phi = if shape_with_phi || sees_phi {
         Some(arcrl_shared::phi::PhiClient::new(&t, learner.spec.state_dim, &cfg.repr)?)
     } else {
         None
     };
+    if let (true, Some(client)) = (sees_phi, &mut phi) {
+        if !wait_for_input_phi(&t, client, &mut learner, &mut metrics)? {
+            return Ok(()); // terminated while waiting
+        }
+    }
+    if !resume && cfg.downstream.is_downstream() && cfg.eval_every > 0 {
+        evaluate_starting_policy(&learner, &mut evaluator, &mut metrics)?;
+    }
     let publish = |learner: &Learner, flags: u32| -> Result<()> {
         ipc::publish_weights(&weights, &learner.params, learner.version, flags)?;
         weights_ready.notify().map_err(|e| anyhow::anyhow!("policy notify: {e:?}"))?;
@@ -129,7 +139,7 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
             }
             views.push(view);
         }
-        if let Some(client) = &mut phi {
+        if let (true, Some(client)) = (shape_with_phi, &mut phi) {
             follow_shaping_phi(client, &mut learner, cfg.shaping.warmup_iterations)?;
         }
         let rep = learner.update(&views);
@@ -137,7 +147,8 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
         drop(taken); // release the samples to the actors' publishers
         let finished = learner.version >= total;
         let eval = if is_eval_iteration(&cfg, rep.iteration) {
-            Some(evaluator.evaluate(&learner.policy, &learner.params)?)
+            let map = learner.input_map().context("the policy's input map")?;
+            Some(evaluator.evaluate(&learner.policy, &learner.params, map)?)
         } else {
             None
         };
@@ -182,9 +193,9 @@ fn start(
 ) -> Result<(Learner, Evaluator, checkpoint::Counters)> {
     if !resume {
         let mut learner = Learner::new(cfg.clone())?;
-        let mut evaluator = Evaluator::new(cfg, cfg.eval_episodes)?;
+        let evaluator = Evaluator::new(cfg, cfg.eval_episodes)?;
         if cfg.downstream.is_downstream() {
-            start_downstream(cfg, dir, &mut learner, &mut evaluator, metrics)?;
+            start_downstream(cfg, dir, &mut learner)?;
         }
         return Ok((learner, evaluator, Default::default()));
     }
@@ -203,15 +214,8 @@ fn start(
 }
 
 /// A fresh downstream learner: the source's GCP as the starting policy (`downstream.init_policy`,
-/// copied into the run by `arcrl up`) and an evaluation of the starting policy as iteration 0, so every curve starts from what the
-/// un-fine-tuned GCP does on the task.
-fn start_downstream(
-    cfg: &TrainConfig,
-    dir: &RunDir,
-    learner: &mut Learner,
-    evaluator: &mut Evaluator,
-    metrics: &mut MetricsWriter,
-) -> Result<()> {
+/// copied into the run by `arcrl up`).
+fn start_downstream(cfg: &TrainConfig, dir: &RunDir, learner: &mut Learner) -> Result<()> {
     if cfg.downstream.init_policy {
         let path = dir.initial_policy();
         let (policy, params, version) = load_policy(&path)
@@ -229,17 +233,56 @@ fn start_downstream(
         learner.params = params;
         eprintln!("learner: starting from the source GCP (its version {version})");
     }
-    if cfg.eval_every > 0 {
-        let eval = evaluator.evaluate(&learner.policy, &learner.params)?;
-        let mut f = serde_json::Map::new();
-        f.insert("iteration".into(), 0.into());
-        f.insert("env_steps".into(), 0.into());
-        insert_eval(&mut f, Some(eval));
-        metrics.write("iteration", 0, f)?;
-        let s = eval.success_rate.map(|s| format!(" success {s:.2}")).unwrap_or_default();
-        eprintln!("learner: starting policy on the task: eval {:.3}{s}", eval.return_mean);
-    }
     Ok(())
+}
+
+/// The evaluation of a fresh downstream run's starting policy, recorded as iteration 0: every
+/// curve starts from what the un-fine-tuned GCP (or the fresh policy) does on the task, and a run
+/// of 0 iterations is exactly the paper's "GCP commanded at the goal" baseline.
+fn evaluate_starting_policy(
+    learner: &Learner,
+    evaluator: &mut Evaluator,
+    metrics: &mut MetricsWriter,
+) -> Result<()> {
+    let map = learner.input_map().context("the policy's input map")?;
+    let eval = evaluator.evaluate(&learner.policy, &learner.params, map)?;
+    let mut f = serde_json::Map::new();
+    f.insert("iteration".into(), 0.into());
+    f.insert("env_steps".into(), 0.into());
+    insert_eval(&mut f, Some(eval));
+    metrics.write("iteration", 0, f)?;
+    let s = eval.success_rate.map(|s| format!(" success {s:.2}")).unwrap_or_default();
+    eprintln!("learner: starting policy on the task: eval {:.3}{s}", eval.return_mean);
+    Ok(())
+}
+
+/// Waits for the first φ the run's server publishes and keeps it as the policy's input map;
+/// false if the run was told to stop first. Says every 10 s what it is waiting for.
+fn wait_for_input_phi(
+    t: &Transport,
+    client: &mut arcrl_shared::phi::PhiClient,
+    learner: &mut Learner,
+    metrics: &mut MetricsWriter,
+) -> Result<bool> {
+    let since = Instant::now();
+    let mut said = Instant::now();
+    loop {
+        metrics.beat();
+        if t.terminating() {
+            return Ok(false);
+        }
+        client.follow()?;
+        if let (Some(version), (net, Some(params))) = (client.local_version(), client.network()) {
+            learner.input_phi = Some(PhiSnapshot { net: net.clone(), params: params.to_vec(), version });
+            eprintln!("learner: the policy sees φ(s) of φ version {version}");
+            return Ok(true);
+        }
+        if said.elapsed() > Duration::from_secs(10) {
+            eprintln!("learner: waiting for φ on arcrl/phi/weights ({:.0} s)", since.elapsed().as_secs_f64());
+            said = Instant::now();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
 
 /// Where a used batch's bytes were read from and their checksum (the zero-copy evidence).
@@ -263,7 +306,7 @@ fn follow_shaping_phi(
     if newer && learner.version >= warmup_iterations {
         let (net, params) = client.network();
         if let Some(params) = params {
-            learner.shaping = Some(ShapingPhi {
+            learner.shaping = Some(PhiSnapshot {
                 net: net.clone(),
                 params: params.to_vec(),
                 version: client.local_version().unwrap_or(0),

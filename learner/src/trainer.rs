@@ -59,7 +59,8 @@ impl Trainer {
 
     /// Mean return and success rates of the deterministic policy.
     pub fn evaluate(&mut self) -> anyhow::Result<Evaluation> {
-        self.evaluator.evaluate(&self.learner.policy, &self.learner.params)
+        let l = &self.learner;
+        self.evaluator.evaluate(&l.policy, &l.params, input_map(l)?)
     }
 
     /// One full iteration: rollouts, update, optional evaluation.
@@ -67,7 +68,17 @@ impl Trainer {
         let layout = RolloutLayout::for_spec(self.envs.spec(), self.envs.len());
         self.buf.resize(layout.len(), 0.0);
         let l = &self.learner;
-        collect(&mut self.envs, &l.policy, &l.params, false, &mut self.rng, &mut self.work, &mut self.buf)?;
+        let map = input_map(l)?;
+        collect(
+            &mut self.envs,
+            &l.policy,
+            &l.params,
+            map,
+            false,
+            &mut self.rng,
+            &mut self.work,
+            &mut self.buf,
+        )?;
         let view = RolloutView::new(layout, self.learner.version, &self.buf).map_err(anyhow::Error::msg)?;
         let update = self.learner.update(&[view]);
         let eval = if is_eval_iteration(&self.learner.cfg, update.iteration) {
@@ -102,8 +113,18 @@ impl Trainer {
     }
 }
 
-/// Adds `eval_return_mean`, `eval_success_rate`, `eval_blocked_success_rate` and
-/// `eval_final_distance` to a metrics record.
+/// The learner's input map, or why an in-process run has none: its φ comes from a server.
+fn input_map(l: &Learner) -> anyhow::Result<arcrl_shared::rollout::InputMap<'_>> {
+    l.input_map().ok_or_else(|| {
+        anyhow::anyhow!(
+            "`policy_input = \"phi\"` needs the φ a representation server serves: run it with \
+             `arcrl up <preset> --phi-from <source>`, not in one process"
+        )
+    })
+}
+
+/// Adds `eval_return_mean`, `eval_success_rate`, `eval_blocked_success_rate`,
+/// `eval_final_distance` and `eval_clean_success_rate` to a metrics record.
 pub fn insert_eval(f: &mut serde_json::Map<String, serde_json::Value>, eval: Option<Evaluation>) {
     if let Some(e) = eval {
         f.insert("eval_return_mean".into(), e.return_mean.into());
@@ -115,6 +136,9 @@ pub fn insert_eval(f: &mut serde_json::Map<String, serde_json::Value>, eval: Opt
         }
         if let Some(d) = e.final_distance {
             f.insert("eval_final_distance".into(), d.into());
+        }
+        if let Some(c) = e.clean_success_rate {
+            f.insert("eval_clean_success_rate".into(), c.into());
         }
     }
 }

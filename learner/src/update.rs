@@ -7,12 +7,15 @@
 use crate::gae::{gae, normalize};
 use crate::trpo::{PolicyBatch, Trpo, TrpoStats};
 use crate::value::ValueFunction;
+use arcrl_shared::config::PolicyInput;
 use arcrl_shared::config::TrainConfig;
 use arcrl_shared::env::nav2d::BLOCKED_DETOUR;
 use arcrl_shared::env::{make_env, EnvBatch, EnvConfig, EnvSpec};
 use arcrl_shared::nn::{GaussianPolicy, Mlp, MlpWork, Parts};
 use arcrl_shared::rng::Rng;
-use arcrl_shared::rollout::{collect, CollectWork, PolicyInputs, RolloutLayout, RolloutView};
+use arcrl_shared::rollout::{
+    collect, CollectWork, InputMap, MappedInputs, PolicyInputs, RolloutLayout, RolloutView,
+};
 use serde_json::{json, Map, Value};
 use std::time::Instant;
 
@@ -91,7 +94,10 @@ pub struct Learner {
     /// Environment steps learned from.
     pub env_steps: u64,
     /// φ to shape rewards with (see [`arcrl_shared::config::ShapingConfig`]); set by the caller.
-    pub shaping: Option<ShapingPhi>,
+    pub shaping: Option<PhiSnapshot>,
+    /// The frozen φ the policy sees states through when `policy_input = "phi"`; set by the
+    /// caller before the first update (it is not checkpointed: the run's server serves it).
+    pub input_phi: Option<PhiSnapshot>,
     /// The value fit's minibatch stream (checkpointed).
     pub rng: Rng,
     trpo: Trpo,
@@ -104,7 +110,7 @@ impl Learner {
     pub fn new(cfg: TrainConfig) -> anyhow::Result<Self> {
         let spec = make_env(&cfg.env, &cfg.env_config)?.spec().clone();
         let mut rng = Rng::stream(cfg.seed, u64::MAX);
-        let policy = GaussianPolicy::new(spec.state_dim + spec.goal_dim, spec.action_dim, &cfg.policy_hidden);
+        let policy = GaussianPolicy::new(cfg.policy_input_dim(&spec), spec.action_dim, &cfg.policy_hidden);
         let params = policy.init(&mut rng);
         let value = ValueFunction::new(policy.input_dim(), &cfg.value, &mut rng);
         Ok(Self {
@@ -116,6 +122,7 @@ impl Learner {
             version: 0,
             env_steps: 0,
             shaping: None,
+            input_phi: None,
             rng,
             trpo: Trpo::default(),
             advantages: vec![],
@@ -123,12 +130,26 @@ impl Learner {
         })
     }
 
+    /// What the policy sees of a step; None while `policy_input = "phi"` waits for its φ.
+    pub fn input_map(&self) -> Option<InputMap<'_>> {
+        match self.cfg.policy_input {
+            PolicyInput::StateGoal => Some(InputMap::StateGoal),
+            PolicyInput::State => Some(InputMap::State),
+            PolicyInput::Phi => {
+                self.input_phi.as_ref().map(|p| InputMap::Phi { net: &p.net, params: &p.params })
+            }
+        }
+    }
+
     /// One iteration on `batches` (each read in place); the policy version advances by one.
+    /// Panics if the policy sees φ(s) and [`Learner::input_phi`] is not set.
     pub fn update(&mut self, batches: &[RolloutView]) -> UpdateReport {
         let start = Instant::now();
         assert!(!batches.is_empty(), "an update needs at least one batch");
-        let inputs = PolicyInputs::acted(batches);
-        let last = PolicyInputs::last(batches);
+        let map = self.input_map().expect("policy_input = \"phi\" needs input_phi before an update");
+        let mapped = MappedInputs::of(map, batches);
+        let inputs = PolicyInputs::acted_mapped(batches, &mapped);
+        let last = PolicyInputs::last_mapped(batches, &mapped);
         let values = self.value.predict(&inputs);
         let last_values = self.value.predict(&last);
         let rows = values.len();
@@ -205,6 +226,9 @@ pub struct Evaluation {
     /// Mean distance ‖CoM(s_T) − CoM(g)‖ at the end of the uniform episodes, in metres (None for
     /// environments without a centre-of-mass position): how close a policy that misses gets.
     pub final_distance: Option<f32>,
+    /// For tasks with a region to stay out of: the fraction of episodes that reached the goal
+    /// without ever entering it (reach-while-avoid's "reached without entering the disc").
+    pub clean_success_rate: Option<f32>,
 }
 
 /// Deterministic-policy evaluation on its own environments (seeded apart from training): fresh
@@ -255,12 +279,20 @@ impl Evaluator {
         Ok(Self { envs, rng, blocked, work: CollectWork::default(), buf: vec![] })
     }
 
-    /// Mean return and success rates of the mean action over fresh and blocked episodes.
-    pub fn evaluate(&mut self, policy: &GaussianPolicy, params: &[f32]) -> anyhow::Result<Evaluation> {
-        let uniform =
-            run_episodes(&mut self.envs, policy, params, &mut self.rng, &mut self.work, &mut self.buf)?;
+    /// Mean return and success rates of the mean action over fresh and blocked episodes, the
+    /// policy seeing each step through `inputs`.
+    pub fn evaluate(
+        &mut self,
+        policy: &GaussianPolicy,
+        params: &[f32],
+        inputs: InputMap,
+    ) -> anyhow::Result<Evaluation> {
+        let mut episodes = |envs: &mut EnvBatch| {
+            run_episodes(envs, policy, params, inputs, &mut self.rng, &mut self.work, &mut self.buf)
+        };
+        let uniform = episodes(&mut self.envs)?;
         let blocked_success_rate = match &mut self.blocked {
-            Some(b) => run_episodes(b, policy, params, &mut self.rng, &mut self.work, &mut self.buf)?.success,
+            Some(b) => episodes(b)?.success,
             None => None,
         };
         Ok(Evaluation {
@@ -268,6 +300,7 @@ impl Evaluator {
             success_rate: uniform.success,
             blocked_success_rate,
             final_distance: uniform.final_distance,
+            clean_success_rate: uniform.clean_success,
         })
     }
 }
@@ -277,6 +310,7 @@ struct EpisodeStats {
     return_mean: f32,
     success: Option<f32>,
     final_distance: Option<f32>,
+    clean_success: Option<f32>,
 }
 
 /// One deterministic episode in each of `envs`.
@@ -284,6 +318,7 @@ fn run_episodes(
     envs: &mut EnvBatch,
     policy: &GaussianPolicy,
     params: &[f32],
+    inputs: InputMap,
     rng: &mut Rng,
     work: &mut CollectWork,
     buf: &mut Vec<f32>,
@@ -291,7 +326,7 @@ fn run_episodes(
     let n = envs.len();
     let layout = RolloutLayout::for_spec(envs.spec(), n);
     buf.resize(layout.len(), 0.0);
-    collect(envs, policy, params, true, rng, work, buf)?;
+    collect(envs, policy, params, inputs, true, rng, work, buf)?;
     let view = RolloutView::new(layout, 0, buf).map_err(anyhow::Error::msg)?;
     let return_mean = view.rewards().iter().sum::<f32>() / n as f32;
     let has_goal = layout.goal_dim > 0;
@@ -308,7 +343,17 @@ fn run_episodes(
             .sum();
         total / n as f32
     });
-    Ok(EpisodeStats { return_mean, success, final_distance })
+    let env = envs.env_mut(0);
+    let sd = layout.state_dim;
+    let clean_success = env.forbidden(&view.states_at(0)[..sd]).map(|_| {
+        let clean = (0..n).filter(|&i| {
+            let entered = (0..=layout.n_steps)
+                .any(|t| env.forbidden(&view.states_at(t)[i * sd..(i + 1) * sd]) == Some(true));
+            view.reached(i) && !entered
+        });
+        clean.count() as f32 / n as f32
+    });
+    Ok(EpisodeStats { return_mean, success, final_distance, clean_success })
 }
 
 /// `n` start/goal pairs whose detour ratio is at least [`BLOCKED_DETOUR`], drawn from the
@@ -342,7 +387,7 @@ pub fn blocked_pairs(cfg: &TrainConfig, n: usize) -> anyhow::Result<Option<(Vec<
 }
 
 /// The φ a learner shapes its rewards with: r_t − α ‖φ(s_{t+1}) − φ(g)‖.
-pub struct ShapingPhi {
+pub struct PhiSnapshot {
     /// φ's network.
     pub net: Mlp,
     /// φ's parameters.
@@ -351,7 +396,7 @@ pub struct ShapingPhi {
     pub version: u64,
 }
 
-impl ShapingPhi {
+impl PhiSnapshot {
     /// The hand-specified shaping of the paper's §6.5: φ(s) = (x, y) of the centre of mass, a
     /// linear map picking the state coordinates `dims` (version 0: it never changes).
     pub fn centre_of_mass(state_dim: usize, dims: [usize; 2]) -> Self {
@@ -395,7 +440,7 @@ mod tests {
     #[test]
     fn centre_of_mass_shaping_reads_the_position_coordinates() {
         // A wheeled-car state: x, y, cos θ, sin θ, speed, yaw rate.
-        let com = ShapingPhi::centre_of_mass(6, [0, 1]);
+        let com = PhiSnapshot::centre_of_mass(6, [0, 1]);
         let states = [1.5, -2.0, 0.6, 0.8, 3.0, -1.0, 0.0, 0.25, 1.0, 0.0, 0.0, 0.0];
         let mut z = [0.0; 4];
         com.net.forward(&com.params, &states, 2, &mut MlpWork::default(), &mut z);

@@ -6,7 +6,7 @@ use arcrl_learner::update::{Evaluator, Learner};
 use arcrl_shared::config;
 use arcrl_shared::env::{make_env, EnvBatch};
 use arcrl_shared::rng::Rng;
-use arcrl_shared::rollout::{collect, CollectWork, RolloutLayout, RolloutView};
+use arcrl_shared::rollout::{collect, CollectWork, InputMap, RolloutLayout, RolloutView};
 
 /// One batch of `n` trajectories of the current policy, from a fixed seed.
 fn batch(learner: &Learner, n: usize, seed: u64) -> (RolloutLayout, Vec<f32>) {
@@ -19,6 +19,7 @@ fn batch(learner: &Learner, n: usize, seed: u64) -> (RolloutLayout, Vec<f32>) {
         &mut envs,
         &learner.policy,
         &learner.params,
+        InputMap::StateGoal,
         false,
         &mut rng,
         &mut CollectWork::default(),
@@ -42,7 +43,7 @@ fn resumed_learner_continues_bitwise_and_damage_is_refused() {
     let mut a = Learner::new(cfg.clone()).unwrap();
     let mut ea = Evaluator::new(&cfg, cfg.eval_episodes).unwrap();
     step(&mut a, 1);
-    ea.evaluate(&a.policy, &a.params).unwrap();
+    ea.evaluate(&a.policy, &a.params, InputMap::StateGoal).unwrap();
     let counters =
         Counters { discarded: 3, rejected: 1, elapsed_s: 2.5, last_record: Some("{\"x\":1}".into()) };
     save_learner(&path, &a, &ea, &counters).unwrap();
@@ -54,7 +55,10 @@ fn resumed_learner_continues_bitwise_and_damage_is_refused() {
     step(&mut b, 2);
     assert_eq!(a.params, b.params, "policy diverged after resume");
     assert_eq!(a.value.params, b.value.params, "value function diverged after resume");
-    assert_eq!(ea.evaluate(&a.policy, &a.params).unwrap(), eb.evaluate(&b.policy, &b.params).unwrap());
+    assert_eq!(
+        ea.evaluate(&a.policy, &a.params, InputMap::StateGoal).unwrap(),
+        eb.evaluate(&b.policy, &b.params, InputMap::StateGoal).unwrap()
+    );
 
     // Truncated: refused, saying so.
     let bytes = std::fs::read(&path).unwrap();

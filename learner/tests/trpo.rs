@@ -192,7 +192,13 @@ fn evaluation_reports_blocked_pairs_only_where_walls_block() {
     assert_eq!(blocked_pairs(&cfg, 30).unwrap().unwrap().0, starts);
     let trainer = Trainer::new(cfg.clone()).unwrap();
     let mut eval = Evaluator::new(&cfg, 20).unwrap();
-    let e = eval.evaluate(&trainer.learner.policy, &trainer.learner.params).unwrap();
+    let e = eval
+        .evaluate(
+            &trainer.learner.policy,
+            &trainer.learner.params,
+            arcrl_shared::rollout::InputMap::StateGoal,
+        )
+        .unwrap();
     assert!(e.blocked_success_rate.is_some() && e.success_rate.is_some());
     let pendulum = config::load("pendulum", &[]).unwrap();
     assert!(blocked_pairs(&pendulum, 30).unwrap().is_none());

@@ -79,10 +79,41 @@ struct Server {
     /// The node every port above belongs to.
     _transport: Transport,
     data: Dataset,
-    /// φ version: refits so far.
+    /// φ version: refits so far (a relaying server: the newest version relayed).
     version: u64,
     run: RunDir,
     rc: ReprConfig,
+    /// The live source whose φ versions this server relays (`downstream.follow`).
+    follow: Option<Follower>,
+}
+
+/// A subscription to a live source run's `arcrl/phi/weights`, on a node of the source's
+/// iceoryx2 prefix (the source's config says which).
+struct Follower {
+    weights: WeightsSubscriber,
+    /// The source's node the subscription belongs to.
+    _transport: Transport,
+    /// Where the source is, for messages.
+    source: String,
+}
+
+impl Follower {
+    fn open(cfg: &TrainConfig) -> Result<Self> {
+        let source = RunDir::new(&cfg.downstream.phi_from);
+        let path = source.config();
+        let source_cfg = arcrl_shared::config::load(&path.display().to_string(), &[])
+            .with_context(|| format!("downstream.follow: the source's config {}", path.display()))?;
+        if source_cfg.pipeline.prefix.is_empty() || source_cfg.pipeline.prefix == cfg.pipeline.prefix {
+            bail!(
+                "downstream.follow: {} names no iceoryx2 prefix of its own (`pipeline.prefix`); is it a run `arcrl up` started?",
+                path.display()
+            );
+        }
+        let limits = Limits { actors: source_cfg.pipeline.actors };
+        let t = Transport::new(&source_cfg.pipeline.prefix, "repserver-follower", limits)?;
+        let weights = t.weights_subscriber("arcrl/phi/weights")?;
+        Ok(Self { weights, _transport: t, source: cfg.downstream.phi_from.clone() })
+    }
 }
 
 impl Server {
@@ -116,8 +147,9 @@ impl Server {
         let phi_pub = t.weights_publisher("arcrl/phi/weights", n_params)?;
         let mut metrics = MetricsWriter::open(run.root(), "repserver")?;
         metrics.go_live(&t)?;
-        let policy_shape = GaussianPolicy::new(spec.state_dim + spec.goal_dim, ad, &cfg.policy_hidden);
+        let policy_shape = GaussianPolicy::new(cfg.policy_input_dim(&spec), ad, &cfg.policy_hidden);
 
+        let follow = if cfg.downstream.follow { Some(Follower::open(cfg)?) } else { None };
         let initial = PhiModel { version, net: repr.encoder().clone(), params: repr.params().to_vec() };
         ipc::publish_weights(&phi_pub, &initial.params, version, 0)?;
         let service = PhiService::start(&cfg.pipeline.prefix, limits, sd, rc.max_request_states, initial)?;
@@ -144,6 +176,7 @@ impl Server {
             version,
             run,
             rc,
+            follow,
         })
     }
 
@@ -154,6 +187,7 @@ impl Server {
         // A consumer that connected after the last publish gets the newest φ (history 1) only
         // when the publisher updates its connections; a serve-only server never publishes again.
         self.phi_pub.update_connections().map_err(|e| anyhow::anyhow!("φ update_connections: {e:?}"))?;
+        self.relay()?;
         self.schedule.new_train += self.inbox.ingest_rollouts(&mut self.data)?;
         if let Some((policy, finished)) = self.inbox.newest_policy() {
             self.schedule.finished |= finished;
@@ -207,6 +241,45 @@ impl Server {
         self.record(&done)?;
         self.parked = Some((done.repr, done.rng));
         Ok(final_refit.then_some(Ok(())))
+    }
+
+    /// A following server: takes the live source's newest φ, if newer than the one served, and
+    /// serves it: checkpoint, then publish (without the source's final flag: this run goes on).
+    fn relay(&mut self) -> Result<()> {
+        let Some(f) = &self.follow else { return Ok(()) };
+        let net = self.service_net();
+        let Some((h, params)) = ipc::receive_weights(&f.weights, net.num_params())? else { return Ok(()) };
+        if h.version <= self.version {
+            return Ok(());
+        }
+        if let Some(i) = params.iter().position(|x| !x.is_finite()) {
+            eprintln!(
+                "repserver: the source's φ v{} has a non-finite parameter ({i}); not relayed",
+                h.version
+            );
+            return Ok(());
+        }
+        let phi = self.run.phi();
+        save_phi(&phi, &net, &params, h.version).with_context(|| format!("checkpoint {}", phi.display()))?;
+        ipc::publish_weights(&self.phi_pub, &params, h.version, 0)?;
+        let previous = self.version;
+        self.version = h.version;
+        self.service.publish(PhiModel { version: h.version, net, params });
+        self.metrics.write(
+            "relay",
+            h.version,
+            fields(json!({"version": h.version, "previous": previous, "source": f.source})),
+        )?;
+        eprintln!("repserver: relayed φ v{} from the live source {} (was v{previous})", h.version, f.source);
+        Ok(())
+    }
+
+    /// The φ network this server serves.
+    fn service_net(&self) -> arcrl_shared::nn::Mlp {
+        match &self.parked {
+            Some((repr, _)) => repr.encoder().clone(),
+            None => arcrl_shared::repr::phi_network(self.inbox.spec.state_dim, &self.rc),
+        }
     }
 
     /// Writes φ, the server's whole state and the dataset, each atomically.

@@ -14,10 +14,12 @@
 //!
 //! [`collect`] writes a batch straight into such a buffer (a loaned shared-memory sample or a
 //! `Vec`), and [`PolicyInputs`] reads concat(s_t, g) rows from any number of batches in place.
+//! A policy that sees something else of a step (s alone, or φ(s) of a frozen encoder: the
+//! downstream policies of the paper's §6.6) names it with an [`InputMap`].
 
 use crate::env::{EnvBatch, EnvError, EnvSpec};
 use crate::nn::gaussian::log_prob;
-use crate::nn::{GaussianPolicy, MlpWork, Rows};
+use crate::nn::{Dense, GaussianPolicy, InferScratch, Mlp, MlpWork, Rows};
 use crate::rng::Rng;
 
 /// Shape of one rollout batch; everything else (section offsets, length) follows from it.
@@ -181,11 +183,82 @@ pub fn checksum(data: &[f32]) -> u64 {
     h
 }
 
+/// What a policy sees of each step, made from the rollout's states and goals (the rollout
+/// itself always carries the raw states, which the representation server and shaping read).
+#[derive(Clone, Copy)]
+pub enum InputMap<'a> {
+    /// concat(s, g): the goal-conditioned policy's input.
+    StateGoal,
+    /// s alone (a task whose goal is fixed, learned from the raw state).
+    State,
+    /// φ(s) of a frozen encoder, and nothing else: no gradient reaches φ.
+    Phi {
+        /// The encoder.
+        net: &'a Mlp,
+        /// Its parameters.
+        params: &'a [f32],
+    },
+}
+
+impl InputMap<'_> {
+    /// Floats per input row for states of `state_dim` and goals of `goal_dim`.
+    pub fn width(&self, state_dim: usize, goal_dim: usize) -> usize {
+        match self {
+            InputMap::StateGoal => state_dim + goal_dim,
+            InputMap::State => state_dim,
+            InputMap::Phi { net, .. } => net.output_dim(),
+        }
+    }
+}
+
+/// The inputs of whole batches under an [`InputMap`], made once per iteration: φ(s) of every
+/// state of every batch (a frozen φ is evaluated once, not once per pass of TRPO and the value
+/// fit), or nothing to make for the maps that read the batches in place.
+pub enum MappedInputs {
+    /// concat(s, g) read in place.
+    StateGoal,
+    /// s read in place.
+    State,
+    /// φ(s_0 … s_T) of each batch, in the batch's time-major order.
+    Features {
+        /// One buffer per batch, `(T+1) × n × width`.
+        per_batch: Vec<Vec<f32>>,
+        /// φ's output width.
+        width: usize,
+    },
+}
+
+impl MappedInputs {
+    /// The inputs of `views` under `map`.
+    pub fn of(map: InputMap, views: &[RolloutView]) -> Self {
+        match map {
+            InputMap::StateGoal => MappedInputs::StateGoal,
+            InputMap::State => MappedInputs::State,
+            InputMap::Phi { net, params } => {
+                let mut work = MlpWork::default();
+                let width = net.output_dim();
+                let per_batch = views
+                    .iter()
+                    .map(|v| {
+                        let (states, rows) = (v.states(), (v.layout.n_steps + 1) * v.layout.n_traj);
+                        let mut z = vec![0.0; rows * width];
+                        net.forward(params, states, rows, &mut work, &mut z);
+                        z
+                    })
+                    .collect();
+                MappedInputs::Features { per_batch, width }
+            }
+        }
+    }
+}
+
 /// Reusable buffers of [`collect`].
 #[derive(Default)]
 pub struct CollectWork {
     work: MlpWork,
     means: Vec<f32>,
+    features: Vec<f32>,
+    scratch: InferScratch,
 }
 
 /// concat(s, g) rows of one step: `states` is `n × sd`, `goals` is `n × gd`.
@@ -213,13 +286,16 @@ impl Rows for StepInputs<'_> {
     }
 }
 
-/// Rolls out one episode in every environment of `envs` with the policy at `params`, writing the
-/// batch straight into `out` (length [`RolloutLayout::len`] for `envs.len()` trajectories of the
-/// horizon). `deterministic` takes the mean action (evaluation); `rng` draws the action noise.
+/// Rolls out one episode in every environment of `envs` with the policy at `params`, which sees
+/// each step through `inputs`, writing the batch straight into `out` (length
+/// [`RolloutLayout::len`] for `envs.len()` trajectories of the horizon). `deterministic` takes the
+/// mean action (evaluation); `rng` draws the action noise.
+#[allow(clippy::too_many_arguments)]
 pub fn collect(
     envs: &mut EnvBatch,
     policy: &GaussianPolicy,
     params: &[f32],
+    inputs: InputMap,
     deterministic: bool,
     rng: &mut Rng,
     work: &mut CollectWork,
@@ -228,6 +304,7 @@ pub fn collect(
     let layout = RolloutLayout::for_spec(envs.spec(), envs.len());
     assert_eq!(out.len(), layout.len(), "rollout buffer length");
     let (n, sd, gd, ad) = (layout.n_traj, layout.state_dim, layout.goal_dim, layout.act_dim);
+    assert_eq!(inputs.width(sd, gd), policy.input_dim(), "the policy's input width and its input map");
     let o = layout.offsets();
     let (states, rest) = out.split_at_mut(o.goals);
     let (goals, rest) = rest.split_at_mut(o.actions - o.goals);
@@ -239,12 +316,24 @@ pub fn collect(
     let (_, log_std) = policy.split(params);
     for t in 0..layout.n_steps {
         let (now, next) = states[t * n * sd..(t + 2) * n * sd].split_at_mut(n * sd);
-        policy.forward_rows(
-            params,
-            &StepInputs { states: now, goals, sd, gd },
-            &mut work.work,
-            &mut work.means,
-        );
+        let CollectWork { work: mlp_work, means, features, scratch } = &mut *work;
+        match inputs {
+            InputMap::StateGoal => {
+                policy.forward_rows(params, &StepInputs { states: now, goals, sd, gd }, mlp_work, means)
+            }
+            InputMap::State => policy.forward_rows(
+                params,
+                &StepInputs { states: now, goals: &[], sd, gd: 0 },
+                mlp_work,
+                means,
+            ),
+            InputMap::Phi { net, params: phi } => {
+                let k = net.output_dim();
+                features.resize(n * k, 0.0);
+                net.infer(phi, now, features, scratch);
+                policy.forward_rows(params, &Dense::new(features, k), mlp_work, means);
+            }
+        }
         let a_t = &mut actions[t * n * ad..(t + 1) * n * ad];
         if deterministic {
             a_t.copy_from_slice(&work.means);
@@ -259,10 +348,12 @@ pub fn collect(
     Ok(layout)
 }
 
-/// concat(s_t, g) rows for steps `t0..t1` of several batches, in order: batch, then step, then
-/// trajectory. The TRPO step, the value fit and φ read their inputs through this, in place.
+/// Policy input rows for steps `t0..t1` of several batches, in order: batch, then step, then
+/// trajectory: concat(s_t, g) read in place, or what an [`InputMap`] made of them. The TRPO
+/// step, the value fit and φ read their inputs through this.
 pub struct PolicyInputs<'a> {
     views: &'a [RolloutView<'a>],
+    mapped: &'a MappedInputs,
     t0: usize,
     /// First row of each view, plus the total at the end.
     starts: Vec<usize>,
@@ -270,28 +361,52 @@ pub struct PolicyInputs<'a> {
 }
 
 impl<'a> PolicyInputs<'a> {
-    /// Rows of steps `t0..t1` (each in `0..=T`) of every view; all views must share state and goal dims.
+    /// concat(s_t, g) rows of steps `t0..t1` (each in `0..=T`) of every view; all views must share
+    /// state and goal dims.
     pub fn new(views: &'a [RolloutView<'a>], t0: usize, t1: usize) -> Self {
-        let width = views.first().map_or(0, |v| v.layout.input_dim());
+        Self::mapped(views, &MappedInputs::StateGoal, t0, t1)
+    }
+
+    /// [`PolicyInputs::new`] with the rows `mapped` makes (from these `views`).
+    pub fn mapped(views: &'a [RolloutView<'a>], mapped: &'a MappedInputs, t0: usize, t1: usize) -> Self {
+        let width_of = |l: &RolloutLayout| match mapped {
+            MappedInputs::StateGoal => l.input_dim(),
+            MappedInputs::State => l.state_dim,
+            MappedInputs::Features { width, .. } => *width,
+        };
+        if let MappedInputs::Features { per_batch, .. } = mapped {
+            assert_eq!(per_batch.len(), views.len(), "mapped inputs of other batches");
+        }
+        let width = views.first().map_or(0, |v| width_of(&v.layout));
         let mut starts = vec![0];
         for v in views {
-            assert_eq!(v.layout.input_dim(), width, "batches of different input widths");
+            assert_eq!(width_of(&v.layout), width, "batches of different input widths");
             assert!(t0 <= t1 && t1 <= v.layout.n_steps + 1, "step range {t0}..{t1}");
             starts.push(starts.last().unwrap() + (t1 - t0) * v.layout.n_traj);
         }
-        Self { views, t0, starts, width }
+        Self { views, mapped, t0, starts, width }
     }
 
     /// The steps 0..T that were acted on.
     pub fn acted(views: &'a [RolloutView<'a>]) -> Self {
-        let t = views.first().map_or(0, |v| v.layout.n_steps);
-        Self::new(views, 0, t)
+        Self::acted_mapped(views, &MappedInputs::StateGoal)
     }
 
     /// The final states s_T (for bootstrapping the value at the time limit).
     pub fn last(views: &'a [RolloutView<'a>]) -> Self {
+        Self::last_mapped(views, &MappedInputs::StateGoal)
+    }
+
+    /// [`PolicyInputs::acted`] under `mapped`.
+    pub fn acted_mapped(views: &'a [RolloutView<'a>], mapped: &'a MappedInputs) -> Self {
         let t = views.first().map_or(0, |v| v.layout.n_steps);
-        Self::new(views, t, t + 1)
+        Self::mapped(views, mapped, 0, t)
+    }
+
+    /// [`PolicyInputs::last`] under `mapped`.
+    pub fn last_mapped(views: &'a [RolloutView<'a>], mapped: &'a MappedInputs) -> Self {
+        let t = views.first().map_or(0, |v| v.layout.n_steps);
+        Self::mapped(views, mapped, t, t + 1)
     }
 
     /// First row of view `m`.
@@ -305,8 +420,17 @@ impl<'a> PolicyInputs<'a> {
         let (n, sd, gd) = (v.layout.n_traj, v.layout.state_dim, v.layout.goal_dim);
         let k = r - self.starts[m];
         let (t, i) = (self.t0 + k / n, k % n);
-        out[..sd].copy_from_slice(&v.states_at(t)[i * sd..(i + 1) * sd]);
-        out[sd..].copy_from_slice(&v.goals()[i * gd..(i + 1) * gd]);
+        match self.mapped {
+            MappedInputs::StateGoal => {
+                out[..sd].copy_from_slice(&v.states_at(t)[i * sd..(i + 1) * sd]);
+                out[sd..].copy_from_slice(&v.goals()[i * gd..(i + 1) * gd]);
+            }
+            MappedInputs::State => out.copy_from_slice(&v.states_at(t)[i * sd..(i + 1) * sd]),
+            MappedInputs::Features { per_batch, width } => {
+                let row = t * n + i;
+                out.copy_from_slice(&per_batch[m][row * width..(row + 1) * width]);
+            }
+        }
     }
 }
 
@@ -321,5 +445,66 @@ impl Rows for PolicyInputs<'_> {
         for (k, row) in out.chunks_exact_mut(self.width).enumerate() {
             self.copy_row(start + k, row);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::{make_env, EnvConfig, Task};
+    use crate::nn::Activation;
+
+    /// Rollouts of reach-while-avoid on the car (fixed goal) with a small random policy.
+    fn batch(inputs: InputMap, policy: &GaussianPolicy, params: &[f32]) -> (RolloutLayout, Vec<f32>) {
+        let cfg = EnvConfig { task: Some(Task::ReachAvoid), horizon: Some(5), ..Default::default() };
+        let mut envs = EnvBatch::new(3, 7, || make_env("wheeled", &cfg)).unwrap();
+        let layout = RolloutLayout::for_spec(envs.spec(), 3);
+        let mut buf = vec![0.0; layout.len()];
+        let mut rng = Rng::new(1);
+        collect(&mut envs, policy, params, inputs, false, &mut rng, &mut CollectWork::default(), &mut buf)
+            .unwrap();
+        (layout, buf)
+    }
+
+    #[test]
+    fn a_policy_that_sees_phi_acts_on_phi_of_each_state_and_learns_from_the_same_rows() {
+        let mut rng = Rng::new(2);
+        let phi = Mlp::new(&[6, 8, 2], Activation::Relu);
+        let phi_params = phi.init(&mut rng, 1.0);
+        let policy = GaussianPolicy::new(2, 2, &[8]);
+        let params = policy.init(&mut rng);
+        let map = InputMap::Phi { net: &phi, params: &phi_params };
+        let (layout, buf) = batch(map, &policy, &params);
+        let view = RolloutView::new(layout, 0, &buf).unwrap();
+        let views = [view];
+        let mapped = MappedInputs::of(map, &views);
+        let rows = PolicyInputs::acted_mapped(&views, &mapped);
+        assert_eq!((rows.width(), rows.len()), (2, 15));
+        let mut got = vec![0.0; 15 * 2];
+        rows.copy_rows(0, &mut got);
+        let mut want = vec![0.0; 15 * 2];
+        phi.forward(&phi_params, &view.states()[..15 * 6], 15, &mut MlpWork::default(), &mut want);
+        assert_eq!(got, want, "the learner's rows are φ(s_t) in the actor's order");
+        // The behaviour log-probabilities were taken at the policy's mean on those rows.
+        let mut means = vec![0.0; 15 * 2];
+        policy.forward_rows(&params, &rows, &mut MlpWork::default(), &mut means);
+        let (_, log_std) = policy.split(&params);
+        for (r, lp) in view.log_prob().iter().enumerate() {
+            let a = &view.actions()[r * 2..r * 2 + 2];
+            assert!((log_prob(a, &means[r * 2..r * 2 + 2], log_std) - lp).abs() < 1e-4);
+        }
+    }
+
+    #[test]
+    fn a_policy_that_sees_the_state_alone_gets_no_goal_columns() {
+        let policy = GaussianPolicy::new(6, 2, &[8]);
+        let params = policy.init(&mut Rng::new(3));
+        let (layout, buf) = batch(InputMap::State, &policy, &params);
+        let views = [RolloutView::new(layout, 0, &buf).unwrap()];
+        let rows = PolicyInputs::last_mapped(&views, &MappedInputs::State);
+        let mut got = vec![0.0; 3 * 6];
+        rows.copy_rows(0, &mut got);
+        assert_eq!(got, views[0].states_at(5));
+        assert_eq!(InputMap::StateGoal.width(6, 6), 12);
     }
 }

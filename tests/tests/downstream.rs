@@ -1,5 +1,6 @@
 //! Downstream runs through real processes: a reward-shaping run on the 8 m nav2d-wall task fed by
-//! the shipped pretrained source, and the sources it refuses.
+//! the shipped pretrained source, a reach-while-avoid run whose policy sees only the served φ(s),
+//! and the sources they refuse.
 
 use arcrl_shared::phi::load_phi;
 use arcrl_shared::run_dir::RunDir;
@@ -47,6 +48,89 @@ fn a_shaping_run_serves_the_sources_phi_frozen_and_starts_from_its_gcp() {
     assert!(cfg.repr.serve_only && cfg.repr.enabled);
     assert!(PathBuf::from(&cfg.downstream.phi_from).is_absolute());
     assert!(run.dir.initial_policy().exists() && run.dir.phi().exists());
+    run.assert_no_leftovers();
+}
+
+#[test]
+fn a_features_run_acts_and_learns_through_the_served_phi_alone() {
+    let source = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/pretrained/wheeled");
+    let (_, _, phi_version) = load_phi(&RunDir::new(&source).phi()).expect("the shipped φ");
+    let run = TestRun::new("feat");
+    let src = source.display().to_string();
+    let sets = [
+        "iterations=3",
+        "trajectories_per_iteration=10",
+        "eval_every=3",
+        "eval_episodes=4",
+        "pipeline.actors=1",
+    ];
+    let err = finish(run.up("features-wheeled", &sets, &["--phi-from", &src]));
+    let recs = run.records();
+    let its = learner_iterations(&recs);
+    assert_eq!(its.iter().map(|r| r.step).collect::<Vec<_>>(), [0, 1, 2, 3], "{err}");
+    // Reach-while-avoid's two success rates, for the fresh policy and after training.
+    for r in [its[0], its[3]] {
+        assert!(r.f64("eval_success_rate").is_some() && r.f64("eval_clean_success_rate").is_some(), "{r:?}");
+    }
+    // Both the actor and the learner mapped states with the one φ the server serves.
+    let said = format!("the policy sees φ(s) of φ version {phi_version}");
+    for log in ["learner.log", "actor-0.log"] {
+        let text = std::fs::read_to_string(run.dir.logs().join(log)).unwrap_or_default();
+        assert!(text.contains(&said), "{log}: {text}");
+    }
+    let cfg = arcrl_shared::config::load(&run.dir.config().display().to_string(), &[]).unwrap();
+    assert_eq!(cfg.policy_input, arcrl_shared::config::PolicyInput::Phi);
+    assert!(cfg.repr.serve_only && !run.dir.initial_policy().exists());
+    // The policy snapshot takes φ's 2 outputs, not the car's 6 + 6 state and goal.
+    let (policy, _, _) = arcrl_shared::nn::checkpoint::load_policy(&run.dir.policy()).unwrap();
+    assert_eq!(policy.input_dim(), cfg.repr.latent_dim);
+    run.assert_no_leftovers();
+}
+
+#[test]
+fn a_shaping_run_that_follows_a_live_gcp_run_shapes_with_its_newer_phi_versions() {
+    use std::time::{Duration, Instant};
+    // The live source: a nav2d-wall GCP run whose server refits φ every couple of iterations.
+    let live = TestRun::new("live");
+    let mut live_up = live.up(
+        "nav2d-wall",
+        &[
+            "iterations=1000",
+            "eval_every=0",
+            "seed=1",
+            "pipeline.actors=1",
+            "pipeline.checkpoint_every=1",
+            "repr.refit_min_new_trajectories=100",
+            "repr.steps_per_refit=100",
+        ],
+        &[],
+    );
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !(live.dir.phi().exists() && live.dir.policy().exists()) {
+        assert!(Instant::now() < deadline, "the live run never wrote its φ and GCP");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let run = TestRun::new("follow");
+    let src = live.path().display().to_string();
+    let sets = [
+        "iterations=30",
+        "trajectories_per_iteration=50",
+        "eval_every=0",
+        "pipeline.actors=1",
+        "downstream.follow=true",
+    ];
+    let err = finish(run.up("shaping-nav2d-wall", &sets, &["--phi-from", &src]));
+    // SAFETY: SIGTERM to the `arcrl up` child this test started, which stops its run.
+    unsafe { libc::kill(live_up.id() as i32, libc::SIGTERM) };
+    live_up.wait().unwrap();
+
+    let recs = run.records();
+    let relays = recs.iter().filter(|r| r.is("repserver", "relay")).count();
+    let versions: Vec<u64> =
+        learner_iterations(&recs).iter().filter_map(|r| r.u64("shaping_phi_version")).collect();
+    assert_eq!(versions.len(), 30, "every update is shaped: {err}");
+    assert!(versions.windows(2).all(|w| w[0] <= w[1]), "versions only move forward: {versions:?}");
+    assert!(relays >= 1 && versions.last() > versions.first(), "{relays} relays, versions {versions:?}");
     run.assert_no_leftovers();
 }
 

@@ -17,6 +17,8 @@ const PRESETS: &[(&str, &str)] = &[
     ("nav2d-rooms-shaped", include_str!("../../presets/nav2d-rooms-shaped.toml")),
     ("shaping-nav2d-wall", include_str!("../../presets/shaping-nav2d-wall.toml")),
     ("shaping-wheeled", include_str!("../../presets/shaping-wheeled.toml")),
+    ("features-wheeled", include_str!("../../presets/features-wheeled.toml")),
+    ("features-ant", include_str!("../../presets/features-ant.toml")),
 ];
 
 /// A configuration error naming the key and the reason.
@@ -119,6 +121,12 @@ fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
     if cfg.shaping.alpha > 0.0 && cfg.shaping.with == super::ShapingWith::Com && env.com_dims().is_none() {
         return bad("shaping.with", &format!("`com`: {} has no centre-of-mass position", spec.name));
     }
+    if cfg.downstream.follow && !cfg.downstream.is_downstream() {
+        return bad(
+            "downstream.follow",
+            "needs a live source to follow (`downstream.phi_from`, `--phi-from`)",
+        );
+    }
     if cfg.repr.serve_only && !cfg.downstream.is_downstream() {
         return bad(
             "repr.serve_only",
@@ -128,8 +136,27 @@ fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
     if cfg.shaping.alpha > 0.0 && spec.goal_dim != spec.state_dim {
         return bad("shaping.alpha", "> 0 needs goals in state space (φ(g) is evaluated on the goal)");
     }
-    if cfg.iterations == 0 {
-        return bad("iterations", "must be at least 1");
+    let evaluates_a_source_gcp = cfg.downstream.is_downstream() && cfg.downstream.init_policy;
+    if cfg.iterations == 0 && !evaluates_a_source_gcp {
+        return bad(
+            "iterations",
+            "must be at least 1 (0 is for evaluating a source GCP as it is: a downstream run with \
+             `downstream.init_policy = true`)",
+        );
+    }
+    if cfg.policy_input == super::PolicyInput::Phi && !cfg.repr.enabled {
+        return bad(
+            "policy_input",
+            "`phi` needs the representation server (`repr.enabled = true`, and for a frozen φ a \
+             downstream run: `--phi-from <source>`)",
+        );
+    }
+    if cfg.policy_input != super::PolicyInput::StateGoal && evaluates_a_source_gcp {
+        return bad(
+            "downstream.init_policy",
+            "the source GCP sees concat(s, g): a policy with `policy_input` other than \
+             `state_goal` starts fresh (`downstream.init_policy = false`)",
+        );
     }
     if cfg.trajectories_per_iteration == 0 {
         return bad("trajectories_per_iteration", "must be at least 1");
@@ -169,4 +196,43 @@ fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
         return bad("trpo.max_importance_weight", "must be ≥ 1");
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn err(preset: &str, sets: &[&str]) -> String {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        load(preset, &sets).expect_err("refused").to_string()
+    }
+
+    #[test]
+    fn the_features_presets_load_with_the_papers_task() {
+        for preset in ["features-wheeled", "features-ant"] {
+            let cfg = load(preset, &[]).unwrap();
+            assert_eq!(cfg.policy_input, super::super::PolicyInput::Phi);
+            assert_eq!(cfg.env_config.task, Some(crate::env::Task::ReachAvoid));
+            assert_eq!(cfg.policy_hidden, [50, 50]);
+        }
+    }
+
+    #[test]
+    fn policy_inputs_that_cannot_work_are_refused_naming_the_key() {
+        let e = err("features-wheeled", &["repr.enabled=false"]);
+        assert!(e.contains("`policy_input`") && e.contains("representation server"), "{e}");
+        let e = err("features-wheeled", &["downstream.init_policy=true"]);
+        assert!(e.contains("`downstream.init_policy`") && e.contains("state_goal"), "{e}");
+        let e = err("nav2d-wall", &["policy_input=\"pixels\""]);
+        assert!(e.contains("policy_input") || e.contains("pixels"), "{e}");
+    }
+
+    #[test]
+    fn zero_iterations_is_only_for_evaluating_a_source_gcp() {
+        let e = err("nav2d-wall", &["iterations=0"]);
+        assert!(e.contains("`iterations`") && e.contains("init_policy"), "{e}");
+        let gcp = ["iterations=0", "policy_input=\"state_goal\"", "downstream.init_policy=true"];
+        let sets: Vec<String> = gcp.iter().map(|s| s.to_string()).collect();
+        assert_eq!(load("features-wheeled", &sets).unwrap().iterations, 0);
+    }
 }

@@ -32,6 +32,10 @@ pub struct TrainConfig {
     /// Hidden widths of the policy mean network (the paper: 150-100-50).
     #[serde(default = "default_hidden")]
     pub policy_hidden: Vec<usize>,
+    /// What the policy and its value baseline see of a step: `state_goal` (the GCP), `state`
+    /// (s alone) or `phi` (φ(s) of the frozen φ the run's representation server serves).
+    #[serde(default)]
+    pub policy_input: PolicyInput,
     /// Discount factor γ.
     #[serde(default = "default_gamma")]
     pub gamma: f32,
@@ -70,6 +74,21 @@ pub struct TrainConfig {
     pub downstream: DownstreamConfig,
 }
 
+/// What a policy sees of each step (see [`crate::rollout::InputMap`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PolicyInput {
+    /// concat(s, g), the goal-conditioned policy.
+    #[default]
+    StateGoal,
+    /// s alone: the raw-state baseline of a task with a fixed goal.
+    State,
+    /// φ(s) alone, φ frozen (the paper's §6.6: "the policy sees only φ(s)"). The actors and the
+    /// learner take φ from the run's `arcrl/phi/weights` service and keep the first version they
+    /// get, so both always map states with the same φ.
+    Phi,
+}
+
 /// What a shaped reward measures the distance to the goal in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -99,11 +118,22 @@ pub struct DownstreamConfig {
     /// Start the policy from the source's GCP (`checkpoints/policy.safetensors`), as the paper's
     /// shaping experiments do; false = a fresh policy.
     pub init_policy: bool,
+    /// Follow a live source: the source is a GCP run that is still training (interleaved GCP/ARC),
+    /// and the run's server relays each φ version the source's server publishes as it comes
+    /// (checkpointed, then published), so shaping moves with it. The run starts from the source's
+    /// current φ either way. Only the source's own representation can be followed, and a policy
+    /// that sees φ(s) keeps the first version it got. False = the φ stays as copied.
+    pub follow: bool,
 }
 
 impl Default for DownstreamConfig {
     fn default() -> Self {
-        Self { phi_from: String::new(), representation: crate::repr::Method::Arc, init_policy: true }
+        Self {
+            phi_from: String::new(),
+            representation: crate::repr::Method::Arc,
+            init_policy: true,
+            follow: false,
+        }
     }
 }
 
@@ -177,6 +207,15 @@ impl Default for PipelineConfig {
 }
 
 impl TrainConfig {
+    /// Width of the policy's input for an environment of `spec`.
+    pub fn policy_input_dim(&self, spec: &crate::env::EnvSpec) -> usize {
+        match self.policy_input {
+            PolicyInput::StateGoal => spec.state_dim + spec.goal_dim,
+            PolicyInput::State => spec.state_dim,
+            PolicyInput::Phi => self.repr.output_dim(spec.state_dim),
+        }
+    }
+
     /// Environments of each actor, resolving the automatic 0.
     pub fn envs_per_actor(&self) -> usize {
         match self.pipeline.envs_per_actor {
