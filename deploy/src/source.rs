@@ -9,7 +9,9 @@
 use crate::figures::{fit_offline, run_summary};
 use anyhow::{bail, Context, Result};
 use arcrl_repserver::dataset::load_run_dataset;
+use arcrl_repserver::methods::PolicyRef;
 use arcrl_shared::config::{self, TrainConfig};
+use arcrl_shared::nn::checkpoint::load_policy;
 use arcrl_shared::phi::save_phi;
 use arcrl_shared::repr::{Method, ReprConfig};
 use arcrl_shared::run_dir::RunDir;
@@ -40,6 +42,11 @@ pub struct SourceArgs {
     /// baselines can be refitted from it; downstream runs do not need it.
     #[arg(long)]
     pub with_dataset: bool,
+    /// Fit every representation with this latent dimension instead of the run's, the run's own
+    /// (ARC) refitted offline on its dataset with D_act of its GCP, into a new source (`--out`,
+    /// whose config records the dimension): an ablation of φ's width on the same data and GCP.
+    #[arg(long)]
+    pub latent_dim: Option<usize>,
 }
 
 /// The paper's GCP budget for an environment: (iterations, trajectories per iteration, steps).
@@ -76,9 +83,25 @@ pub fn run(args: SourceArgs) -> Result<()> {
         std::fs::create_dir_all(out.repr())?;
     }
     let data = load_run_dataset(run.root(), &cfg)?;
-    let repr = ReprConfig { pairs_per_step: args.batch, ..cfg.repr.clone() };
+    let mut out_cfg = cfg.clone();
+    let mut methods = methods;
+    if let Some(k) = args.latent_dim {
+        if args.out.is_none() {
+            bail!("--latent-dim writes a new source: give it --out <dir> (the run's own φ stays as it is)");
+        }
+        if k == 0 {
+            bail!("--latent-dim must be at least 1");
+        }
+        out_cfg.repr.latent_dim = k;
+        methods.insert(0, cfg.repr.method);
+    }
+    let (gcp, gcp_params, _) = load_policy(&run.policy())
+        .with_context(|| format!("reading the run's GCP {}", run.policy().display()))?;
+    let refit_own = args.latent_dim.is_some();
+    let repr = ReprConfig { pairs_per_step: args.batch, ..out_cfg.repr.clone() };
     let mut fits = serde_json::Map::new();
-    for method in methods.into_iter().filter(|m| *m != Method::State && *m != cfg.repr.method) {
+    let fitted_here = |m: &Method| *m != Method::State && (refit_own || *m != cfg.repr.method);
+    for method in methods.into_iter().filter(fitted_here) {
         let bar = indicatif::ProgressBar::new(args.steps.div_ceil(repr.steps_per_refit.max(1)) as u64);
         bar.set_style(
             indicatif::ProgressStyle::with_template(&format!(
@@ -88,7 +111,9 @@ pub fn run(args: SourceArgs) -> Result<()> {
             .expect("a valid template"),
         );
         let mut last = None;
-        let fitted = fit_offline(method, &data, &repr, args.steps, cfg.seed ^ 0x50c, &mut |_, _, rep| {
+        let policy = (method == Method::Arc).then_some(PolicyRef { policy: &gcp, params: &gcp_params });
+        let seed = cfg.seed ^ 0x50c;
+        let fitted = fit_offline(method, &data, &repr, policy, args.steps, seed, &mut |_, _, rep| {
             bar.set_message(format!("val loss {:.4}", rep.val_loss));
             bar.inc(1);
             last = Some(*rep);
@@ -97,7 +122,7 @@ pub fn run(args: SourceArgs) -> Result<()> {
         if let Some(i) = fitted.params().iter().position(|x| !x.is_finite()) {
             bail!("the {} fit produced a non-finite parameter ({i}); nothing written", method.name());
         }
-        let path = out.phi_of(method);
+        let path = if method == cfg.repr.method { out.phi() } else { out.phi_of(method) };
         save_phi(&path, fitted.encoder(), fitted.params(), args.steps as u64)
             .with_context(|| format!("writing {}", path.display()))?;
         let rep = last.expect("at least one refit");
@@ -108,8 +133,12 @@ pub fn run(args: SourceArgs) -> Result<()> {
         eprintln!("arcrl source: wrote {}", path.display());
     }
     if out.root() != run.root() {
-        let mut files =
-            vec![(run.config(), out.config()), (run.policy(), out.policy()), (run.phi(), out.phi())];
+        let mut files = vec![(run.policy(), out.policy())];
+        if refit_own {
+            std::fs::write(out.config(), toml::to_string(&out_cfg)?)?;
+        } else {
+            files.extend([(run.config(), out.config()), (run.phi(), out.phi())]);
+        }
         if args.with_dataset {
             files.push((run.dataset(), out.dataset()));
         }
@@ -117,7 +146,12 @@ pub fn run(args: SourceArgs) -> Result<()> {
             std::fs::copy(&from, &to)
                 .with_context(|| format!("copying {} to {}", from.display(), to.display()))?;
         }
-        let summary = summary(&cfg, &run, fits);
+        let mut summary = summary(&out_cfg, &run, fits);
+        summary["latent_dim"] = json!(out_cfg.repr.latent_dim);
+        if refit_own {
+            summary["phi_refitted_offline"] =
+                json!({"run_latent_dim": cfg.repr.latent_dim, "steps": args.steps});
+        }
         std::fs::write(out.root().join("summary.json"), serde_json::to_string_pretty(&summary)? + "\n")?;
         std::fs::write(out.root().join("SOURCE.md"), source_page(&cfg, &summary, &args))?;
         eprintln!("arcrl source: wrote the pretrained source {}", out.root().display());
@@ -163,10 +197,10 @@ fn source_page(cfg: &TrainConfig, summary: &Value, args: &SourceArgs) -> String 
          ## How well it does (mean of the last three evaluations of the run)\n\n\
          - deterministic success on uniform start/goal pairs: {succ}\n\
          - on pairs a wall blocks: {blocked}\n\
-         - φ's held-out fit at the last refit: R² {fit}, rank correlation {rho}\n\n\
+         - {phi_line}\n\n\
          ## Made with\n\n\
          ```\n\
-         arcrl up {env} --run-dir {run} --set seed={seed}\n\
+         {up}\n\
          {cmd}\n\
          ```\n",
         env = cfg.env,
@@ -184,9 +218,84 @@ fn source_page(cfg: &TrainConfig, summary: &Value, args: &SourceArgs) -> String 
         pes = paper["env_steps"],
         succ = fmt(&run["eval_success_last3"]),
         blocked = fmt(&run["eval_blocked_success_last3"]),
-        fit = fmt(&run["phi_val_fit"]),
-        rho = fmt(&run["phi_val_rank_corr"]),
+        phi_line = match summary.get("phi_refitted_offline") {
+            Some(r) => format!(
+                "φ refitted offline at latent dimension {} ({} Adam steps, held-out loss {}); the run's server fitted dimension {} (R² {}, rank correlation {})",
+                summary["latent_dim"],
+                r["steps"],
+                fmt(&summary["baselines"][cfg.repr.method.name()]["val_loss"]),
+                r["run_latent_dim"],
+                fmt(&run["phi_val_fit"]),
+                fmt(&run["phi_val_rank_corr"])
+            ),
+            None => format!(
+                "φ's held-out fit at the last refit: R² {}, rank correlation {}",
+                fmt(&run["phi_val_fit"]),
+                fmt(&run["phi_val_rank_corr"])
+            ),
+        },
         cmd = command.join(" "),
-        run = args.run_dir.display(),
+        up = up_command(cfg, &args.run_dir),
     )
+}
+
+/// The `arcrl up` that reproduces the run: its preset with a `--set` for every setting of the
+/// run's config that differs from the preset's (the run's own iceoryx2 prefix left out).
+fn up_command(cfg: &TrainConfig, run_dir: &Path) -> String {
+    let mut cmd = format!("arcrl up {} --run-dir {}", cfg.env, run_dir.display());
+    let Ok(preset) = config::load(&cfg.env, &[]) else { return cmd };
+    let (Ok(a), Ok(b)) = (toml::Value::try_from(&preset), toml::Value::try_from(cfg)) else { return cmd };
+    let (mut before, mut after) = (vec![], vec![]);
+    flatten("", &a, &mut before);
+    flatten("", &b, &mut after);
+    for (key, value) in after {
+        let unchanged = before.iter().any(|(k, v)| *k == key && *v == value);
+        if !unchanged && key != "pipeline.prefix" {
+            let text = value.to_string();
+            let quoted = if text.contains('"') { format!("'{key}={text}'") } else { format!("{key}={text}") };
+            cmd.push_str(&format!(" --set {quoted}"));
+        }
+    }
+    cmd
+}
+
+/// Every leaf of a TOML value as (dotted key, value), in order.
+fn flatten(prefix: &str, v: &toml::Value, out: &mut Vec<(String, toml::Value)>) {
+    match v {
+        toml::Value::Table(t) => {
+            for (k, v) in t {
+                let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                flatten(&key, v, out);
+            }
+        }
+        leaf => out.push((prefix.to_string(), leaf.clone())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_up_command_names_every_setting_that_differs_from_the_preset() {
+        let sets: Vec<String> = [
+            "iterations=150",
+            "repr.enabled=true",
+            "repr.dact_target=\"sqrt\"",
+            "pipeline.prefix=\"arcrl9_\"",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let cfg = config::load("wheeled", &sets).unwrap();
+        let cmd = up_command(&cfg, Path::new("runs/x"));
+        assert_eq!(
+            cmd,
+            "arcrl up wheeled --run-dir runs/x --set iterations=150 --set 'repr.dact_target=\"sqrt\"' --set repr.enabled=true"
+        );
+        assert_eq!(
+            up_command(&config::load("wheeled", &[]).unwrap(), Path::new("r")),
+            "arcrl up wheeled --run-dir r"
+        );
+    }
 }

@@ -166,6 +166,16 @@ fn downstream_runs_refuse_sources_that_do_not_fit() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("nav2d-wall (state 2"), "{err}");
 
+    // Following a baseline that was fitted offline: it has no live versions.
+    let run = TestRun::new("followvae");
+    let sets = [SMALL, &["downstream.representation=\"vae\"", "downstream.follow=true"]].concat();
+    let out = run
+        .up_command("shaping-nav2d-wall", &sets, &["--phi-from", &shipped_source().display().to_string()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("downstream.follow") && err.contains("`vae`"), "{err}");
+
     // No source at all.
     let run = TestRun::new("nosrc");
     let out =

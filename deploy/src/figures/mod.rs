@@ -138,12 +138,13 @@ impl Subjects {
     }
 }
 
-/// Fits a baseline on `data` for `steps` Adam steps (in refits of `cfg.steps_per_refit`),
-/// calling `on_refit(round, rounds, report)` after each refit.
+/// Fits a representation on `data` for `steps` Adam steps (in refits of `cfg.steps_per_refit`),
+/// calling `on_refit(round, rounds, report)` after each refit; ARC needs the GCP (`policy`).
 pub fn fit_offline(
     method: Method,
     data: &Dataset,
     cfg: &ReprConfig,
+    policy: Option<methods::PolicyRef>,
     steps: usize,
     seed: u64,
     on_refit: &mut dyn FnMut(usize, usize, &methods::RefitReport),
@@ -153,7 +154,7 @@ pub fn fit_offline(
     let mut repr = methods::make(data.state_dim, data.act_dim, &cfg, &mut rng);
     let rounds = steps.div_ceil(cfg.steps_per_refit.max(1));
     for r in 0..rounds {
-        let rep = repr.refit(data, None, &mut rng);
+        let rep = repr.refit(data, policy, &mut rng);
         on_refit(r + 1, rounds, &rep);
     }
     repr
@@ -169,7 +170,7 @@ fn fit_vae(data: &Dataset, repr: &ReprConfig, steps: usize, seed: u64) -> Box<dy
         )
         .expect("a valid template"),
     );
-    let vae = fit_offline(Method::Vae, data, &vae_cfg, steps, seed, &mut |_, _, rep| {
+    let vae = fit_offline(Method::Vae, data, &vae_cfg, None, steps, seed, &mut |_, _, rep| {
         bar.set_message(format!("val loss {:.4}", rep.val_loss));
         bar.inc(1);
     });
