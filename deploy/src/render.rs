@@ -200,6 +200,9 @@ pub struct Episode {
     pub final_distance: Option<f64>,
     /// ‖s_T − g‖∞ over the whole state, what the success test compares with ε.
     pub final_linf: Option<f32>,
+    /// For bodies with legs, in the first episode: the limbs (floor projections of both ends) at
+    /// a few steps.
+    pub bodies: Vec<(usize, Vec<[[f32; 2]; 2]>)>,
 }
 
 impl Episode {
@@ -381,6 +384,9 @@ fn roll_out(
     let v = RolloutView::new(layout, 0, &buf).map_err(anyhow::Error::msg)?;
     let t_max = layout.n_steps;
     let [px, py] = view.pos;
+    // Legged bodies: their limbs at the start, at each quarter and at the end.
+    let mut body_env = make_env(&cfg.env, &eval_env_config(cfg))?;
+    let body_steps: Vec<usize> = (0..=BODY_FRAMES).map(|k| k * t_max / BODY_FRAMES).collect();
     let episodes = (0..n)
         .map(|i| {
             let state = |t: usize| &v.states_at(t)[i * sd..(i + 1) * sd];
@@ -397,6 +403,11 @@ fn roll_out(
             let end = path[t_max];
             let final_distance = goal.map(|(gx, gy)| ((end.0 - gx).powi(2) + (end.1 - gy).powi(2)).sqrt());
             let final_linf = (gd == sd && gd > 0).then(|| linf_distance(state(t_max), goal_row));
+            // The first episode's body only: four legs of 0.85 m at five steps already fill a panel.
+            let bodies = match i {
+                0 => body_steps.iter().filter_map(|&t| body_env.limbs_at(state(t)).map(|l| (t, l))).collect(),
+                _ => vec![],
+            };
             Episode {
                 path,
                 heading,
@@ -406,11 +417,15 @@ fn roll_out(
                 ends_at_goal,
                 final_distance,
                 final_linf,
+                bodies,
             }
         })
         .collect();
     Ok((spec, episodes))
 }
+
+/// Intervals a legged body is drawn at: the start, then every 1/4 of the episode.
+const BODY_FRAMES: usize = 4;
 
 // ---- drawing ----
 
@@ -572,6 +587,12 @@ fn draw_panel(
         let c = colour(episode_colour(i));
         let now = upto.min(e.path.len() - 1);
         ctx.draw_series(LineSeries::new(e.path[..=now].iter().copied(), c.stroke_width(sizes.line)))?;
+        for (_, limbs) in e.bodies.iter().filter(|(t, _)| *t <= upto) {
+            for [a, b] in limbs {
+                let seg = vec![(a[0] as f64, a[1] as f64), (b[0] as f64, b[1] as f64)];
+                ctx.draw_series(std::iter::once(PathElement::new(seg, c.mix(0.8).stroke_width(2))))?;
+            }
+        }
         if !e.heading.is_empty() {
             let len = tick_length(scene);
             let ticks = (0..=now).step_by(scene.tick_every).map(|t| {
@@ -645,6 +666,7 @@ enum Key {
     Disc,
     Border,
     Tick,
+    Limbs,
     /// No mark: the row continues the one above.
     Continued,
 }
@@ -692,6 +714,9 @@ fn draw_legend(area: &DrawingArea<BitMapBackend, Shift>, scene: &Scene) -> Resul
     if scene.heading_drawn() {
         key.push((Key::Tick, format!("heading, every {} steps (and the goal's)", scene.tick_every)));
     }
+    if scene.episodes.iter().any(|e| !e.bodies.is_empty()) {
+        key.push((Key::Limbs, format!("episode 1's legs, at the start and every 1/{BODY_FRAMES}")));
+    }
     let style = text(15);
     let mut y = 22;
     area.draw_text("episodes (mean action)", &text(16).pos(Pos::new(HPos::Left, VPos::Center)), (8, y))?;
@@ -714,6 +739,12 @@ fn draw_legend(area: &DrawingArea<BitMapBackend, Shift>, scene: &Scene) -> Resul
             Key::Disc => area.draw(&Circle::new((x + m / 2, y), 8, RGBColor(70, 70, 70).filled()))?,
             Key::Border => {
                 area.draw(&PathElement::new(vec![(x, y), (x + m, y)], colour(GREY).stroke_width(2)))?
+            }
+            Key::Limbs => {
+                for (dx, dy) in [(-8, -6), (8, -6), (-8, 6), (8, 6)] {
+                    let c = (x + m / 2, y);
+                    area.draw(&PathElement::new(vec![c, (c.0 + dx, c.1 + dy)], black.stroke_width(2)))?;
+                }
             }
             Key::Tick => {
                 area.draw(&PathElement::new(vec![(x, y + 6), (x + m, y + 6)], black.stroke_width(1)))?;
@@ -936,6 +967,7 @@ mod tests {
             ends_at_goal: false,
             final_distance: Some(1.3),
             final_linf: Some(0.9),
+            bodies: vec![(1, vec![[[-0.4, -0.5], [-0.2, -0.3]]])],
         };
         let scene = Scene { title: "t".into(), view: v, spec, episodes: vec![e], tick_every: 1 };
         let dir = tempfile::tempdir().unwrap();

@@ -368,3 +368,25 @@ fn nav2d_walls_meet_the_border_without_a_gap() {
     let wall = Nav2d::new(Layout::Wall, &EnvConfig::default()).unwrap();
     assert!(wall.geodesic([-0.5, -0.99], [0.5, -0.99]) > 2.5, "no shortcut under the wall");
 }
+
+#[test]
+fn the_ants_limbs_start_at_its_hips_and_follow_its_pose() {
+    let mut env = make_env("ant", &EnvConfig::default()).unwrap();
+    let mut s = vec![0.0; 15];
+    env.reset(&mut Rng::new(4), &mut s);
+    let limbs = env.limbs_at(&s).expect("the ant has legs");
+    assert_eq!(limbs.len(), 8);
+    for (k, [a, b]) in limbs.iter().enumerate() {
+        let (ra, rb) = ((a[0].powi(2) + a[1].powi(2)).sqrt(), (b[0].powi(2) + b[1].powi(2)).sqrt());
+        // Thighs start at the hips, 0.28 m out; every limb reaches farther out than it starts.
+        if k % 2 == 0 {
+            assert!((ra - 0.2 * 2f32.sqrt()).abs() < 0.02, "thigh {k} starts {ra} m out");
+        }
+        assert!(rb > ra + 0.1, "limb {k}: {a:?} → {b:?}");
+    }
+    // Moved 1 m along x, the body moves with it.
+    s[0] += 1.0;
+    let moved = env.limbs_at(&s).unwrap();
+    assert!((moved[0][0][0] - limbs[0][0][0] - 1.0).abs() < 1e-3);
+    assert!(make_env("wheeled", &EnvConfig::default()).unwrap().limbs_at(&[0.0; 6]).is_none());
+}

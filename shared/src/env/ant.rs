@@ -82,6 +82,9 @@ pub struct Ant {
     torso: RigidBodyHandle,
     /// Multibody joint handle and (child, parent) body of each actuated joint, qpos order.
     joints: Vec<(MultibodyJointHandle, RigidBodyHandle, RigidBodyHandle)>,
+    /// The far end of each joint's child limb, in the limb's own frame (its capsule runs from the
+    /// body's origin to there).
+    limb_ends: Vec<Vector>,
 }
 
 /// An undamped dynamic body at `at` (ant.xml's bodies have no damping of their own).
@@ -125,6 +128,7 @@ impl Ant {
         world.insert_collider(ColliderBuilder::ball(0.25).density(5.0), Some(torso));
         let init = init_joint_angles();
         let mut joints = Vec::new();
+        let mut limb_ends = Vec::new();
         for leg in &LEGS {
             let (dx, dy) = (0.2 * leg.dir.0, 0.2 * leg.dir.1);
             // ant.xml's "aux" capsule is fixed to the torso.
@@ -146,6 +150,7 @@ impl Ant {
                 .contacts_enabled(false);
             let hh = world.multibody_joints.insert(torso, thigh, hip, true).expect("tree");
             joints.push((hh, thigh, torso));
+            limb_ends.push(Vector::new(dx, dy, 0.0));
 
             let ankle_at = hip_at + Vector::new(dx, dy, 0.0);
             let shin = insert_limb(&mut world, ankle_at, Vector::new(2.0 * dx, 2.0 * dy, 0.0));
@@ -159,6 +164,7 @@ impl Ant {
                 .contacts_enabled(false);
             let ah = world.multibody_joints.insert(thigh, shin, ankle, true).expect("tree");
             joints.push((ah, shin, thigh));
+            limb_ends.push(Vector::new(2.0 * dx, 2.0 * dy, 0.0));
         }
         {
             let (mb, _) = world.multibody_joints.get_mut(joints[0].0).expect("ant multibody");
@@ -180,7 +186,21 @@ impl Ant {
             mb.update_rigid_bodies(&mut world.bodies, false);
         }
         let initial = WorldSnapshot::take(&world);
-        Ok(Self { spec, world, initial, torso, joints })
+        Ok(Self { spec, world, initial, torso, joints, limb_ends })
+    }
+
+    /// Every leg segment (thigh, shin) of the current pose projected on the floor, (x, y) of
+    /// each end: what a top-down drawing of the body shows.
+    pub fn limbs(&self) -> Vec<[[f32; 2]; 2]> {
+        self.joints
+            .iter()
+            .zip(&self.limb_ends)
+            .map(|(&(_, limb, _), &end)| {
+                let pose = self.world.bodies[limb].position();
+                let (a, b) = (pose.translation, pose.translation + pose.rotation * end);
+                [[a.x, a.y], [b.x, b.y]]
+            })
+            .collect()
     }
 
     /// The eight joint angles (rad), qpos order.
@@ -228,6 +248,11 @@ impl Env for Ant {
     /// The torso centre, the paper's "centre of mass" of the Ant for shaping.
     fn com_dims(&self) -> Option<[usize; 2]> {
         Some([0, 1])
+    }
+
+    fn limbs_at(&mut self, state: &[f32]) -> Option<Vec<[[f32; 2]; 2]>> {
+        self.reset_to(state).ok()?;
+        Some(self.limbs())
     }
 
     /// Gym's start: init_qpos at the origin with U(−0.1, 0.1) noise on the joints (kept in range).

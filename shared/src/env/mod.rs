@@ -134,6 +134,12 @@ pub trait Env: Send {
         false
     }
 
+    /// For bodies with legs: every limb of the pose `state` projected on the floor, as (x, y) of
+    /// its two ends (the environment is reset to `state`). None for point and rigid bodies.
+    fn limbs_at(&mut self, _state: &[f32]) -> Option<Vec<[[f32; 2]; 2]>> {
+        None
+    }
+
     /// For tasks with a region to stay out of: whether `state` is inside it. None for the others.
     fn forbidden(&self, _state: &[f32]) -> Option<bool> {
         None

@@ -179,6 +179,10 @@ impl Env for ReachAvoid {
         self.base.goal_at(xy, heading, goal)
     }
 
+    fn limbs_at(&mut self, state: &[f32]) -> Option<Vec<[[f32; 2]; 2]>> {
+        self.base.limbs_at(state)
+    }
+
     /// No sparse goal reward: the task's reward is all in [`Env::advance`].
     fn goal_reward(&self, _state: &[f32], _goal: &[f32]) -> f32 {
         0.0
