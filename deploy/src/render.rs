@@ -169,7 +169,10 @@ fn view(cfg: &TrainConfig) -> Result<View> {
             (None, Some((Nav2d::new(layout, &eval_env_config(cfg))?.half_side(), "region border (a wall)")))
         }
         "wheeled" | "wheeled-rooms" => (Some([2, 3]), Some((wheeled_half(cfg), "region border (a wall)"))),
-        "ant" => (None, Some((ant::GOAL_HALF, "area goals are drawn from"))),
+        "ant" => {
+            let half = cfg.env_config.region.map_or(ant::GOAL_HALF, |side| side / 2.0);
+            (None, Some((half, "area goals are drawn from")))
+        }
         _ => (None, None),
     };
     let goal_radius = match cfg.env_config.task {

@@ -390,3 +390,21 @@ fn the_ants_limbs_start_at_its_hips_and_follow_its_pose() {
     assert!((moved[0][0][0] - limbs[0][0][0] - 1.0).abs() < 1e-3);
     assert!(make_env("wheeled", &EnvConfig::default()).unwrap().limbs_at(&[0.0; 6]).is_none());
 }
+
+#[test]
+fn the_ants_goal_square_follows_the_region() {
+    let far = |region: Option<f32>| {
+        let mut env = make_env("ant", &EnvConfig { region, ..Default::default() }).unwrap();
+        let (mut rng, mut g) = (Rng::new(5), vec![0.0; 15]);
+        (0..200)
+            .map(|_| {
+                env.sample_goal(&mut rng, &mut g);
+                g[0].abs().max(g[1].abs())
+            })
+            .fold(0.0f32, f32::max)
+    };
+    let (default, large) = (far(None), far(Some(10.0)));
+    assert!(default <= 2.5 && default > 2.3, "{default}");
+    assert!(large <= 5.0 && large > 4.5, "{large}");
+    assert!(make_env("ant", &EnvConfig { region: Some(-1.0), ..Default::default() }).is_err());
+}

@@ -17,6 +17,7 @@ const PRESETS: &[(&str, &str)] = &[
     ("nav2d-rooms-shaped", include_str!("../../presets/nav2d-rooms-shaped.toml")),
     ("shaping-nav2d-wall", include_str!("../../presets/shaping-nav2d-wall.toml")),
     ("shaping-wheeled", include_str!("../../presets/shaping-wheeled.toml")),
+    ("shaping-ant", include_str!("../../presets/shaping-ant.toml")),
     ("features-wheeled", include_str!("../../presets/features-wheeled.toml")),
     ("features-ant", include_str!("../../presets/features-ant.toml")),
 ];

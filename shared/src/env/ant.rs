@@ -27,9 +27,10 @@ pub const START_HEIGHT: f32 = 0.75;
 pub const ARMATURE: f32 = 1.0;
 /// Joint damping (N·m·s/rad), ant.xml default.
 pub const DAMPING: f32 = 1.0;
-/// Half-side of the square goal positions are drawn from (m): a 5 × 5 m square. With the paper's
-/// ε = 1 in ‖·‖∞ a ±1 m square made every goal reached from the start (measured: success 1.00 at
-/// iteration 1); at ±2.5 m about 16 % of goals are within ε of the start, like nav2d's share.
+/// Half-side of the square goal positions are drawn from by default (m): a 5 × 5 m square
+/// (`env_config.region` sets its side). With the paper's ε = 1 in ‖·‖∞ a ±1 m square made every
+/// goal reached from the start (measured: success 1.00 at iteration 1); at ±2.5 m about 16 % of
+/// goals are within ε of the start, like nav2d's share.
 pub const GOAL_HALF: f32 = 2.5;
 
 /// Torso height of goal states (m): standing on the floor.
@@ -80,6 +81,8 @@ pub struct Ant {
     world: PhysicsWorld,
     initial: WorldSnapshot,
     torso: RigidBodyHandle,
+    /// Half-side of the goal square (m).
+    goal_half: f32,
     /// Multibody joint handle and (child, parent) body of each actuated joint, qpos order.
     joints: Vec<(MultibodyJointHandle, RigidBodyHandle, RigidBodyHandle)>,
     /// The far end of each joint's child limb, in the limb's own frame (its capsule runs from the
@@ -116,6 +119,7 @@ impl Ant {
             epsilon: 1.0,
         };
         apply_common(&mut spec, config)?;
+        let goal_half = super::region_side("ant", config, 2.0 * GOAL_HALF)? / 2.0;
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::new(0.0, 0.0, -9.81);
         world.integration_parameters.dt = DT;
@@ -186,7 +190,7 @@ impl Ant {
             mb.update_rigid_bodies(&mut world.bodies, false);
         }
         let initial = WorldSnapshot::take(&world);
-        Ok(Self { spec, world, initial, torso, joints, limb_ends })
+        Ok(Self { spec, world, initial, torso, goal_half, joints, limb_ends })
     }
 
     /// Every leg segment (thigh, shin) of the current pose projected on the floor, (x, y) of
@@ -334,10 +338,10 @@ impl Env for Ant {
         true
     }
 
-    /// Torso anywhere in the 5 × 5 m square at standing height, upright, joints near init_qpos.
+    /// Torso anywhere in the goal square (5 × 5 m by default) at standing height, upright, joints near init_qpos.
     fn sample_goal(&mut self, rng: &mut Rng, goal: &mut [f32]) {
-        goal[0] = rng.range(-GOAL_HALF, GOAL_HALF);
-        goal[1] = rng.range(-GOAL_HALF, GOAL_HALF);
+        goal[0] = rng.range(-self.goal_half, self.goal_half);
+        goal[1] = rng.range(-self.goal_half, self.goal_half);
         goal[2] = GOAL_HEIGHT;
         goal[3..7].copy_from_slice(&[1.0, 0.0, 0.0, 0.0]);
         let q = init_joint_angles();
