@@ -123,25 +123,35 @@ impl Status {
     }
 }
 
+/// Refuses to resume a run that has nothing left to do: its learner checkpoint has every
+/// iteration and `metrics.jsonl` records the last one. A checkpoint that is complete but whose last
+/// iteration line was lost (a crash between the two) is resumed: the learner writes the line it
+/// kept and finishes at once.
+fn check_resumable(run: &RunDir, iterations: u64) -> Result<()> {
+    let state = run.learner_state();
+    if !state.exists() {
+        return Ok(());
+    }
+    let done: u64 = arcrl_shared::nn::checkpoint::load(&state)?
+        .metadata
+        .get("version")
+        .and_then(|v| v.parse().ok())
+        .with_context(|| format!("{}: no version in the learner checkpoint", state.display()))?;
+    let logged = arcrl_learner::pipeline::last_logged_iteration(run);
+    if done >= iterations && logged >= done {
+        anyhow::bail!(
+            "{} already completed {done} of its {iterations} iterations; continue it with --set iterations=<more>",
+            run.root().display()
+        );
+    }
+    Ok(())
+}
+
 /// Runs `arcrl up`: returns when training ends, a process fails for good, or on Ctrl-C.
 pub fn run(args: UpArgs) -> Result<()> {
     let cfg = resolve(&args)?;
     if let Some(dir) = &args.resume {
-        let state = RunDir::new(dir).learner_state();
-        if state.exists() {
-            let done: u64 = arcrl_shared::nn::checkpoint::load(&state)?
-                .metadata
-                .get("version")
-                .and_then(|v| v.parse().ok())
-                .with_context(|| format!("{}: no version in the learner checkpoint", state.display()))?;
-            if done >= cfg.iterations as u64 {
-                anyhow::bail!(
-                    "{} already completed {done} of its {} iterations; continue it with --set iterations=<more>",
-                    dir.display(),
-                    cfg.iterations
-                );
-            }
-        }
+        check_resumable(&RunDir::new(dir), cfg.iterations as u64)?;
         return run_resolved(cfg, dir, args.verify_zero_copy, args.quiet);
     }
     let run_dir = args.run_dir.clone().unwrap_or_else(|| {
@@ -313,4 +323,35 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
         eprintln!("arcrl up: done, {}", run_dir.display());
     }
     outcome
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use arcrl_learner::checkpoint::{save_learner, Counters};
+    use arcrl_learner::update::{Evaluator, Learner};
+    use arcrl_shared::metrics::MetricsWriter;
+
+    #[test]
+    fn a_complete_run_is_refused_unless_its_last_iteration_line_was_lost() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = RunDir::new(dir.path());
+        std::fs::create_dir_all(run.checkpoints()).unwrap();
+        let cfg = arcrl_shared::config::load("nav2d-wall", &["iterations=3".into()]).unwrap();
+        let mut learner = Learner::new(cfg.clone()).unwrap();
+        learner.version = 3;
+        let evaluator = Evaluator::new(&cfg, 2).unwrap();
+        save_learner(&run.learner_state(), &learner, &evaluator, &Counters::default()).unwrap();
+        let mut metrics = MetricsWriter::open(run.root(), "learner").unwrap();
+        for it in 1..=2 {
+            metrics.write("iteration", it, serde_json::Map::new()).unwrap();
+        }
+        // Checkpointed at 3, logged up to 2: the crash fell between the two; resumable.
+        check_resumable(&run, 3).unwrap();
+        metrics.write("iteration", 3, serde_json::Map::new()).unwrap();
+        let e = check_resumable(&run, 3).unwrap_err().to_string();
+        assert!(e.contains("already completed 3 of its 3"), "{e}");
+        // More iterations asked for: resumable again.
+        check_resumable(&run, 5).unwrap();
+    }
 }
