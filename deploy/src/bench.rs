@@ -329,6 +329,33 @@ fn percentiles_us(v: &mut [f64]) -> (f64, f64) {
     (at(0.5), at(0.99))
 }
 
+/// Side of the square products [`gemm_peak_gflops`] times: large enough for the kernel's full
+/// speed, small enough to stay in cache.
+const PEAK_GEMM_SIDE: usize = 256;
+
+/// This machine's f32 GEMM rate (GFLOP/s) through the kernel φ's layers use (`matrixmultiply`,
+/// single-threaded): on one core, and on every rayon thread at once, one product each. The
+/// ceiling φ's throughput is judged against, measured in the same run.
+fn gemm_peak_gflops(seconds: f64) -> (f64, f64) {
+    use arcrl_shared::nn::gemm::gemm;
+    let n = PEAK_GEMM_SIDE;
+    let rate = |seconds: f64| {
+        let a: Vec<f32> = (0..n * n).map(|i| (i % 7) as f32 * 0.1).collect();
+        let mut c = vec![0.0f32; n * n];
+        gemm(n, n, n, &a, false, &a, false, &mut c, 0.0); // warm-up
+        let (t0, mut products) = (Instant::now(), 0u64);
+        while t0.elapsed().as_secs_f64() < seconds {
+            gemm(n, n, n, &a, false, &a, false, &mut c, 0.0);
+            std::hint::black_box(&c);
+            products += 1;
+        }
+        products as f64 * 2.0 * (n * n * n) as f64 / t0.elapsed().as_secs_f64() / 1e9
+    };
+    let one = rate(seconds);
+    let all: f64 = rayon::broadcast(|_| rate(seconds)).into_iter().sum();
+    (one, all)
+}
+
 fn bench_phi(json: bool, batches: &[usize], sd: usize, seconds: f64) -> Result<()> {
     use arcrl_repserver::service::{PhiModel, PhiService};
     use arcrl_shared::ipc::{Limits, Transport};
@@ -350,6 +377,16 @@ fn bench_phi(json: bool, batches: &[usize], sd: usize, seconds: f64) -> Result<(
     let start = Instant::now();
     while client.query(&vec![0.0; sd], Duration::from_millis(200)).is_err() {
         anyhow::ensure!(start.elapsed() < Duration::from_secs(10), "the φ server did not come up");
+    }
+    let (peak_one, peak_all) = gemm_peak_gflops(seconds.max(0.5));
+    // φ's forward pass: 2 · d_in · d_out per layer and state (biases and ReLUs are noise beside it).
+    let flops_per_state: f64 = net.sizes.windows(2).map(|w| 2.0 * (w[0] * w[1]) as f64).sum();
+    if !json {
+        println!(
+            "f32 GEMM peak here ({PEAK_GEMM_SIDE}³ products): {peak_one:.1} GFLOP/s on one core, {peak_all:.1} on {} threads; φ costs {:.1} kFLOP a state",
+            rayon::current_num_threads(),
+            flops_per_state / 1e3
+        );
     }
     if !json {
         println!(
@@ -391,10 +428,19 @@ fn bench_phi(json: bool, batches: &[usize], sd: usize, seconds: f64) -> Result<(
                 serde_json::json!({"bench": "phi", "batch": b, "state_dim": sd, "latent_dim": net.output_dim(),
                     "hidden": cfg.hidden, "requests": rtt.len(), "p50_us": p50, "p99_us": p99,
                     "states_per_sec": sps, "local_p50_us": lp50, "local_states_per_sec": lsps,
-                    "ratio_to_local": sps / lsps, "server": "own thread and node of this process"})
+                    "ratio_to_local": sps / lsps, "server": "own thread and node of this process",
+                    "flops_per_state": flops_per_state, "gflops": sps * flops_per_state / 1e9,
+                    "gemm_peak_one_core_gflops": peak_one, "gemm_peak_all_cores_gflops": peak_all,
+                    "fraction_of_all_cores_peak": sps * flops_per_state / 1e9 / peak_all,
+                    "local_fraction_of_one_core_peak": lsps * flops_per_state / 1e9 / peak_one})
             );
         } else {
-            println!("{b:>7} {p50:>10.1} {p99:>10.1} {sps:>14.0} {lsps:>14.0} {:>8.2}", sps / lsps);
+            let frac = sps * flops_per_state / 1e9 / peak_all;
+            let lfrac = lsps * flops_per_state / 1e9 / peak_one;
+            println!(
+                "{b:>7} {p50:>10.1} {p99:>10.1} {sps:>14.0} {lsps:>14.0} {:>8.2}  served {frac:.2} of the all-core peak, local {lfrac:.2} of one core's",
+                sps / lsps
+            );
         }
     }
     drop(client);
