@@ -111,11 +111,8 @@ pub fn run_with(cfg: TrainConfig, actor_id: u32, incarnation: u32, run_dir: &std
             publisher.loan_slice_uninit(layout.len()).map_err(|e| anyhow::anyhow!("rollout loan: {e:?}"))?;
         // Zero-fill once so the payload is initialised memory; `collect` then overwrites every float.
         let mut sample = sample.write_from_fn(|_| 0.0f32);
-        let inputs = match &phi {
-            Some(p) => p.map(),
-            None if cfg.policy_input == PolicyInput::State => InputMap::State,
-            None => InputMap::StateGoal,
-        };
+        let inputs = InputMap::of(cfg.policy_input, phi.as_ref().and_then(InputPhi::phi))
+            .expect("φ arrived before acting");
         collect(&mut envs, &policy, theta, inputs, false, &mut rng, &mut work, sample.payload_mut())
             .context("rollout")?;
         let sum = checksum(sample.payload());
@@ -169,9 +166,8 @@ impl InputPhi {
         Ok(self.params.is_some())
     }
 
-    /// The input map (after [`InputPhi::ready`] said yes).
-    fn map(&self) -> InputMap<'_> {
-        let (net, _) = self.client.network();
-        InputMap::Phi { net, params: self.params.as_deref().expect("φ arrived before acting") }
+    /// φ's network and the kept parameters, once [`InputPhi::ready`] said yes.
+    fn phi(&self) -> Option<(&arcrl_shared::nn::Mlp, &[f32])> {
+        self.params.as_deref().map(|p| (self.client.network().0, p))
     }
 }

@@ -312,11 +312,8 @@ fn prepare(args: &RenderArgs) -> Result<Scene> {
         PolicyInput::Phi => Some(run_phi(&run, &cfg)?),
         _ => None,
     };
-    let inputs = match (&input_phi, cfg.policy_input) {
-        (Some((net, p)), _) => InputMap::Phi { net, params: p },
-        (None, PolicyInput::State) => InputMap::State,
-        (None, _) => InputMap::StateGoal,
-    };
+    let phi = input_phi.as_ref().map(|(net, p)| (net, p.as_slice()));
+    let inputs = InputMap::of(cfg.policy_input, phi).expect("a run that sees φ(s) has its φ loaded");
     let view = view(&cfg)?;
     let seed = args.seed.unwrap_or(cfg.seed);
     let (spec, episodes) =

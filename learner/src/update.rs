@@ -7,7 +7,6 @@
 use crate::gae::{gae, normalize};
 use crate::trpo::{PolicyBatch, Trpo, TrpoStats};
 use crate::value::ValueFunction;
-use arcrl_shared::config::PolicyInput;
 use arcrl_shared::config::TrainConfig;
 use arcrl_shared::env::nav2d::BLOCKED_DETOUR;
 use arcrl_shared::env::{make_env, EnvBatch, EnvConfig, EnvSpec};
@@ -132,13 +131,8 @@ impl Learner {
 
     /// What the policy sees of a step; None while `policy_input = "phi"` waits for its φ.
     pub fn input_map(&self) -> Option<InputMap<'_>> {
-        match self.cfg.policy_input {
-            PolicyInput::StateGoal => Some(InputMap::StateGoal),
-            PolicyInput::State => Some(InputMap::State),
-            PolicyInput::Phi => {
-                self.input_phi.as_ref().map(|p| InputMap::Phi { net: &p.net, params: &p.params })
-            }
-        }
+        let phi = self.input_phi.as_ref().map(|p| (&p.net, p.params.as_slice()));
+        InputMap::of(self.cfg.policy_input, phi)
     }
 
     /// One iteration on `batches` (each read in place); the policy version advances by one.

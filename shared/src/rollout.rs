@@ -17,6 +17,7 @@
 //! A policy that sees something else of a step (s alone, or φ(s) of a frozen encoder: the
 //! downstream policies of the paper's §6.6) names it with an [`InputMap`].
 
+use crate::config::PolicyInput;
 use crate::env::{EnvBatch, EnvError, EnvSpec};
 use crate::nn::gaussian::log_prob;
 use crate::nn::{Dense, GaussianPolicy, InferScratch, Mlp, MlpWork, Rows};
@@ -200,7 +201,17 @@ pub enum InputMap<'a> {
     },
 }
 
-impl InputMap<'_> {
+impl<'a> InputMap<'a> {
+    /// The map a run's `policy_input` names, given its φ when it has one; None for `phi`
+    /// before the φ arrived.
+    pub fn of(input: PolicyInput, phi: Option<(&'a Mlp, &'a [f32])>) -> Option<Self> {
+        match input {
+            PolicyInput::StateGoal => Some(InputMap::StateGoal),
+            PolicyInput::State => Some(InputMap::State),
+            PolicyInput::Phi => phi.map(|(net, params)| InputMap::Phi { net, params }),
+        }
+    }
+
     /// Floats per input row for states of `state_dim` and goals of `goal_dim`.
     pub fn width(&self, state_dim: usize, goal_dim: usize) -> usize {
         match self {
