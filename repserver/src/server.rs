@@ -91,6 +91,8 @@ struct Server {
 /// iceoryx2 prefix (the source's config says which).
 struct Follower {
     weights: WeightsSubscriber,
+    /// The φ network whose parameters arrive (this server's own).
+    net: arcrl_shared::nn::Mlp,
     /// The source's node the subscription belongs to.
     _transport: Transport,
     /// Where the source is, for messages.
@@ -98,7 +100,7 @@ struct Follower {
 }
 
 impl Follower {
-    fn open(cfg: &TrainConfig) -> Result<Self> {
+    fn open(cfg: &TrainConfig, net: arcrl_shared::nn::Mlp) -> Result<Self> {
         let source = RunDir::new(&cfg.downstream.phi_from);
         let path = source.config();
         let source_cfg = arcrl_shared::config::load(&path.display().to_string(), &[])
@@ -112,7 +114,7 @@ impl Follower {
         let limits = Limits { actors: source_cfg.pipeline.actors };
         let t = Transport::new(&source_cfg.pipeline.prefix, "repserver-follower", limits)?;
         let weights = t.weights_subscriber("arcrl/phi/weights")?;
-        Ok(Self { weights, _transport: t, source: cfg.downstream.phi_from.clone() })
+        Ok(Self { weights, net, _transport: t, source: cfg.downstream.phi_from.clone() })
     }
 }
 
@@ -149,7 +151,8 @@ impl Server {
         metrics.go_live(&t)?;
         let policy_shape = GaussianPolicy::new(cfg.policy_input_dim(&spec), ad, &cfg.policy_hidden);
 
-        let follow = if cfg.downstream.follow { Some(Follower::open(cfg)?) } else { None };
+        let follow =
+            if cfg.downstream.follow { Some(Follower::open(cfg, repr.encoder().clone())?) } else { None };
         let initial = PhiModel { version, net: repr.encoder().clone(), params: repr.params().to_vec() };
         ipc::publish_weights(&phi_pub, &initial.params, version, 0)?;
         let service = PhiService::start(&cfg.pipeline.prefix, limits, sd, rc.max_request_states, initial)?;
@@ -247,8 +250,7 @@ impl Server {
     /// serves it: checkpoint, then publish (without the source's final flag: this run goes on).
     fn relay(&mut self) -> Result<()> {
         let Some(f) = &self.follow else { return Ok(()) };
-        let net = self.service_net();
-        let Some((h, params)) = ipc::receive_weights(&f.weights, net.num_params())? else { return Ok(()) };
+        let Some((h, params)) = ipc::receive_weights(&f.weights, f.net.num_params())? else { return Ok(()) };
         if h.version <= self.version {
             return Ok(());
         }
@@ -260,11 +262,12 @@ impl Server {
             return Ok(());
         }
         let phi = self.run.phi();
-        save_phi(&phi, &net, &params, h.version).with_context(|| format!("checkpoint {}", phi.display()))?;
+        save_phi(&phi, &f.net, &params, h.version)
+            .with_context(|| format!("checkpoint {}", phi.display()))?;
         ipc::publish_weights(&self.phi_pub, &params, h.version, 0)?;
         let previous = self.version;
         self.version = h.version;
-        self.service.publish(PhiModel { version: h.version, net, params });
+        self.service.publish(PhiModel { version: h.version, net: f.net.clone(), params });
         self.metrics.write(
             "relay",
             h.version,
@@ -272,14 +275,6 @@ impl Server {
         )?;
         eprintln!("repserver: relayed φ v{} from the live source {} (was v{previous})", h.version, f.source);
         Ok(())
-    }
-
-    /// The φ network this server serves.
-    fn service_net(&self) -> arcrl_shared::nn::Mlp {
-        match &self.parked {
-            Some((repr, _)) => repr.encoder().clone(),
-            None => arcrl_shared::repr::phi_network(self.inbox.spec.state_dim, &self.rc),
-        }
     }
 
     /// Writes φ, the server's whole state and the dataset, each atomically.
