@@ -126,14 +126,21 @@ pub fn obstacles(cfg: &TrainConfig) -> Result<Vec<Shape>> {
     Ok(layout_shapes.into_iter().chain(task_disc(cfg)?).collect())
 }
 
+/// Reach-while-avoid's layout, for runs of that task.
+fn task_geometry(cfg: &TrainConfig) -> Result<Option<Geometry>> {
+    match cfg.env_config.task {
+        Some(Task::ReachAvoid) => Ok(Some(Geometry::for_env(&cfg.env, cfg.env_config.region)?)),
+        None => Ok(None),
+    }
+}
+
 /// Reach-while-avoid's disc, for runs of that task.
 fn task_disc(cfg: &TrainConfig) -> Result<Option<Shape>> {
-    if cfg.env_config.task != Some(Task::ReachAvoid) {
-        return Ok(None);
-    }
-    let env = make_env(&cfg.env, &cfg.env_config)?;
-    let g = Geometry::for_env(env.spec().name, cfg.env_config.region)?;
-    Ok(Some(Shape::Disc { x: g.disc_centre[0], y: g.disc_centre[1], r: g.disc_radius }))
+    Ok(task_geometry(cfg)?.map(|g| Shape::Disc {
+        x: g.disc_centre[0],
+        y: g.disc_centre[1],
+        r: g.disc_radius,
+    }))
 }
 
 /// Half side of the wheeled car's region (its boundary walls stand just outside it).
@@ -175,12 +182,7 @@ fn view(cfg: &TrainConfig) -> Result<View> {
         }
         _ => (None, None),
     };
-    let goal_radius = match cfg.env_config.task {
-        Some(Task::ReachAvoid) => {
-            Some(Geometry::for_env(env.spec().name, cfg.env_config.region)?.success_radius)
-        }
-        None => None,
-    };
+    let goal_radius = task_geometry(cfg)?.map(|g| g.success_radius);
     Ok(View { pos, heading, border, obstacles: obstacles(cfg)?, goal_radius })
 }
 

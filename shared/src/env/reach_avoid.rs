@@ -57,18 +57,19 @@ impl Geometry {
 
     /// The geometry for base environment `env` in a region of side `region` metres (None: the
     /// environment's default), or why the task does not exist there.
-    pub fn for_env(env: &'static str, region: Option<f32>) -> Result<Self, EnvError> {
+    pub fn for_env(env: &str, region: Option<f32>) -> Result<Self, EnvError> {
         match env {
             "ant" => Ok(Self::scaled(1.0)),
             "wheeled" => {
                 let side = region.unwrap_or(super::wheeled::DEFAULT_REGION);
                 Ok(Self::scaled(side / ANT_GOAL_SQUARE))
             }
-            _ => Err(EnvError::Config {
-                env,
+            other => Err(EnvError::Config {
+                env: "reach-avoid",
                 key: "task",
-                reason: "reach-avoid is defined for `ant` and `wheeled` (open floor, a centre of mass)"
-                    .into(),
+                reason: format!(
+                    "reach-avoid is defined for `ant` and `wheeled` (open floor, a centre of mass), not `{other}`"
+                ),
             }),
         }
     }
