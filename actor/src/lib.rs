@@ -11,7 +11,6 @@ use arcrl_shared::config::{PolicyInput, ProcessArgs, TrainConfig};
 use arcrl_shared::env::{make_env, EnvBatch};
 use arcrl_shared::ipc::{self, Limits, RolloutHeader, Transport, Waiter, Wake, WeightsHeader};
 use arcrl_shared::metrics::{fields, MetricsWriter};
-use arcrl_shared::nn::GaussianPolicy;
 use arcrl_shared::phi::PhiClient;
 use arcrl_shared::rng::Rng;
 use arcrl_shared::rollout::{checksum, collect, CollectWork, InputMap, RolloutLayout};
@@ -50,7 +49,7 @@ pub fn run_with(cfg: TrainConfig, actor_id: u32, incarnation: u32, run_dir: &std
     let seed = actor_seed(cfg.seed, actor_id, incarnation);
     let mut envs = EnvBatch::new(n, seed, || make_env(&cfg.env, &cfg.env_config))?;
     let spec = envs.spec().clone();
-    let policy = GaussianPolicy::new(cfg.policy_input_dim(&spec), spec.action_dim, &cfg.policy_hidden);
+    let policy = cfg.policy(&spec);
     let layout = RolloutLayout::for_spec(&spec, n);
     let limits = Limits { actors: cfg.pipeline.actors };
     let t = Transport::new(&cfg.pipeline.prefix, &format!("actor-{actor_id}"), limits)?;

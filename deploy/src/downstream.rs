@@ -136,6 +136,13 @@ pub fn prepare(mut cfg: TrainConfig, run_dir: &Path) -> Result<TrainConfig> {
         let policy = source.policy();
         let (p, _, version) =
             load_policy(&policy).with_context(|| format!("the source's GCP {}", policy.display()))?;
+        if !p.is_gaussian() {
+            bail!(
+                "{}: the source's policy is categorical ({:?}); a downstream run starts from a Gaussian GCP",
+                policy.display(),
+                p.head
+            );
+        }
         if p.mean.input_dim() != spec.state_dim + spec.goal_dim {
             bail!(
                 "{}: the GCP takes inputs of dimension {}, {} gives state + goal = {}",
@@ -164,7 +171,7 @@ fn copy(from: &Path, to: &Path) -> Result<()> {
 mod tests {
     use super::*;
     use arcrl_shared::nn::checkpoint::save_policy;
-    use arcrl_shared::nn::{Activation, GaussianPolicy, Mlp};
+    use arcrl_shared::nn::{Activation, Mlp, Policy};
     use arcrl_shared::phi::save_phi;
     use arcrl_shared::rng::Rng;
 
@@ -176,7 +183,7 @@ mod tests {
         let mut cfg = config::load("nav2d-wall", &[]).unwrap();
         cfg.policy_hidden = vec![8, 8];
         std::fs::write(src.config(), toml::to_string(&cfg).unwrap()).unwrap();
-        let policy = GaussianPolicy::new(4, 2, &cfg.policy_hidden);
+        let policy = Policy::gaussian(4, 2, &cfg.policy_hidden);
         let params = policy.init(&mut Rng::new(1));
         save_policy(&src.policy(), &policy, &params, 7).unwrap();
         let phi = phi_network(2, &cfg.repr);

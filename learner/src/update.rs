@@ -10,7 +10,7 @@ use crate::value::ValueFunction;
 use arcrl_shared::config::TrainConfig;
 use arcrl_shared::env::nav2d::BLOCKED_DETOUR;
 use arcrl_shared::env::{make_env, EnvBatch, EnvConfig, EnvSpec};
-use arcrl_shared::nn::{GaussianPolicy, Mlp, MlpWork, Parts};
+use arcrl_shared::nn::{Mlp, MlpWork, Parts, Policy};
 use arcrl_shared::rng::Rng;
 use arcrl_shared::rollout::{
     collect, CollectWork, InputMap, MappedInputs, PolicyInputs, RolloutLayout, RolloutView,
@@ -83,7 +83,7 @@ pub struct Learner {
     /// Environment facts.
     pub spec: EnvSpec,
     /// Policy shape.
-    pub policy: GaussianPolicy,
+    pub policy: Policy,
     /// Policy parameters.
     pub params: Vec<f32>,
     /// Value baseline.
@@ -105,11 +105,12 @@ pub struct Learner {
 }
 
 impl Learner {
-    /// A fresh learner (policy at Σ = I, mean ≈ 0) for a validated config.
+    /// A fresh learner (Gaussian policy at Σ = I, mean ≈ 0; categorical near-uniform) for a
+    /// validated config.
     pub fn new(cfg: TrainConfig) -> anyhow::Result<Self> {
         let spec = make_env(&cfg.env, &cfg.env_config)?.spec().clone();
         let mut rng = Rng::stream(cfg.seed, u64::MAX);
-        let policy = GaussianPolicy::new(cfg.policy_input_dim(&spec), spec.action_dim, &cfg.policy_hidden);
+        let policy = cfg.policy(&spec);
         let params = policy.init(&mut rng);
         let value = ValueFunction::new(policy.input_dim(), &cfg.value, &mut rng);
         Ok(Self {
@@ -277,7 +278,7 @@ impl Evaluator {
     /// policy seeing each step through `inputs`.
     pub fn evaluate(
         &mut self,
-        policy: &GaussianPolicy,
+        policy: &Policy,
         params: &[f32],
         inputs: InputMap,
     ) -> anyhow::Result<Evaluation> {
@@ -310,7 +311,7 @@ struct EpisodeStats {
 /// One deterministic episode in each of `envs`.
 fn run_episodes(
     envs: &mut EnvBatch,
-    policy: &GaussianPolicy,
+    policy: &Policy,
     params: &[f32],
     inputs: InputMap,
     rng: &mut Rng,

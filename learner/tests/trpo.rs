@@ -6,11 +6,11 @@ use arcrl_learner::trpo::{PolicyBatch, Trpo};
 use arcrl_shared::config;
 use arcrl_shared::config::TrpoConfig;
 use arcrl_shared::nn::gaussian::kl;
-use arcrl_shared::nn::{Dense, GaussianPolicy, MlpWork, Parts};
+use arcrl_shared::nn::{Dense, MlpWork, Parts, Policy};
 use arcrl_shared::rng::Rng;
 
 struct Fixture {
-    policy: GaussianPolicy,
+    policy: Policy,
     params: Vec<f32>,
     inputs: Vec<f32>,
     actions: Vec<f32>,
@@ -20,7 +20,7 @@ struct Fixture {
 
 /// Samples drawn from the policy, advantages favouring actions close to the mean.
 fn fixture() -> Fixture {
-    let policy = GaussianPolicy::new(3, 2, &[8, 6]);
+    let policy = Policy::gaussian(3, 2, &[8, 6]);
     let mut rng = Rng::new(21);
     let mut params = policy.init(&mut rng);
     // A less trivial mean network than the near-zero initial output layer.
@@ -225,4 +225,196 @@ fn a_log_std_floor_holds_and_the_step_stays_inside_the_trust_region() {
     let stats = Trpo::default().step(&f.policy, &mut floored, &batch, &cfg);
     assert!(stats.accepted && stats.kl <= cfg.max_kl, "{stats:?}");
     assert!(floored[nm..].iter().all(|&ls| ls >= floor), "{:?}", &floored[nm..]);
+}
+
+// ---- The categorical head ----
+
+/// k = 3 options; the best one depends on which of 4 contexts (one-hot inputs) the row shows.
+const CONTEXTS: usize = 4;
+const CLASSES: usize = 3;
+const BEST: [usize; CONTEXTS] = [0, 1, 2, 1];
+
+fn one_hot(c: usize) -> [f32; CONTEXTS] {
+    let mut x = [0.0; CONTEXTS];
+    x[c] = 1.0;
+    x
+}
+
+/// `rows` one-hot contexts (cycling), options drawn from the policy at `params`, and advantages
+/// reward − mean reward (reward 1 for the context's best option).
+struct Bandit {
+    inputs: Vec<f32>,
+    actions: Vec<f32>,
+    advantages: Vec<f32>,
+    rows: usize,
+}
+
+fn bandit(policy: &Policy, params: &[f32], rows: usize, rng: &mut Rng) -> Bandit {
+    let inputs: Vec<f32> = (0..rows).flat_map(|i| one_hot(i % CONTEXTS)).collect();
+    let mut logits = vec![0.0; rows * CLASSES];
+    policy.forward(params, &inputs, rows, &mut MlpWork::default(), &mut logits);
+    let mut actions = vec![0.0; rows];
+    policy.sample(params, &logits, rng, &mut actions);
+    let rewards: Vec<f32> =
+        (0..rows).map(|i| (actions[i] as usize == BEST[i % CONTEXTS]) as u8 as f32).collect();
+    let mean = rewards.iter().sum::<f32>() / rows as f32;
+    Bandit { inputs, actions, advantages: rewards.iter().map(|r| r - mean).collect(), rows }
+}
+
+fn bandit_batch<'a>(b: &'a Bandit, inputs: &'a Dense<'a>) -> PolicyBatch<'a> {
+    PolicyBatch {
+        inputs,
+        actions: Parts::single(&b.actions, 1),
+        advantages: &b.advantages,
+        behaviour_log_prob: None,
+    }
+}
+
+/// The categorical policy of the hierarchical task's shape (2 × 50 tanh), moved away from
+/// uniform so that the Fisher matrix is not the same for every row.
+fn categorical_policy(seed: u64, spread: f32) -> (Policy, Vec<f32>) {
+    let policy = Policy::categorical(CONTEXTS, CLASSES, &[50, 50]);
+    let mut rng = Rng::new(seed);
+    let mut params = policy.init(&mut rng);
+    params.iter_mut().for_each(|p| *p += rng.range(-spread, spread));
+    (policy, params)
+}
+
+/// softmax probabilities of each context's options, in f64 by the reference forward pass.
+fn context_probs(policy: &Policy, params: &[f64]) -> Vec<Vec<f64>> {
+    (0..CONTEXTS)
+        .map(|c| {
+            let x: Vec<f64> = one_hot(c).iter().map(|&v| v as f64).collect();
+            let l = policy.mean.reference_forward_f64(params, &x);
+            let z: f64 = l.iter().map(|v| v.exp()).sum();
+            l.iter().map(|v| v.exp() / z).collect()
+        })
+        .collect()
+}
+
+/// Mean over `rows` (cycling contexts) of KL(p_old ‖ p_new), in f64.
+fn categorical_mean_kl_f64(policy: &Policy, p_old: &[f64], p_new: &[f64], rows: usize) -> f64 {
+    let (a, b) = (context_probs(policy, p_old), context_probs(policy, p_new));
+    let per_context: Vec<f64> =
+        (0..CONTEXTS).map(|c| a[c].iter().zip(&b[c]).map(|(p, q)| p * (p.ln() - q.ln())).sum()).collect();
+    (0..rows).map(|i| per_context[i % CONTEXTS]).sum::<f64>() / rows as f64
+}
+
+fn to64(x: &[f32]) -> Vec<f64> {
+    x.iter().map(|&v| v as f64).collect()
+}
+
+#[test]
+fn categorical_fisher_vector_product_matches_the_kl_hessian() {
+    let (policy, params) = categorical_policy(31, 0.3);
+    let rows = 64;
+    let inputs: Vec<f32> = (0..rows).flat_map(|i| one_hot(i % CONTEXTS)).collect();
+    let n = policy.num_params();
+    assert_eq!(n, policy.mean.num_params(), "no log-σ block");
+    let mut rng = Rng::new(4);
+    let u: Vec<f32> = (0..n).map(|_| rng.range(-1.0, 1.0)).collect();
+    let v: Vec<f32> = (0..n).map(|_| rng.range(-1.0, 1.0)).collect();
+    let mut trpo = Trpo::default();
+    trpo.prime(&policy, &params, &Dense::new(&inputs, CONTEXTS));
+    let mut fv = vec![0.0; n];
+    trpo.fvp(&policy, &params, rows, 0.0, &v, &mut fv);
+    let ufv: f64 = u.iter().zip(&fv).map(|(a, b)| *a as f64 * *b as f64).sum();
+    // uᵀ H v = ∂²/∂a∂b KL(θ, θ + a u + b v) at 0, by central differences in f64.
+    let p = to64(&params);
+    let h = 1e-3;
+    let at = |a: f64, b: f64| {
+        let q: Vec<f64> =
+            p.iter().zip(u.iter().zip(&v)).map(|(p, (u, v))| p + a * *u as f64 + b * *v as f64).collect();
+        categorical_mean_kl_f64(&policy, &p, &q, rows)
+    };
+    let fd = (at(h, h) - at(h, -h) - at(-h, h) + at(-h, -h)) / (4.0 * h * h);
+    assert!(fd.abs() > 1e-3, "a test direction with curvature: {fd}");
+    assert!((ufv - fd).abs() < 1e-3 * (1.0 + fd.abs()), "uᵀFv = {ufv}, finite differences {fd}");
+    // Damping adds λ v.
+    let mut damped = vec![0.0; n];
+    trpo.fvp(&policy, &params, rows, 0.5, &v, &mut damped);
+    for i in 0..n {
+        assert!((damped[i] - fv[i] - 0.5 * v[i]).abs() < 1e-5);
+    }
+}
+
+#[test]
+fn a_categorical_trpo_step_raises_the_best_options_inside_the_trust_region() {
+    let (policy, params) = categorical_policy(5, 0.0);
+    let b = bandit(&policy, &params, 512, &mut Rng::new(8));
+    let inputs = Dense::new(&b.inputs, CONTEXTS);
+    let cfg = TrpoConfig::default();
+    let mut new = params.clone();
+    let stats = Trpo::default().step(&policy, &mut new, &bandit_batch(&b, &inputs), &cfg);
+    assert!(stats.accepted && stats.surrogate_after > stats.surrogate_before, "{stats:?}");
+    let (p_old, p_new) = (to64(&params), to64(&new));
+    let kl_new = categorical_mean_kl_f64(&policy, &p_old, &p_new, b.rows);
+    assert!(kl_new <= cfg.max_kl as f64 * 1.001, "KL {kl_new} exceeds δ = {}", cfg.max_kl);
+    assert!(kl_new > 0.1 * cfg.max_kl as f64, "step far inside the trust region: {kl_new}");
+    assert!((kl_new - stats.kl as f64).abs() < 1e-4, "reported KL {} vs {kl_new}", stats.kl);
+    let (before, after) = (context_probs(&policy, &p_old), context_probs(&policy, &p_new));
+    for c in 0..CONTEXTS {
+        let (pb, pa) = (before[c][BEST[c]], after[c][BEST[c]]);
+        assert!(pa > pb + 0.01, "context {c}: p(best) {pb} → {pa}");
+    }
+    // The reported entropy is the batch's mean entropy after the step.
+    let h: f64 =
+        (0..b.rows).map(|i| -after[i % CONTEXTS].iter().map(|p| p * p.ln()).sum::<f64>()).sum::<f64>()
+            / b.rows as f64;
+    assert!((h - stats.entropy as f64).abs() < 1e-4, "reported entropy {} vs {h}", stats.entropy);
+}
+
+#[test]
+fn the_entropy_term_alone_pushes_a_categorical_towards_uniform() {
+    // Zero advantages: only β·H is left in the objective, so the step must raise the entropy.
+    let (policy, params) = categorical_policy(6, 0.4);
+    let mut b = bandit(&policy, &params, 256, &mut Rng::new(2));
+    b.advantages.iter_mut().for_each(|a| *a = 0.0);
+    let inputs = Dense::new(&b.inputs, CONTEXTS);
+    let cfg = TrpoConfig { entropy_coef: 1.0, ..TrpoConfig::default() };
+    let mut new = params.clone();
+    let stats = Trpo::default().step(&policy, &mut new, &bandit_batch(&b, &inputs), &cfg);
+    assert!(stats.accepted && stats.kl <= cfg.max_kl, "{stats:?}");
+    let entropy = |p: &[f32]| -> f64 {
+        let probs = context_probs(&policy, &to64(p));
+        probs.iter().map(|q| -q.iter().map(|p| p * p.ln()).sum::<f64>()).sum::<f64>() / CONTEXTS as f64
+    };
+    let (h_old, h_new) = (entropy(&params), entropy(&new));
+    assert!(h_new > h_old + 1e-3, "entropy {h_old} → {h_new}");
+    assert!((stats.surrogate_before as f64 - h_old).abs() < 1e-4, "{stats:?} vs H {h_old}");
+    // The Gaussian-only log-σ floor must not touch a categorical's parameters.
+    let floored_cfg = TrpoConfig { min_log_std: Some(10.0), ..cfg };
+    let mut floored = params.clone();
+    Trpo::default().step(&policy, &mut floored, &bandit_batch(&b, &inputs), &floored_cfg);
+    assert_eq!(floored, new, "min_log_std changed a categorical step");
+}
+
+#[test]
+fn a_few_categorical_trpo_steps_learn_the_contextual_bandit() {
+    let (policy, mut params) = categorical_policy(7, 0.0);
+    let mut rng = Rng::new(12);
+    let cfg = TrpoConfig { max_kl: 0.05, ..TrpoConfig::default() };
+    let mut trpo = Trpo::default();
+    let p_best = |params: &[f32]| -> f64 {
+        let probs = context_probs(&policy, &to64(params));
+        (0..CONTEXTS).map(|c| probs[c][BEST[c]]).sum::<f64>() / CONTEXTS as f64
+    };
+    let start = p_best(&params);
+    for _ in 0..15 {
+        let b = bandit(&policy, &params, 256, &mut rng);
+        let inputs = Dense::new(&b.inputs, CONTEXTS);
+        let stats = trpo.step(&policy, &mut params, &bandit_batch(&b, &inputs), &cfg);
+        assert!(stats.kl <= cfg.max_kl, "{stats:?}");
+    }
+    let end = p_best(&params);
+    eprintln!("contextual bandit: mean p(best option) {start:.3} → {end:.3}");
+    assert!((start - 1.0 / CLASSES as f64).abs() < 0.01, "start not near uniform: {start}");
+    assert!(end > 0.9, "mean p(best option) {start} → {end}");
+    // And the deterministic choice is the best option in every context.
+    let inputs: Vec<f32> = (0..CONTEXTS).flat_map(one_hot).collect();
+    let mut logits = vec![0.0; CONTEXTS * CLASSES];
+    policy.forward(&params, &inputs, CONTEXTS, &mut MlpWork::default(), &mut logits);
+    let mut modes = vec![0.0; CONTEXTS];
+    policy.mode(&logits, &mut modes);
+    assert_eq!(modes, BEST.map(|b| b as f32));
 }

@@ -11,7 +11,7 @@
 
 use arcrl_shared::nn::gaussian::kl;
 use arcrl_shared::nn::gemm::gemm;
-use arcrl_shared::nn::{GaussianPolicy, MlpWork, Rows};
+use arcrl_shared::nn::{MlpWork, Policy, Rows};
 use rayon::prelude::*;
 
 /// concat(s_m, g_i) for row `i · M + m`, goals `i0..i0 + n`.
@@ -47,7 +47,8 @@ const GOAL_BLOCK: usize = 40;
 
 /// Action profiles `N × (M · act_dim)`: μ(s_m, g_i) / (σ √M), goals `goals` (`N × goal_dim`),
 /// states `states` (`M × state_dim`).
-pub fn action_profiles(policy: &GaussianPolicy, params: &[f32], states: &[f32], goals: &[f32]) -> Vec<f32> {
+pub fn action_profiles(policy: &Policy, params: &[f32], states: &[f32], goals: &[f32]) -> Vec<f32> {
+    gaussian_only(policy);
     let ad = policy.act_dim;
     let sd = state_dim(policy, states, goals);
     let gd = policy.input_dim() - sd;
@@ -66,8 +67,18 @@ pub fn action_profiles(policy: &GaussianPolicy, params: &[f32], states: &[f32], 
     profiles
 }
 
+/// D_act here is the Gaussian closed form (means over σ); a categorical policy has no log σ and
+/// its outputs are logits, so the profiles would be silently wrong: refuse it.
+fn gaussian_only(policy: &Policy) {
+    assert!(
+        policy.is_gaussian(),
+        "D_act is computed from Gaussian KLs; a categorical policy ({:?}) is not supported",
+        policy.head
+    );
+}
+
 /// The state dimension implied by equal-dimension states and goals (goal space = state space).
-fn state_dim(policy: &GaussianPolicy, states: &[f32], goals: &[f32]) -> usize {
+fn state_dim(policy: &Policy, states: &[f32], goals: &[f32]) -> usize {
     let din = policy.input_dim();
     assert!(din.is_multiple_of(2), "D_act needs goal space = state space (input {din})");
     let sd = din / 2;
@@ -83,7 +94,7 @@ const GEMM_BLOCK: usize = 128;
 
 /// The N × N actionable-distance matrix of `goals` (`N × state_dim`) averaged over `states`
 /// (`M × state_dim`), for the policy at `params` (state-independent Σ; exact up to rounding).
-pub fn dact(policy: &GaussianPolicy, params: &[f32], states: &[f32], goals: &[f32]) -> Vec<f32> {
+pub fn dact(policy: &Policy, params: &[f32], states: &[f32], goals: &[f32]) -> Vec<f32> {
     let p = action_profiles(policy, params, states, goals);
     let sd = state_dim(policy, states, goals);
     let n = goals.len() / sd;
@@ -106,7 +117,8 @@ pub fn dact(policy: &GaussianPolicy, params: &[f32], states: &[f32], goals: &[f3
 
 /// D_act by the general closed form, pair by pair: KL both ways between the Gaussians at every
 /// state, whatever Σ is. O(N² M); for tests and for policies with a state-dependent Σ.
-pub fn dact_general(policy: &GaussianPolicy, params: &[f32], states: &[f32], goals: &[f32]) -> Vec<f32> {
+pub fn dact_general(policy: &Policy, params: &[f32], states: &[f32], goals: &[f32]) -> Vec<f32> {
+    gaussian_only(policy);
     let sd = state_dim(policy, states, goals);
     let (m, n, ad) = (states.len() / sd, goals.len() / sd, policy.act_dim);
     let (_, log_std) = policy.split(params);

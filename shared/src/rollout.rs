@@ -19,8 +19,7 @@
 
 use crate::config::PolicyInput;
 use crate::env::{EnvBatch, EnvError, EnvSpec};
-use crate::nn::gaussian::log_prob;
-use crate::nn::{Dense, GaussianPolicy, InferScratch, Mlp, MlpWork, Rows};
+use crate::nn::{Dense, InferScratch, Mlp, MlpWork, Policy, Rows};
 use crate::rng::Rng;
 
 /// Shape of one rollout batch; everything else (section offsets, length) follows from it.
@@ -267,7 +266,8 @@ impl MappedInputs {
 #[derive(Default)]
 pub struct CollectWork {
     work: MlpWork,
-    means: Vec<f32>,
+    /// The policy's outputs at the current step: means (Gaussian) or logits (categorical).
+    outputs: Vec<f32>,
     features: Vec<f32>,
     scratch: InferScratch,
 }
@@ -300,11 +300,12 @@ impl Rows for StepInputs<'_> {
 /// Rolls out one episode in every environment of `envs` with the policy at `params`, which sees
 /// each step through `inputs`, writing the batch straight into `out` (length
 /// [`RolloutLayout::len`] for `envs.len()` trajectories of the horizon). `deterministic` takes the
-/// mean action (evaluation); `rng` draws the action noise.
+/// policy's mode (evaluation: the Gaussian mean, the most probable option); `rng` draws the
+/// actions otherwise.
 #[allow(clippy::too_many_arguments)]
 pub fn collect(
     envs: &mut EnvBatch,
-    policy: &GaussianPolicy,
+    policy: &Policy,
     params: &[f32],
     inputs: InputMap,
     deterministic: bool,
@@ -316,6 +317,13 @@ pub fn collect(
     assert_eq!(out.len(), layout.len(), "rollout buffer length");
     let (n, sd, gd, ad) = (layout.n_traj, layout.state_dim, layout.goal_dim, layout.act_dim);
     assert_eq!(inputs.width(sd, gd), policy.input_dim(), "the policy's input width and its input map");
+    assert_eq!(policy.act_dim, ad, "the policy's action width and the environment's");
+    assert_eq!(
+        policy.classes(),
+        envs.spec().choices,
+        "a categorical policy's options and the environment's choices (a Gaussian acts where there are none)"
+    );
+    let od = policy.output_dim();
     let o = layout.offsets();
     let (states, rest) = out.split_at_mut(o.goals);
     let (goals, rest) = rest.split_at_mut(o.actions - o.goals);
@@ -323,36 +331,35 @@ pub fn collect(
     let (log_probs, rest) = rest.split_at_mut(o.rewards - o.log_prob);
     let (rewards, success) = rest.split_at_mut(o.success - o.rewards);
     envs.reset_all(&mut states[..n * sd], goals);
-    work.means.resize(n * ad, 0.0);
-    let (_, log_std) = policy.split(params);
+    work.outputs.resize(n * od, 0.0);
     for t in 0..layout.n_steps {
         let (now, next) = states[t * n * sd..(t + 2) * n * sd].split_at_mut(n * sd);
-        let CollectWork { work: mlp_work, means, features, scratch } = &mut *work;
+        let CollectWork { work: mlp_work, outputs, features, scratch } = &mut *work;
         match inputs {
             InputMap::StateGoal => {
-                policy.forward_rows(params, &StepInputs { states: now, goals, sd, gd }, mlp_work, means)
+                policy.forward_rows(params, &StepInputs { states: now, goals, sd, gd }, mlp_work, outputs)
             }
             InputMap::State => policy.forward_rows(
                 params,
                 &StepInputs { states: now, goals: &[], sd, gd: 0 },
                 mlp_work,
-                means,
+                outputs,
             ),
             InputMap::Phi { net, params: phi } => {
                 let k = net.output_dim();
                 features.resize(n * k, 0.0);
                 net.infer(phi, now, features, scratch);
-                policy.forward_rows(params, &Dense::new(features, k), mlp_work, means);
+                policy.forward_rows(params, &Dense::new(features, k), mlp_work, outputs);
             }
         }
         let a_t = &mut actions[t * n * ad..(t + 1) * n * ad];
         if deterministic {
-            a_t.copy_from_slice(&work.means);
+            policy.mode(&work.outputs, a_t);
         } else {
-            policy.sample(params, &work.means, rng, a_t);
+            policy.sample(params, &work.outputs, rng, a_t);
         }
         for (i, lp) in log_probs[t * n..(t + 1) * n].iter_mut().enumerate() {
-            *lp = log_prob(&a_t[i * ad..(i + 1) * ad], &work.means[i * ad..(i + 1) * ad], log_std);
+            *lp = policy.log_prob(params, &a_t[i * ad..(i + 1) * ad], &work.outputs[i * od..(i + 1) * od]);
         }
         envs.step_all(a_t, goals, next, &mut rewards[t * n..(t + 1) * n], &mut success[t * n..(t + 1) * n])?;
     }
@@ -462,11 +469,13 @@ impl Rows for PolicyInputs<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{make_env, EnvConfig, Task};
+    use crate::env::{make_env, Env, EnvConfig, Task};
+    use crate::nn::categorical;
+    use crate::nn::gaussian::log_prob;
     use crate::nn::Activation;
 
     /// Rollouts of reach-while-avoid on the car (fixed goal) with a small random policy.
-    fn batch(inputs: InputMap, policy: &GaussianPolicy, params: &[f32]) -> (RolloutLayout, Vec<f32>) {
+    fn batch(inputs: InputMap, policy: &Policy, params: &[f32]) -> (RolloutLayout, Vec<f32>) {
         let cfg = EnvConfig { task: Some(Task::ReachAvoid), horizon: Some(5), ..Default::default() };
         let mut envs = EnvBatch::new(3, 7, || make_env("wheeled", &cfg)).unwrap();
         let layout = RolloutLayout::for_spec(envs.spec(), 3);
@@ -482,7 +491,7 @@ mod tests {
         let mut rng = Rng::new(2);
         let phi = Mlp::new(&[6, 8, 2], Activation::Relu);
         let phi_params = phi.init(&mut rng, 1.0);
-        let policy = GaussianPolicy::new(2, 2, &[8]);
+        let policy = Policy::gaussian(2, 2, &[8]);
         let params = policy.init(&mut rng);
         let map = InputMap::Phi { net: &phi, params: &phi_params };
         let (layout, buf) = batch(map, &policy, &params);
@@ -508,7 +517,7 @@ mod tests {
 
     #[test]
     fn a_policy_that_sees_the_state_alone_gets_no_goal_columns() {
-        let policy = GaussianPolicy::new(6, 2, &[8]);
+        let policy = Policy::gaussian(6, 2, &[8]);
         let params = policy.init(&mut Rng::new(3));
         let (layout, buf) = batch(InputMap::State, &policy, &params);
         let views = [RolloutView::new(layout, 0, &buf).unwrap()];
@@ -517,5 +526,134 @@ mod tests {
         rows.copy_rows(0, &mut got);
         assert_eq!(got, views[0].states_at(5));
         assert_eq!(InputMap::StateGoal.width(6, 6), 12);
+    }
+
+    /// A contextual bandit with 3 options: the state is a fixed random context in [-1, 1]²,
+    /// option 0 pays 1 where x < 0, option 2 where x > 0 (the reward shows which index arrived).
+    struct Bandit {
+        spec: EnvSpec,
+        state: [f32; 2],
+    }
+
+    impl Bandit {
+        fn new() -> Self {
+            let spec = EnvSpec {
+                name: "bandit",
+                state_dim: 2,
+                action_dim: 1,
+                goal_dim: 0,
+                action_low: vec![0.0],
+                action_high: vec![2.0],
+                horizon: 6,
+                epsilon: 0.0,
+                choices: Some(3),
+            };
+            Self { spec, state: [0.0; 2] }
+        }
+    }
+
+    impl Env for Bandit {
+        fn spec(&self) -> &EnvSpec {
+            &self.spec
+        }
+        fn reset(&mut self, rng: &mut Rng, state: &mut [f32]) {
+            self.state = [rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)];
+            state.copy_from_slice(&self.state);
+        }
+        fn reset_to(&mut self, state: &[f32]) -> Result<(), EnvError> {
+            self.state.copy_from_slice(state);
+            Ok(())
+        }
+        fn state(&self, out: &mut [f32]) {
+            out.copy_from_slice(&self.state);
+        }
+        fn advance(&mut self, action: &[f32], next_state: &mut [f32]) -> f32 {
+            next_state.copy_from_slice(&self.state);
+            let best = if self.state[0] < 0.0 { 0 } else { 2 };
+            (categorical::action_index(action[0], 3) == best) as u8 as f32
+        }
+        fn sample_goal(&mut self, _rng: &mut Rng, _goal: &mut [f32]) {}
+    }
+
+    /// A categorical policy on the bandit's context, away from uniform.
+    fn bandit_policy() -> (Policy, Vec<f32>) {
+        let policy = Policy::categorical(2, 3, &[8]);
+        let mut rng = Rng::new(5);
+        let mut params = policy.init(&mut rng);
+        params.iter_mut().for_each(|p| *p += rng.range(-1.0, 1.0));
+        (policy, params)
+    }
+
+    fn bandit_batch(policy: &Policy, params: &[f32], deterministic: bool) -> (RolloutLayout, Vec<f32>) {
+        let mut envs = EnvBatch::new(40, 3, || Ok(Box::new(Bandit::new()) as Box<dyn Env>)).unwrap();
+        let layout = RolloutLayout::for_spec(envs.spec(), 40);
+        let mut buf = vec![0.0; layout.len()];
+        let (mut rng, mut work) = (Rng::new(9), CollectWork::default());
+        collect(&mut envs, policy, params, InputMap::State, deterministic, &mut rng, &mut work, &mut buf)
+            .unwrap();
+        (layout, buf)
+    }
+
+    #[test]
+    fn categorical_samples_are_valid_indices_with_softmax_frequencies() {
+        let policy = Policy::categorical(2, 4, &[8]);
+        let params = policy.init(&mut Rng::new(1));
+        let logits = [1.0f32, 0.0, -1.0, 0.5];
+        let rows = 40_000;
+        let outputs: Vec<f32> = logits.iter().copied().cycle().take(rows * 4).collect();
+        let mut actions = vec![0.0; rows];
+        policy.sample(&params, &outputs, &mut Rng::new(11), &mut actions);
+        let mut counts = [0usize; 4];
+        for &a in &actions {
+            counts[categorical::action_index(a, 4)] += 1;
+        }
+        let mut p = [0.0; 4];
+        categorical::softmax(&logits, &mut p);
+        for j in 0..4 {
+            // 4 standard deviations of a frequency over 40 000 draws is about 0.01.
+            let f = counts[j] as f32 / rows as f32;
+            assert!((f - p[j]).abs() < 0.01, "option {j}: frequency {f}, probability {}", p[j]);
+        }
+    }
+
+    #[test]
+    fn collect_with_a_categorical_policy_stores_indices_and_their_log_probs() {
+        let (policy, params) = bandit_policy();
+        let (layout, buf) = bandit_batch(&policy, &params, false);
+        assert_eq!(layout.act_dim, 1, "one index per step");
+        let views = [RolloutView::new(layout, 0, &buf).unwrap()];
+        let rows = PolicyInputs::acted_mapped(&views, &MappedInputs::State);
+        let mut logits = vec![0.0; rows.len() * 3];
+        policy.forward_rows(&params, &rows, &mut MlpWork::default(), &mut logits);
+        let (actions, log_probs) = (views[0].actions(), views[0].log_prob());
+        let mut seen = [false; 3];
+        for r in 0..rows.len() {
+            let a = categorical::action_index(actions[r], 3);
+            seen[a] = true;
+            let want = categorical::log_prob(&logits[r * 3..r * 3 + 3], a);
+            assert!((log_probs[r] - want).abs() < 1e-5, "row {r}: stored {} vs {want}", log_probs[r]);
+            assert_eq!(log_probs[r], policy.log_prob(&params, &[actions[r]], &logits[r * 3..r * 3 + 3]));
+        }
+        assert_eq!(seen, [true; 3], "240 draws from a non-degenerate policy use every option");
+        // The environment received the index: the reward is 1 exactly where it was the best one.
+        let states = views[0].states();
+        for (r, &reward) in views[0].rewards().iter().enumerate() {
+            let best = if states[r * 2] < 0.0 { 0.0 } else { 2.0 };
+            assert_eq!(reward, (actions[r] == best) as u8 as f32, "row {r}");
+        }
+        // Deterministic collection takes the most probable option.
+        let (layout, buf) = bandit_batch(&policy, &params, true);
+        let view = RolloutView::new(layout, 0, &buf).unwrap();
+        for (r, &a) in view.actions().iter().enumerate() {
+            assert_eq!(a as usize, categorical::argmax(&logits[r * 3..r * 3 + 3]), "row {r}");
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "choices")]
+    fn a_gaussian_policy_is_refused_where_the_environment_offers_choices() {
+        let policy = Policy::gaussian(2, 1, &[8]);
+        let params = policy.init(&mut Rng::new(1));
+        bandit_batch(&policy, &params, false);
     }
 }

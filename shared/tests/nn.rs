@@ -3,7 +3,7 @@
 
 use arcrl_shared::nn::checkpoint::{load_policy, save_policy};
 use arcrl_shared::nn::gaussian::{kl, log_prob};
-use arcrl_shared::nn::{Activation, GaussianPolicy, Mlp, MlpWork};
+use arcrl_shared::nn::{Activation, Mlp, MlpWork, Policy};
 use arcrl_shared::rng::Rng;
 
 fn reference_forward(mlp: &Mlp, p: &[f64], x: &[f64]) -> Vec<f64> {
@@ -151,7 +151,7 @@ fn closed_form_kl_matches_monte_carlo() {
 fn policy_checkpoint_round_trips_and_damage_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("policy.safetensors");
-    let policy = GaussianPolicy::new(4, 2, &[150, 100, 50]);
+    let policy = Policy::gaussian(4, 2, &[150, 100, 50]);
     let params = policy.init(&mut Rng::new(1));
     save_policy(&path, &policy, &params, 17).unwrap();
     let (p2, params2, version) = load_policy(&path).unwrap();
@@ -162,7 +162,7 @@ fn policy_checkpoint_round_trips_and_damage_is_refused() {
     let err = load_policy(&path).unwrap_err().to_string();
     assert!(err.contains("truncated") && err.contains("policy.safetensors"), "{err}");
     // Shape metadata that does not match the parameters.
-    let wrong = GaussianPolicy::new(4, 2, &[150, 100, 50]);
+    let wrong = Policy::gaussian(4, 2, &[150, 100, 50]);
     save_policy(&path, &wrong, &params[..params.len() - 1], 1).unwrap();
     let err = load_policy(&path).unwrap_err().to_string();
     assert!(err.contains("need"), "{err}");

@@ -216,6 +216,18 @@ impl TrainConfig {
         }
     }
 
+    /// The policy for an environment of `spec`: categorical over its `k` options when
+    /// `spec.choices == Some(k)`, else the Gaussian over its continuous actions; tanh MLP with
+    /// `policy_hidden` widths on the policy input either way.
+    pub fn policy(&self, spec: &crate::env::EnvSpec) -> crate::nn::Policy {
+        match spec.choices {
+            Some(k) => crate::nn::Policy::categorical(self.policy_input_dim(spec), k, &self.policy_hidden),
+            None => {
+                crate::nn::Policy::gaussian(self.policy_input_dim(spec), spec.action_dim, &self.policy_hidden)
+            }
+        }
+    }
+
     /// Environments of each actor, resolving the automatic 0.
     pub fn envs_per_actor(&self) -> usize {
         match self.pipeline.envs_per_actor {

@@ -1,7 +1,7 @@
 //! Parameters saved as safetensors with metadata; written atomically, refused clearly when damaged.
 
-use super::gaussian::GaussianPolicy;
 use super::mlp::{Activation, Mlp};
+use super::policy::{Head, Policy};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -106,17 +106,27 @@ pub fn save_mlp(
 
 /// Loads what [`save_mlp`] wrote, checking the kind, the shape, the length (`mlp` parameters +
 /// `extra(mlp)`) and that every value is finite.
-pub fn load_mlp(
+pub fn load_mlp(path: &Path, kind: &str, extra: Extra) -> Result<(Mlp, Vec<f32>, u64), CheckpointError> {
+    let (mlp, params, version, _) = load_mlp_of_kinds(path, &[(kind, extra)])?;
+    Ok((mlp, params, version))
+}
+
+/// How many values follow an MLP's parameters in a checkpoint of some kind (e.g. log-stds).
+type Extra = fn(&Mlp) -> usize;
+
+/// [`load_mlp`] accepting any of `kinds` (each with its [`Extra`]); also returns the kind found.
+fn load_mlp_of_kinds(
     path: &Path,
-    kind: &str,
-    extra: fn(&Mlp) -> usize,
-) -> Result<(Mlp, Vec<f32>, u64), CheckpointError> {
+    kinds: &[(&str, Extra)],
+) -> Result<(Mlp, Vec<f32>, u64, String), CheckpointError> {
     let mut ck = load(path)?;
     let bad = |reason: String| CheckpointError::Mismatch { path: path.into(), reason };
     let get = |k: &str| ck.metadata.get(k).cloned().ok_or_else(|| bad(format!("metadata `{k}` missing")));
-    if get("kind")? != kind {
-        return Err(bad(format!("kind is `{}`, expected `{kind}`", get("kind")?)));
-    }
+    let kind = get("kind")?;
+    let Some(&(_, extra)) = kinds.iter().find(|(k, _)| *k == kind) else {
+        let expected: Vec<String> = kinds.iter().map(|(k, _)| format!("`{k}`")).collect();
+        return Err(bad(format!("kind is `{kind}`, expected {}", expected.join(" or "))));
+    };
     let sizes: Vec<usize> = get("sizes")?
         .split(',')
         .map(|s| s.parse().map_err(|_| bad(format!("bad layer size `{s}`"))))
@@ -143,23 +153,37 @@ pub fn load_mlp(
     if let Some(i) = params.iter().position(|x| !x.is_finite()) {
         return Err(bad(format!("params[{i}] is not finite")));
     }
-    Ok((mlp, params, version))
+    Ok((mlp, params, version, kind))
 }
 
-/// Saves a Gaussian policy's flat parameters with its shape and a version number.
+/// Checkpoint kind of a Gaussian policy (`[mean MLP | log σ]`).
+const GAUSSIAN_KIND: &str = "gaussian_policy";
+/// Checkpoint kind of a categorical policy (`[logits MLP]`).
+const CATEGORICAL_KIND: &str = "categorical_policy";
+
+/// Saves a policy's flat parameters with its shape, its head (as the kind: `gaussian_policy` or
+/// `categorical_policy`) and a version number.
 pub fn save_policy(
     path: &Path,
-    policy: &GaussianPolicy,
+    policy: &Policy,
     params: &[f32],
     version: u64,
 ) -> Result<(), CheckpointError> {
-    save_mlp(path, "gaussian_policy", &policy.mean, params, version)
+    let kind = if policy.is_gaussian() { GAUSSIAN_KIND } else { CATEGORICAL_KIND };
+    save_mlp(path, kind, &policy.mean, params, version)
 }
 
-/// Loads a policy saved by [`save_policy`]: its shape, parameters and version.
-pub fn load_policy(path: &Path) -> Result<(GaussianPolicy, Vec<f32>, u64), CheckpointError> {
-    // One log-std per action dimension follows the mean network's parameters.
-    let (mean, params, version) = load_mlp(path, "gaussian_policy", |m| m.output_dim())?;
-    let act_dim = mean.output_dim();
-    Ok((GaussianPolicy { mean, act_dim }, params, version))
+/// Loads a policy saved by [`save_policy`] (either head): its shape, parameters and version.
+pub fn load_policy(path: &Path) -> Result<(Policy, Vec<f32>, u64), CheckpointError> {
+    // A Gaussian has one log-std per action dimension after the mean network; a categorical
+    // has nothing after its logits network, and as many options as the network has outputs.
+    let (mean, params, version, kind) =
+        load_mlp_of_kinds(path, &[(GAUSSIAN_KIND, |m| m.output_dim()), (CATEGORICAL_KIND, |_| 0)])?;
+    let outputs = mean.output_dim();
+    let policy = if kind == GAUSSIAN_KIND {
+        Policy { mean, act_dim: outputs, head: Head::Gaussian }
+    } else {
+        Policy { mean, act_dim: 1, head: Head::Categorical { classes: outputs } }
+    };
+    Ok((policy, params, version))
 }
