@@ -23,6 +23,7 @@ use crate::draw::{scatter_panels, LegendEntry, Mark, Polyline, Rgb, ScatterPanel
 use anyhow::{Context, Result};
 use arcrl_shared::config::TrainConfig;
 use arcrl_shared::env::nav2d::{Layout, Nav2d};
+use arcrl_shared::env::quadrant;
 use arcrl_shared::kmeans::{kmeans, purity};
 use arcrl_shared::repr::Method;
 use arcrl_shared::rng::Rng;
@@ -58,15 +59,10 @@ pub fn wall_separation(states: &[f32], z: &[f32], k: usize, h: f32) -> f32 {
     ((cross.0 / cross.1.max(1) as f64) / (same.0 / same.1.max(1) as f64).max(1e-12)) as f32
 }
 
-/// The room (quadrant) of a 2-D state.
-fn room(x: f32, y: f32) -> usize {
-    (x >= 0.0) as usize + 2 * (y >= 0.0) as usize
-}
-
 /// The silhouette coefficient of the four rooms in a latent map `z` (`n × k`) of 2-D `states`.
 pub fn room_silhouette(states: &[f32], z: &[f32], k: usize) -> f32 {
     let n = states.len() / 2;
-    let labels: Vec<usize> = (0..n).map(|i| room(states[2 * i], states[2 * i + 1])).collect();
+    let labels: Vec<usize> = (0..n).map(|i| quadrant(states[2 * i], states[2 * i + 1])).collect();
     let mut total = 0.0f64;
     for i in 0..n {
         let mut sum = [0.0f64; 4];
@@ -96,7 +92,7 @@ const PURITY_RESTARTS: usize = 10;
 /// The purity against the true rooms of a k-means clustering (k = 4, [`PURITY_RESTARTS`]
 /// restarts seeded with `seed`) of a latent map `z` (`n × k`) of 2-D `states`.
 pub fn room_purity(states: &[f32], z: &[f32], k: usize, seed: u64) -> f32 {
-    let rooms: Vec<usize> = states.chunks_exact(2).map(|s| room(s[0], s[1])).collect();
+    let rooms: Vec<usize> = states.chunks_exact(2).map(|s| quadrant(s[0], s[1])).collect();
     let clusters = kmeans(z, k, 4, PURITY_RESTARTS, &mut Rng::new(seed));
     purity(&clusters.labels, &rooms, 4, 4)
 }

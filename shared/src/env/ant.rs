@@ -117,6 +117,7 @@ impl Ant {
             action_high: vec![1.0; 8],
             horizon: 200,
             epsilon: 1.0,
+            choices: None,
         };
         apply_common(&mut spec, config)?;
         let goal_half = super::region_side("ant", config, 2.0 * GOAL_HALF)? / 2.0;

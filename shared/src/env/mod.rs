@@ -6,11 +6,13 @@
 
 pub mod ant;
 pub mod batch;
+pub mod commanded;
 pub mod nav2d;
 pub mod pendulum;
 pub mod physics;
 pub mod pusher;
 pub mod reach_avoid;
+pub mod sequence;
 pub mod wheeled;
 
 use crate::rng::Rng;
@@ -66,6 +68,10 @@ pub struct EnvSpec {
     pub horizon: usize,
     /// Success threshold ε on ‖s − g‖∞ (unused when `goal_dim == 0`).
     pub epsilon: f32,
+    /// For a choice among `k` discrete options (a high-level policy picking one of k clusters):
+    /// `Some(k)`, the action is one value, the option's index in `[0, k)`, and the policy is
+    /// categorical. None = continuous actions (a Gaussian policy).
+    pub choices: Option<usize>,
 }
 
 /// What one step produced.
@@ -140,6 +146,12 @@ pub trait Env: Send {
         None
     }
 
+    /// For four-rooms layouts: the room (quadrant, 0–3: +1 for x ≥ 0, +2 for y ≥ 0) `state` is
+    /// in. None for the others.
+    fn room_of(&self, _state: &[f32]) -> Option<usize> {
+        None
+    }
+
     /// For tasks with a region to stay out of: whether `state` is inside it. None for the others.
     fn forbidden(&self, _state: &[f32]) -> Option<bool> {
         None
@@ -190,6 +202,11 @@ pub trait Env: Send {
     }
 }
 
+/// The room of the four-rooms layouts a position is in: the quadrant, +1 for x ≥ 0, +2 for y ≥ 0.
+pub fn quadrant(x: f32, y: f32) -> usize {
+    (x >= 0.0) as usize + 2 * (y >= 0.0) as usize
+}
+
 /// Checks a state slice's length and finiteness, the shared part of every `reset_to`.
 pub fn check_state(spec: &EnvSpec, state: &[f32]) -> Result<(), EnvError> {
     if state.len() != spec.state_dim {
@@ -233,6 +250,11 @@ pub struct EnvConfig {
     /// A downstream task on top of the environment (wheeled, ant); unset = the environment's
     /// own goal reaching.
     pub task: Option<Task>,
+    /// Hierarchical control of a `waypoints` or `room-sequence` task: the directory of the frozen
+    /// GCP and goal map the high level commands through ([`commanded::Commander`]). Written by
+    /// `arcrl up --phi-from` for runs with `hrl.scheme` set (`<run>/checkpoints/commander`); unset =
+    /// the task is acted on directly (the flat baseline).
+    pub commander: Option<String>,
 }
 
 /// Downstream tasks that wrap an environment, keeping its state.
@@ -242,6 +264,10 @@ pub enum Task {
     /// Reach a fixed goal while staying out of a disc on the straight path
     /// ([`reach_avoid`], the paper's §6.6).
     ReachAvoid,
+    /// Visit 50 fixed waypoints in turn ([`sequence`], appendix A.5).
+    Waypoints,
+    /// Enter 50 fixed rooms in turn, never the same twice in a row ([`sequence`], appendix A.6).
+    RoomSequence,
 }
 
 /// Builds the environment `name` with `config` applied.
@@ -256,11 +282,31 @@ pub fn make_env(name: &str, config: &EnvConfig) -> Result<Box<dyn Env>, EnvError
         "pendulum" => Box::new(pendulum::Pendulum::new(config)?),
         other => return Err(EnvError::Unknown(other.to_string())),
     };
+    if config.commander.is_some() && !matches!(config.task, Some(Task::Waypoints | Task::RoomSequence)) {
+        return Err(EnvError::Config {
+            env: env.spec().name,
+            key: "commander",
+            reason: "a commander drives a `waypoints` or `room-sequence` task; set `task`".into(),
+        });
+    }
     match config.task {
         None => Ok(env),
         Some(Task::ReachAvoid) => {
             let geometry = reach_avoid::Geometry::for_env(env.spec().name, config.region)?;
             Ok(Box::new(reach_avoid::ReachAvoid::new(env, geometry)?))
+        }
+        Some(task @ (Task::Waypoints | Task::RoomSequence)) => {
+            let sequence = match task {
+                Task::Waypoints => sequence::Sequence::waypoints(env, config.region)?,
+                _ => sequence::Sequence::rooms(env)?,
+            };
+            match &config.commander {
+                None => Ok(Box::new(sequence)),
+                Some(dir) => {
+                    let commander = commanded::Commander::shared(std::path::Path::new(dir))?;
+                    Ok(Box::new(commanded::Commanded::new(sequence, commander)?))
+                }
+            }
         }
     }
 }

@@ -114,6 +114,7 @@ impl Nav2d {
             action_high: vec![1.0; 2],
             horizon: 50,
             epsilon: 0.1,
+            choices: None,
         };
         apply_common(&mut spec, config)?;
         let half = side / 2.0;
@@ -341,6 +342,11 @@ impl Env for Nav2d {
     /// The point itself.
     fn com_dims(&self) -> Option<[usize; 2]> {
         Some([0, 1])
+    }
+
+    /// The quadrant, in the four-rooms layout.
+    fn room_of(&self, state: &[f32]) -> Option<usize> {
+        (self.layout == Layout::Rooms).then(|| super::quadrant(state[0], state[1]))
     }
 
     fn reset(&mut self, rng: &mut Rng, state: &mut [f32]) {

@@ -51,6 +51,7 @@ impl Pendulum {
             action_high: vec![MAX_TORQUE],
             horizon: 200,
             epsilon: 1.0,
+            choices: None,
         };
         apply_common(&mut spec, config)?;
         Ok(Self { spec, theta: 0.0, theta_dot: 0.0 })

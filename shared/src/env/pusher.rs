@@ -50,6 +50,7 @@ impl Pusher {
             action_high: vec![1.0; 3],
             horizon: 100,
             epsilon: 0.3,
+            choices: None,
         };
         apply_common(&mut spec, config)?;
         let mut world = PhysicsWorld::new();

@@ -51,6 +51,7 @@ impl Wheeled {
             action_high: vec![1.0; 2],
             horizon: 100,
             epsilon: 0.5,
+            choices: None,
         };
         apply_common(&mut spec, config)?;
         let half = side / 2.0;
@@ -166,6 +167,11 @@ impl Env for Wheeled {
     /// The chassis position (the car's mass is almost all chassis).
     fn com_dims(&self) -> Option<[usize; 2]> {
         Some([0, 1])
+    }
+
+    /// The quadrant of the chassis, in the four-rooms layout.
+    fn room_of(&self, state: &[f32]) -> Option<usize> {
+        self.rooms.then(|| super::quadrant(state[0], state[1]))
     }
 
     fn reset(&mut self, rng: &mut Rng, state: &mut [f32]) {
