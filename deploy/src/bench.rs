@@ -195,13 +195,13 @@ fn bench_trpo(json: bool, repeats: usize) -> Result<()> {
     use arcrl_learner::trpo::{PolicyBatch, Trpo};
     use arcrl_learner::value::ValueFunction;
     use arcrl_shared::config::{TrpoConfig, ValueConfig};
-    use arcrl_shared::nn::{Dense, GaussianPolicy, MlpWork, Parts};
+    use arcrl_shared::nn::{Dense, MlpWork, Parts, Policy};
     // (name, trajectories, steps, state dim = goal dim, action dim): the paper's settings.
     for (name, n_traj, steps, sd, ad) in [("nav2d", 100, 50, 2, 2), ("ant", 250, 200, 15, 8)] {
         let rows = n_traj * steps;
         let din = 2 * sd;
         let mut rng = Rng::new(1);
-        let policy = GaussianPolicy::new(din, ad, &[150, 100, 50]);
+        let policy = Policy::gaussian(din, ad, &[150, 100, 50]);
         let params0 = policy.init(&mut rng);
         let inputs: Vec<f32> = (0..rows * din).map(|_| rng.range(-1.0, 1.0)).collect();
         let mut mean = vec![0.0; rows * ad];
@@ -369,7 +369,14 @@ fn bench_phi(json: bool, batches: &[usize], sd: usize, seconds: f64) -> Result<(
     let prefix = format!("arcrlbench{}_", std::process::id());
     let limits = Limits { actors: 1 };
     let model = PhiModel { version: 1, net: net.clone(), params: params.clone() };
-    let service = PhiService::start(&prefix, limits, sd, cfg.max_request_states, model)?;
+    let service = PhiService::start(
+        &prefix,
+        limits,
+        arcrl_shared::ipc::Mapping::Phi,
+        sd,
+        cfg.max_request_states,
+        model,
+    )?;
     let t = Transport::new(&prefix, "bench-client", limits)?;
     let mut client = PhiClient::new(&t, sd, &cfg)?;
     let timeout = Duration::from_secs(10);
@@ -453,10 +460,10 @@ fn bench_phi(json: bool, batches: &[usize], sd: usize, seconds: f64) -> Result<(
 }
 
 fn bench_dact(json: bool, n_goals: usize, n_states: usize, repeats: usize) -> Result<()> {
-    use arcrl_shared::nn::GaussianPolicy;
+    use arcrl_shared::nn::Policy;
     let (sd, ad) = (15, 8);
     let mut rng = Rng::new(3);
-    let policy = GaussianPolicy::new(2 * sd, ad, &[150, 100, 50]);
+    let policy = Policy::gaussian(2 * sd, ad, &[150, 100, 50]);
     let params = policy.init(&mut rng);
     let goals: Vec<f32> = (0..n_goals * sd).map(|_| rng.range(-1.0, 1.0)).collect();
     let states: Vec<f32> = (0..n_states * sd).map(|_| rng.range(-1.0, 1.0)).collect();

@@ -6,6 +6,7 @@ pub mod arc;
 pub mod dact;
 pub mod dataset;
 pub mod methods;
+pub mod psi;
 pub mod refit;
 pub mod server;
 pub mod service;

@@ -3,10 +3,12 @@
 //! a [`Job`] (the representation, a dataset snapshot, the newest policy, the refit random
 //! stream) and gets everything back in a [`Done`].
 
-use crate::dataset::Dataset;
+use crate::dataset::{Dataset, Split};
 use crate::methods::{PolicyRef, RefitReport, Representation};
+use crate::psi::{fit_psi_from, Psi};
 use anyhow::Result;
-use arcrl_shared::nn::GaussianPolicy;
+use arcrl_shared::nn::Policy;
+use arcrl_shared::repr::ReprConfig;
 use arcrl_shared::rng::Rng;
 use std::sync::mpsc;
 use std::sync::Arc;
@@ -16,7 +18,7 @@ use std::time::Instant;
 /// A policy as the learner published it, shared between the main loop and a refit.
 pub struct PolicySnapshot {
     /// Its shape.
-    pub shape: GaussianPolicy,
+    pub shape: Policy,
     /// Its parameters.
     pub params: Vec<f32>,
     /// The learner's version of it.
@@ -33,6 +35,21 @@ pub struct Job {
     pub policy: Option<Arc<PolicySnapshot>>,
     /// The refit random stream, moved along with the representation.
     pub rng: Rng,
+    /// Fit the decoder ψ of the refitted φ after the refit: its config, Adam steps and the
+    /// previous ψ to start from (None = no ψ).
+    pub psi: Option<PsiJob>,
+}
+
+/// The decoder fit that follows a refit.
+pub struct PsiJob {
+    /// The representation's config (ψ's shape follows it).
+    pub cfg: ReprConfig,
+    /// Adam steps.
+    pub steps: usize,
+    /// The previous ψ's parameters, to warm-start from.
+    pub init: Option<Vec<f32>>,
+    /// ψ's own minibatch stream, so that φ's refit stream is the same with or without ψ.
+    pub rng: Rng,
 }
 
 /// A finished refit: the representation and the random stream come back with its result.
@@ -47,6 +64,8 @@ pub struct Done {
     pub policy_version: u64,
     /// The refit random stream, advanced by the refit.
     pub rng: Rng,
+    /// The decoder ψ of the refitted φ, when the job asked for it.
+    pub psi: Option<Psi>,
 }
 
 /// The refit thread and its two channels.
@@ -101,7 +120,13 @@ fn run(mut job: Job) -> Done {
     let start = Instant::now();
     let policy = job.policy.as_ref().map(|p| PolicyRef { policy: &p.shape, params: &p.params });
     let report = job.repr.refit(&job.data, policy, &mut job.rng);
+    let psi = job.psi.take().filter(|_| job.data.has(Split::Train)).map(|mut p| {
+        let (train, held_out) = (job.data.all_states(Split::Train), job.data.all_states(Split::HeldOut));
+        let phi = (job.repr.encoder(), job.repr.params());
+        fit_psi_from(phi, &p.cfg, p.init.as_deref(), &train, &held_out, p.steps, 256, &mut p.rng)
+    });
     Done {
+        psi,
         repr: job.repr,
         report,
         seconds: start.elapsed().as_secs_f64(),

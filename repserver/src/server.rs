@@ -15,19 +15,21 @@
 
 use crate::dataset::{self, Dataset};
 use crate::methods::{self, Representation};
-use crate::refit::{Done, Job, PolicySnapshot, RefitWorker};
+use crate::psi::PsiReport;
+use crate::refit::{Done, Job, PolicySnapshot, PsiJob, RefitWorker};
 use crate::service::{PhiModel, PhiService};
 use crate::state::{load_state, save_state};
 use anyhow::{bail, Context, Result};
 use arcrl_shared::config::{ProcessArgs, TrainConfig};
 use arcrl_shared::env::{make_env, EnvSpec};
 use arcrl_shared::ipc::{
-    self, Limits, RolloutSubscriber, Transport, Wake, WeightsHeader, WeightsPublisher, WeightsSubscriber,
+    self, Limits, Mapping, RolloutSubscriber, Transport, Wake, WeightsHeader, WeightsPublisher,
+    WeightsSubscriber,
 };
 use arcrl_shared::metrics::{fields, MetricsWriter};
-use arcrl_shared::nn::GaussianPolicy;
-use arcrl_shared::phi::{load_phi, save_phi};
-use arcrl_shared::repr::{Method, ReprConfig};
+use arcrl_shared::nn::Policy;
+use arcrl_shared::phi::{load_phi, load_psi, save_phi, save_psi};
+use arcrl_shared::repr::{psi_network, Method, ReprConfig};
 use arcrl_shared::rng::Rng;
 use arcrl_shared::rollout::{RolloutLayout, RolloutView};
 use arcrl_shared::run_dir::RunDir;
@@ -85,7 +87,50 @@ struct Server {
     rc: ReprConfig,
     /// The live source whose φ versions this server relays (`downstream.follow`).
     follow: Option<Follower>,
+    /// The decoder ψ of the served φ.
+    psi: Decoder,
+    /// The run's seed (ψ's minibatch streams derive from it).
+    seed: u64,
 }
+
+/// The decoder ψ beside φ: published on `arcrl/psi/weights` and served on `arcrl/psi` from the
+/// first ψ on (the one the run resumed with, or the first refit's).
+struct Decoder {
+    net: arcrl_shared::nn::Mlp,
+    params: Option<Vec<f32>>,
+    publisher: WeightsPublisher,
+    service: Option<PhiService>,
+    prefix: String,
+    limits: Limits,
+    max_rows: usize,
+}
+
+impl Decoder {
+    /// Publishes and serves ψ `params` of φ `version`.
+    fn serve(&mut self, params: Vec<f32>, version: u64) -> Result<()> {
+        ipc::publish_weights(&self.publisher, &params, version, 0)?;
+        let model = PhiModel { version, net: self.net.clone(), params: params.clone() };
+        match &self.service {
+            Some(s) => s.publish(model),
+            None => {
+                let k = self.net.input_dim();
+                self.service = Some(PhiService::start(
+                    &self.prefix,
+                    self.limits,
+                    Mapping::Psi,
+                    k,
+                    self.max_rows,
+                    model,
+                )?);
+            }
+        }
+        self.params = Some(params);
+        Ok(())
+    }
+}
+
+/// Salt of ψ's minibatch streams.
+const PSI_SEED_SALT: u64 = 0x951_d0c0;
 
 /// A subscription to a live source run's `arcrl/phi/weights`, on a node of the source's
 /// iceoryx2 prefix (the source's config says which).
@@ -147,15 +192,44 @@ impl Server {
         let ready = ipc::Waiter::new(t.listener("arcrl/rollouts/ready")?)?;
         let policy_sub = t.weights_subscriber("arcrl/policy")?;
         let phi_pub = t.weights_publisher("arcrl/phi/weights", n_params)?;
+        let psi_net = psi_network(sd, &ReprConfig { latent_dim: repr.encoder().output_dim(), ..rc.clone() });
+        let mut psi = Decoder {
+            publisher: t.weights_publisher(Mapping::Psi.weights(), psi_net.num_params())?,
+            net: psi_net,
+            params: None,
+            service: None,
+            prefix: cfg.pipeline.prefix.clone(),
+            limits,
+            max_rows: rc.max_request_states,
+        };
+        if run.psi().exists() {
+            let (net, params, v) = load_psi(&run.psi())?;
+            if net != psi.net {
+                bail!(
+                    "{} holds a ψ of layers {:?}, φ needs {:?}",
+                    run.psi().display(),
+                    net.sizes,
+                    psi.net.sizes
+                );
+            }
+            psi.serve(params, v)?;
+        }
         let mut metrics = MetricsWriter::open(run.root(), "repserver")?;
         metrics.go_live(&t)?;
-        let policy_shape = GaussianPolicy::new(cfg.policy_input_dim(&spec), ad, &cfg.policy_hidden);
+        let policy_shape = cfg.policy(&spec);
 
         let follow =
             if cfg.downstream.follow { Some(Follower::open(cfg, repr.encoder().clone())?) } else { None };
         let initial = PhiModel { version, net: repr.encoder().clone(), params: repr.params().to_vec() };
         ipc::publish_weights(&phi_pub, &initial.params, version, 0)?;
-        let service = PhiService::start(&cfg.pipeline.prefix, limits, sd, rc.max_request_states, initial)?;
+        let service = PhiService::start(
+            &cfg.pipeline.prefix,
+            limits,
+            Mapping::Phi,
+            sd,
+            rc.max_request_states,
+            initial,
+        )?;
         let worker = RefitWorker::spawn()?;
         eprintln!(
             "repserver: {} φ for {} (state {sd} → {}), version {version}{}",
@@ -180,6 +254,8 @@ impl Server {
             run,
             rc,
             follow,
+            psi,
+            seed: cfg.seed,
         })
     }
 
@@ -190,6 +266,10 @@ impl Server {
         // A consumer that connected after the last publish gets the newest φ (history 1) only
         // when the publisher updates its connections; a serve-only server never publishes again.
         self.phi_pub.update_connections().map_err(|e| anyhow::anyhow!("φ update_connections: {e:?}"))?;
+        self.psi
+            .publisher
+            .update_connections()
+            .map_err(|e| anyhow::anyhow!("ψ update_connections: {e:?}"))?;
         self.relay()?;
         self.schedule.new_train += self.inbox.ingest_rollouts(&mut self.data)?;
         if let Some((policy, finished)) = self.inbox.newest_policy() {
@@ -206,7 +286,13 @@ impl Server {
             match self.schedule.decide(&self.rc, policy_version, self.data.train.len()) {
                 Decision::Finish => return Ok(Some(Ok(()))),
                 Decision::Refit => {
-                    let job = Job { repr, data: self.data.snapshot(), policy: self.policy.clone(), rng };
+                    let psi = (self.rc.psi_steps > 0).then(|| PsiJob {
+                        cfg: self.rc.clone(),
+                        steps: self.rc.psi_steps,
+                        init: self.psi.params.clone(),
+                        rng: Rng::stream(self.seed ^ PSI_SEED_SALT, self.version + 1),
+                    });
+                    let job = Job { repr, data: self.data.snapshot(), policy: self.policy.clone(), rng, psi };
                     self.worker.submit(job)?;
                 }
                 Decision::Wait => self.parked = Some((repr, rng)),
@@ -221,7 +307,7 @@ impl Server {
     /// Publishes a finished refit as the next φ version: to subscribers, to the checkpoints, to
     /// the φ service and to the metrics. `Some(outcome)` when the server should stop: after the
     /// final refit, or when the refit produced a non-finite φ (which is not published).
-    fn publish(&mut self, done: Done) -> Result<Option<Result<()>>> {
+    fn publish(&mut self, mut done: Done) -> Result<Option<Result<()>>> {
         self.version += 1;
         let version = self.version;
         let model =
@@ -241,7 +327,15 @@ impl Server {
             if final_refit { WeightsHeader::FINISHED } else { 0 },
         )?;
         self.service.publish(model);
-        self.record(&done)?;
+        let psi = done.psi.take().filter(|p| p.params.iter().all(|x| x.is_finite()));
+        let psi_report = psi.as_ref().map(|p| p.report);
+        if let Some(p) = psi {
+            let path = self.run.psi();
+            save_psi(&path, &p.net, &p.params, version)
+                .with_context(|| format!("checkpoint {}", path.display()))?;
+            self.psi.serve(p.params, version)?;
+        }
+        self.record(&done, psi_report)?;
         self.parked = Some((done.repr, done.rng));
         Ok(final_refit.then_some(Ok(())))
     }
@@ -289,7 +383,7 @@ impl Server {
     }
 
     /// The `refit` metrics record of the refit that made the current version, and a log line.
-    fn record(&mut self, done: &Done) -> Result<()> {
+    fn record(&mut self, done: &Done, psi: Option<PsiReport>) -> Result<()> {
         let (version, r, data) = (self.version, done.report, &self.data);
         self.metrics.write(
             "refit",
@@ -302,6 +396,7 @@ impl Server {
                 "dataset_train": data.train.len(), "dataset_held_out": data.held_out.len(), "arrived": data.arrived,
                 "served": self.service.served(), "refused": self.service.refused(),
                 "rejected": self.inbox.rejected,
+                "psi_train_error": psi.map(|p| p.train_error), "psi_val_error": psi.map(|p| p.val_error),
             })),
         )?;
         eprintln!(
@@ -326,6 +421,9 @@ impl Server {
         let save = dataset::save(&self.data, &self.run.dataset());
         let (served, refused) = (self.service.served(), self.service.refused());
         self.service.stop();
+        if let Some(s) = self.psi.service.take() {
+            s.stop();
+        }
         self.worker.join();
         save?;
         eprintln!("repserver: done at φ v{}; served {served} requests, refused {refused}", self.version);
@@ -375,7 +473,7 @@ struct Inbox {
     rollouts: RolloutSubscriber,
     policy_sub: WeightsSubscriber,
     /// The learner's policy network, whose parameters arrive.
-    policy_shape: GaussianPolicy,
+    policy_shape: Policy,
     spec: EnvSpec,
     /// Rollout batches refused because their shape is not the environment's.
     rejected: u64,

@@ -1,11 +1,14 @@
 //! The `arcrl/phi` request-response service: answers φ(s) requests from the newest φ on its own
-//! thread and iceoryx2 node, so a refit or a slow main loop never delays an answer. A bad request
+//! thread and iceoryx2 node, so a refit or a slow main loop never delays an answer. The decoder ψ
+//! is served the same way on `arcrl/psi` ([`Mapping::Psi`]), latents in and states out. A bad request
 //! gets an error response naming the problem and the service goes on. The thread spins for
 //! [`ACTIVE_SPIN`] after the last request (microsecond round trips under load), then blocks on
 //! the `arcrl/phi/request` event (no core burnt while idle).
 
 use anyhow::Result;
-use arcrl_shared::ipc::{self, Limits, PhiRequest, PhiResponse, PhiStatus, Transport, Wake, SCHEMA_VERSION};
+use arcrl_shared::ipc::{
+    self, Limits, Mapping, PhiRequest, PhiResponse, PhiStatus, Transport, Wake, SCHEMA_VERSION,
+};
 use arcrl_shared::nn::{InferScratch, Mlp};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -43,10 +46,12 @@ pub struct PhiService {
 }
 
 impl PhiService {
-    /// Starts serving `model` for states of `state_dim`, at most `max_states` per request.
+    /// Starts serving `model` as `mapping` for rows of `state_dim` (latents for ψ), at most
+    /// `max_states` rows per request.
     pub fn start(
         prefix: &str,
         limits: Limits,
+        mapping: Mapping,
         state_dim: usize,
         max_states: usize,
         model: PhiModel,
@@ -59,8 +64,8 @@ impl PhiService {
         });
         let (s, prefix) = (shared.clone(), prefix.to_string());
         let thread = std::thread::Builder::new()
-            .name("phi-server".into())
-            .spawn(move || serve_loop(&prefix, limits, state_dim, max_states, &s))?;
+            .name(format!("{}-server", mapping.service().trim_start_matches("arcrl/")))
+            .spawn(move || serve_loop(&prefix, limits, mapping, state_dim, max_states, &s))?;
         Ok(Self { shared, thread: Some(thread) })
     }
 
@@ -99,16 +104,24 @@ impl Drop for PhiService {
 }
 
 /// The serving thread: its own node, the `arcrl/phi` server port, the wake-up listener.
-fn serve_loop(prefix: &str, limits: Limits, state_dim: usize, max_states: usize, shared: &Shared) {
+fn serve_loop(
+    prefix: &str,
+    limits: Limits,
+    mapping: Mapping,
+    state_dim: usize,
+    max_states: usize,
+    shared: &Shared,
+) {
     let run = || -> Result<()> {
-        let t = Transport::new(prefix, "repserver-serve", limits)?;
+        let node = format!("repserver-serve-{}", mapping.service().trim_start_matches("arcrl/"));
+        let t = Transport::new(prefix, &node, limits)?;
         let k = shared.current.lock().expect("φ lock").net.output_dim();
-        let server = t.phi_server(state_dim, k)?;
-        let wake = ipc::Waiter::new(t.listener("arcrl/phi/request")?)?;
+        let server = t.phi_server(mapping, state_dim, k)?;
+        let wake = ipc::Waiter::new(t.listener(mapping.request_event())?)?;
         let mut scratch = InferScratch::default();
         let mut last = Instant::now() - ACTIVE_SPIN;
         while !shared.stop.load(Ordering::Relaxed) {
-            if answer_waiting(&server, state_dim, max_states, shared, &mut scratch) {
+            if answer_waiting(&server, mapping, state_dim, max_states, shared, &mut scratch) {
                 last = Instant::now();
             }
             if last.elapsed() < ACTIVE_SPIN {
@@ -122,7 +135,7 @@ fn serve_loop(prefix: &str, limits: Limits, state_dim: usize, max_states: usize,
         Ok(())
     };
     if let Err(e) = run() {
-        eprintln!("repserver: the φ server stopped: {e:#}");
+        eprintln!("repserver: the {} server stopped: {e:#}", mapping.symbol());
     }
 }
 
@@ -130,6 +143,7 @@ fn serve_loop(prefix: &str, limits: Limits, state_dim: usize, max_states: usize,
 /// was any.
 fn answer_waiting(
     server: &ipc::PhiServerPort,
+    mapping: Mapping,
     state_dim: usize,
     max_states: usize,
     shared: &Shared,
@@ -147,7 +161,7 @@ fn answer_waiting(
         };
         any = true;
         let model = shared.current.lock().expect("φ lock").clone();
-        match answer(&active, &model, state_dim, max_states, scratch) {
+        match answer(&active, &model, mapping, state_dim, max_states, scratch) {
             Ok(true) => shared.served.fetch_add(1, Ordering::Relaxed),
             Ok(false) => shared.refused.fetch_add(1, Ordering::Relaxed),
             Err(e) => {
@@ -168,7 +182,14 @@ type ActiveRequest = iceoryx2::active_request::ActiveRequest<
 >;
 
 /// What is wrong with a request, if anything.
-fn check(h: &PhiRequest, x: &[f32], state_dim: usize, max_states: usize) -> Option<(PhiStatus, String)> {
+fn check(
+    h: &PhiRequest,
+    x: &[f32],
+    mapping: Mapping,
+    state_dim: usize,
+    max_states: usize,
+) -> Option<(PhiStatus, String)> {
+    let (what, map) = (mapping.input(), mapping.symbol());
     if h.schema != SCHEMA_VERSION {
         return Some((
             PhiStatus::Unavailable,
@@ -178,25 +199,25 @@ fn check(h: &PhiRequest, x: &[f32], state_dim: usize, max_states: usize) -> Opti
     if h.state_dim as usize != state_dim {
         return Some((
             PhiStatus::WrongDimension,
-            format!("state dimension {} but φ takes {state_dim}", h.state_dim),
+            format!("{what} dimension {} but {map} takes {state_dim}", h.state_dim),
         ));
     }
     if x.len() as u64 != h.n_states.saturating_mul(state_dim as u64) {
         return Some((
             PhiStatus::WrongDimension,
-            format!("{} floats for {} states of dimension {state_dim}", x.len(), h.n_states),
+            format!("{} floats for {} {what}s of dimension {state_dim}", x.len(), h.n_states),
         ));
     }
     if h.n_states as usize > max_states {
         return Some((
             PhiStatus::TooLarge,
-            format!("{} states; at most {max_states} per request", h.n_states),
+            format!("{} {what}s; at most {max_states} per request", h.n_states),
         ));
     }
     if let Some(i) = x.iter().position(|v| !v.is_finite()) {
         return Some((
             PhiStatus::NotFinite,
-            format!("state {} component {} is {}", i / state_dim, i % state_dim, x[i]),
+            format!("{what} {} component {} is {}", i / state_dim, i % state_dim, x[i]),
         ));
     }
     None
@@ -206,6 +227,7 @@ fn check(h: &PhiRequest, x: &[f32], state_dim: usize, max_states: usize) -> Opti
 fn answer(
     active: &ActiveRequest,
     model: &PhiModel,
+    mapping: Mapping,
     state_dim: usize,
     max_states: usize,
     scratch: &mut InferScratch,
@@ -213,7 +235,7 @@ fn answer(
     let h = *active.user_header();
     let x = active.payload();
     let k = model.net.output_dim();
-    if let Some((status, message)) = check(&h, x, state_dim, max_states) {
+    if let Some((status, message)) = check(&h, x, mapping, state_dim, max_states) {
         let mut r = active.loan_slice_uninit(0).map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
         *r.user_header_mut() = PhiResponse::error(status, state_dim, &message);
         r.write_from_slice(&[]).send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
@@ -251,8 +273,8 @@ mod tests {
 
     #[test]
     fn check_accepts_a_good_request_and_names_what_is_wrong_with_a_bad_one() {
-        assert!(check(&request(2, 3), &[0.0; 6], 3, 4).is_none());
-        let wrong = |h: PhiRequest, x: &[f32]| check(&h, x, 3, 4).expect("refused");
+        assert!(check(&request(2, 3), &[0.0; 6], Mapping::Phi, 3, 4).is_none());
+        let wrong = |h: PhiRequest, x: &[f32]| check(&h, x, Mapping::Phi, 3, 4).expect("refused");
         assert_eq!(wrong(request(2, 2), &[0.0; 4]).0, PhiStatus::WrongDimension);
         assert_eq!(wrong(request(2, 3), &[0.0; 5]).0, PhiStatus::WrongDimension);
         assert_eq!(wrong(request(5, 3), &[0.0; 15]).0, PhiStatus::TooLarge);
@@ -261,5 +283,7 @@ mod tests {
         assert!(why.contains("state 1 component 1"), "{why}");
         let old = PhiRequest { schema: SCHEMA_VERSION + 1, ..request(1, 3) };
         assert_eq!(wrong(old, &[0.0; 3]).0, PhiStatus::Unavailable);
+        let (_, why) = check(&request(1, 3), &[0.0; 3], Mapping::Psi, 2, 4).expect("refused");
+        assert!(why.contains("latent dimension 3 but ψ takes 2"), "{why}");
     }
 }

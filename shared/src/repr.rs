@@ -137,6 +137,9 @@ pub struct ReprConfig {
     pub inverse_forward_beta: f32,
     /// Slowness: margin of the hinge that keeps random pairs apart.
     pub slowness_margin: f32,
+    /// Adam steps of the decoder ψ (latent → state) fitted after each refit, warm-started from the
+    /// previous ψ, on the refit's dataset (appendix A.5); served on `arcrl/psi`. 0 = no ψ.
+    pub psi_steps: usize,
 }
 
 impl Default for ReprConfig {
@@ -163,6 +166,7 @@ impl Default for ReprConfig {
             vae_beta: 1.0,
             inverse_forward_beta: 1.0,
             slowness_margin: 1.0,
+            psi_steps: 500,
         }
     }
 }
@@ -238,6 +242,19 @@ pub fn phi_network(state_dim: usize, cfg: &ReprConfig) -> Mlp {
     let mut sizes = vec![state_dim];
     sizes.extend_from_slice(&cfg.hidden);
     sizes.push(cfg.latent_dim);
+    Mlp::new(&sizes, Activation::Relu)
+}
+
+/// The decoder ψ: latent → state of a φ of `cfg` (appendix A.5): a ReLU MLP with φ's hidden
+/// widths in reverse and a linear output; the identity's shape for [`Method::State`], whose ψ is
+/// the identity ([`identity_params`]).
+pub fn psi_network(state_dim: usize, cfg: &ReprConfig) -> Mlp {
+    if cfg.method == Method::State {
+        return Mlp::new(&[state_dim, state_dim], Activation::Relu);
+    }
+    let mut sizes = vec![cfg.latent_dim];
+    sizes.extend(cfg.hidden.iter().rev());
+    sizes.push(state_dim);
     Mlp::new(&sizes, Activation::Relu)
 }
 

@@ -10,6 +10,8 @@
 //! - `arcrl/phi` (request-response `[f32]` → `[f32]`, [`PhiRequest`] / [`PhiResponse`]): φ(s) queries;
 //! - `arcrl/phi/request` (event): a client woke the φ server;
 //! - `arcrl/phi/weights` (pub/sub, history 1, + [`WeightsHeader`]): the newest φ parameters;
+//! - `arcrl/psi`, `arcrl/psi/request`, `arcrl/psi/weights`: the same three for the decoder ψ
+//!   (latents → states), fitted beside each φ and versioned with it ([`Mapping`]);
 //! - `arcrl/metrics` (pub/sub `[u8]` + [`MetricsHeader`], lossy): every process's metric records
 //!   (the `metrics.jsonl` line) and heartbeats, for live monitors.
 

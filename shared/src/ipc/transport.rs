@@ -283,11 +283,63 @@ type PhiPortFactory = iceoryx2::service::port_factory::request_response::PortFac
 /// Most φ clients connected at once.
 const PHI_CLIENTS: usize = 32;
 
+/// Which of the representation server's maps a request-response service answers with: the same
+/// wire protocol ([`PhiRequest`] rows in, [`PhiResponse`] rows out) on services of its own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mapping {
+    /// φ: states → latents (`arcrl/phi`).
+    Phi,
+    /// ψ: latents → states, the decoder a high-level policy commands a GCP through (`arcrl/psi`).
+    Psi,
+}
+
+impl Mapping {
+    /// The request-response service.
+    pub fn service(self) -> &'static str {
+        match self {
+            Mapping::Phi => "arcrl/phi",
+            Mapping::Psi => "arcrl/psi",
+        }
+    }
+
+    /// The event a client wakes an idle server with.
+    pub fn request_event(self) -> &'static str {
+        match self {
+            Mapping::Phi => "arcrl/phi/request",
+            Mapping::Psi => "arcrl/psi/request",
+        }
+    }
+
+    /// The history-1 stream of the newest parameters.
+    pub fn weights(self) -> &'static str {
+        match self {
+            Mapping::Phi => "arcrl/phi/weights",
+            Mapping::Psi => "arcrl/psi/weights",
+        }
+    }
+
+    /// Its symbol in messages.
+    pub fn symbol(self) -> &'static str {
+        match self {
+            Mapping::Phi => "φ",
+            Mapping::Psi => "ψ",
+        }
+    }
+
+    /// What its input rows are, in messages.
+    pub fn input(self) -> &'static str {
+        match self {
+            Mapping::Phi => "state",
+            Mapping::Psi => "latent",
+        }
+    }
+}
+
 impl Transport {
-    fn phi(&self) -> Result<PhiPortFactory, TransportError> {
+    fn phi(&self, mapping: Mapping) -> Result<PhiPortFactory, TransportError> {
         tr!(
             self.node
-                .service_builder(&Self::service_name("arcrl/phi")?)
+                .service_builder(&Self::service_name(mapping.service())?)
                 .request_response::<[f32], [f32]>()
                 .request_user_header::<PhiRequest>()
                 .response_user_header::<PhiResponse>()
@@ -297,32 +349,38 @@ impl Transport {
                 .max_response_buffer_size(2)
                 .max_nodes(PHI_CLIENTS + self.limits.publishers() + 8)
                 .open_or_create(),
-            "service arcrl/phi"
+            format!("service {}", mapping.service())
         )
     }
 
-    /// The φ(s) server port (one per run: the representation server).
-    /// Its response segment is sized for 1024 embeddings; PowerOfTwo lets a larger batch grow it.
-    pub fn phi_server(&self, state_dim: usize, latent_dim: usize) -> Result<PhiServerPort, TransportError> {
+    /// The server port of `mapping` (one per run: the representation server), for rows of
+    /// `input_dim` mapped to `output_dim`. Its response segment is sized for 1024 rows; PowerOfTwo
+    /// lets a larger batch grow it.
+    pub fn phi_server(
+        &self,
+        mapping: Mapping,
+        input_dim: usize,
+        output_dim: usize,
+    ) -> Result<PhiServerPort, TransportError> {
         tr!(
-            self.phi()?
+            self.phi(mapping)?
                 .server_builder()
-                .initial_max_slice_len(1024 * latent_dim.max(1))
+                .initial_max_slice_len(1024 * output_dim.max(1))
                 .allocation_strategy(AllocationStrategy::PowerOfTwo)
                 .create(),
-            format!("φ server (state {state_dim})")
+            format!("{} server ({} {input_dim})", mapping.symbol(), mapping.input())
         )
     }
 
-    /// A φ(s) client port.
-    pub fn phi_client(&self, state_dim: usize) -> Result<PhiClientPort, TransportError> {
+    /// A client port of `mapping` for rows of `input_dim`.
+    pub fn phi_client(&self, mapping: Mapping, input_dim: usize) -> Result<PhiClientPort, TransportError> {
         tr!(
-            self.phi()?
+            self.phi(mapping)?
                 .client_builder()
-                .initial_max_slice_len(1024 * state_dim.max(1))
+                .initial_max_slice_len(1024 * input_dim.max(1))
                 .allocation_strategy(AllocationStrategy::PowerOfTwo)
                 .create(),
-            "φ client"
+            format!("{} client", mapping.symbol())
         )
     }
 }
