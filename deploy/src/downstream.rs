@@ -11,9 +11,12 @@
 
 use anyhow::{bail, Context, Result};
 use arcrl_shared::config::{self, PolicyInput, ShapingWith, TrainConfig};
-use arcrl_shared::env::make_env;
+use arcrl_shared::env::commanded::{CommanderSpec, Scheme, COMMANDER_GCP, COMMANDER_JSON, COMMANDER_PSI};
+use arcrl_shared::env::{make_env, EnvConfig, EnvSpec};
+use arcrl_shared::kmeans::kmeans;
 use arcrl_shared::nn::checkpoint::load_policy;
-use arcrl_shared::phi::load_phi;
+use arcrl_shared::nn::{Mlp, MlpWork};
+use arcrl_shared::phi::{load_phi, load_psi, load_states};
 use arcrl_shared::repr::{phi_network, Method, ReprConfig};
 use arcrl_shared::run_dir::RunDir;
 use std::path::{Path, PathBuf};
@@ -75,7 +78,10 @@ pub fn prepare(mut cfg: TrainConfig, run_dir: &Path) -> Result<TrainConfig> {
     }
     let source_cfg = config::load(&source_cfg_path.display().to_string(), &[])
         .with_context(|| format!("the source's config {}", source_cfg_path.display()))?;
-    let spec = make_env(&cfg.env, &cfg.env_config)?.spec().clone();
+    // What the source's networks read: the state of the task's base environment (a sequence task
+    // appends a one-hot of its checkpoint; reach-while-avoid keeps the base's state).
+    let base_config = EnvConfig { task: None, commander: None, ..cfg.env_config.clone() };
+    let spec = make_env(&cfg.env, &base_config)?.spec().clone();
     let source_spec = make_env(&source_cfg.env, &source_cfg.env_config)?.spec().clone();
     if (spec.state_dim, spec.action_dim) != (source_spec.state_dim, source_spec.action_dim) {
         bail!(
@@ -156,9 +162,172 @@ pub fn prepare(mut cfg: TrainConfig, run_dir: &Path) -> Result<TrainConfig> {
         copy(&policy, &dir.initial_policy())?;
         eprintln!("arcrl up: starting from the source's GCP v{version} ({})", policy.display());
     }
+    if cfg.hrl.scheme != Scheme::Flat {
+        write_commander(&mut cfg, &source, &source_cfg, &spec, &dir)?;
+    }
     // The resolved source, so the run's config says exactly where its φ came from.
     cfg.downstream.phi_from = std::fs::canonicalize(&source_path)?.display().to_string();
     Ok(cfg)
+}
+
+/// φ and ψ of a representation, with the file ψ came from.
+struct LatentMaps {
+    phi: (Mlp, Vec<f32>),
+    psi: (Mlp, Vec<f32>),
+    psi_path: PathBuf,
+}
+
+/// Builds the run's commander (`checkpoints/commander`) from the source: its GCP, and the goal map
+/// of `hrl.scheme` for `downstream.representation` (ψ and the latent box; k-means clusters of the
+/// source's states in latent space with each member's decoded latent; or the state box), and
+/// points the run's environments at it.
+fn write_commander(
+    cfg: &mut TrainConfig,
+    source: &RunDir,
+    source_cfg: &TrainConfig,
+    spec: &EnvSpec,
+    dir: &RunDir,
+) -> Result<()> {
+    let scheme = cfg.hrl.scheme;
+    let method = cfg.downstream.representation;
+    let sd = spec.state_dim;
+    let out = dir.commander();
+    std::fs::create_dir_all(&out)?;
+    let gcp = source.policy();
+    let (p, _, version) = load_policy(&gcp).with_context(|| format!("the source's GCP {}", gcp.display()))?;
+    if !p.is_gaussian() {
+        bail!("{}: the low level must be a Gaussian GCP, this policy is categorical", gcp.display());
+    }
+    if p.input_dim() != 2 * sd {
+        bail!(
+            "{}: the GCP takes inputs of dimension {}, {} gives state + goal = {}",
+            gcp.display(),
+            p.input_dim(),
+            spec.name,
+            2 * sd
+        );
+    }
+    copy(&gcp, &out.join(COMMANDER_GCP))?;
+    let states_file = source.states();
+    let states = load_states(&states_file, sd).with_context(|| {
+        format!(
+            "{}: the source keeps no states for k-means and the latent box; remake it with `arcrl source`",
+            states_file.display()
+        )
+    })?;
+    let n = states.len() / sd;
+    let bounds = |points: &[f32], dim: usize| -> (Vec<f32>, Vec<f32>) {
+        let mut low = vec![f32::INFINITY; dim];
+        let mut high = vec![f32::NEG_INFINITY; dim];
+        for row in points.chunks(dim) {
+            for d in 0..dim {
+                low[d] = low[d].min(row[d]);
+                high[d] = high[d].max(row[d]);
+            }
+        }
+        (low, high)
+    };
+    // φ and ψ of the representation (the raw state's are the identity).
+    let maps: Option<LatentMaps> = match (scheme, method) {
+        (Scheme::State, _) | (_, Method::State) => None,
+        _ => {
+            let phi_path = phi_file(source, source_cfg, method)?.expect("not the raw state");
+            let psi_path = if phi_path == source.phi() { source.psi() } else { source.psi_of(method) };
+            let (phi, phi_params, _) =
+                load_phi(&phi_path).with_context(|| format!("reading {}", phi_path.display()))?;
+            let (psi, psi_params, _) = load_psi(&psi_path).with_context(|| {
+                format!(
+                    "{}: no decoder ψ for `{}`; remake the source with `arcrl source`",
+                    psi_path.display(),
+                    method.name()
+                )
+            })?;
+            if phi.input_dim() != sd || psi.input_dim() != phi.output_dim() || psi.output_dim() != sd {
+                bail!(
+                    "{} / {}: φ {:?} and ψ {:?} do not map states of dimension {sd} and back",
+                    phi_path.display(),
+                    psi_path.display(),
+                    phi.sizes,
+                    psi.sizes
+                );
+            }
+            Some(LatentMaps { phi: (phi, phi_params), psi: (psi, psi_params), psi_path })
+        }
+    };
+    let mut work = MlpWork::default();
+    // Latents of the source's states, and their decoded goals ψ(φ(s)).
+    let (latents, decoded) = match &maps {
+        None => (states.clone(), states.clone()),
+        Some(LatentMaps { phi: (phi, pp), psi: (psi, qp), .. }) => {
+            let mut z = vec![0.0; n * phi.output_dim()];
+            phi.forward(pp, &states, n, &mut work, &mut z);
+            let mut x = vec![0.0; n * sd];
+            psi.forward(qp, &z, n, &mut work, &mut x);
+            (z, x)
+        }
+    };
+    let latent_dim = latents.len() / n;
+    let (low, high, clusters) = match scheme {
+        Scheme::Flat => unreachable!("no commander for the flat baseline"),
+        Scheme::State => {
+            let (l, h) = bounds(&states, sd);
+            (l, h, vec![])
+        }
+        Scheme::Latent => {
+            if let Some(LatentMaps { psi_path, .. }) = &maps {
+                copy(psi_path, &out.join(COMMANDER_PSI))?;
+            } else {
+                // The raw state: ψ = identity, saved like any ψ so every scheme loads alike.
+                let id = Mlp::new(&[sd, sd], arcrl_shared::nn::Activation::Relu);
+                arcrl_shared::phi::save_psi(
+                    &out.join(COMMANDER_PSI),
+                    &id,
+                    &arcrl_shared::repr::identity_params(sd),
+                    0,
+                )?;
+            }
+            let (l, h) = bounds(&latents, latent_dim);
+            (l, h, vec![])
+        }
+        Scheme::Cluster => {
+            let k = cfg.hrl.clusters;
+            if k > n {
+                bail!(
+                    "`hrl.clusters` = {k} is more than the source's {n} states ({}); choose 1–{n}",
+                    states_file.display()
+                );
+            }
+            let mut rng = arcrl_shared::rng::Rng::new(cfg.seed ^ 0xc105);
+            let km = kmeans(&latents, latent_dim, k, 5, &mut rng);
+            let mut clusters = vec![vec![]; k];
+            for i in 0..n {
+                let c = km.assign(&latents[i * latent_dim..(i + 1) * latent_dim]);
+                clusters[c].extend_from_slice(&decoded[i * sd..(i + 1) * sd]);
+            }
+            if let Some(c) = clusters.iter().position(Vec::is_empty) {
+                bail!("k-means with k = {k} left cluster {c} empty on the source's states; choose a smaller `hrl.clusters`");
+            }
+            (vec![0.0], vec![(k - 1) as f32], clusters)
+        }
+    };
+    let commander = CommanderSpec {
+        scheme,
+        meta_step: cfg.hrl.meta_step,
+        low,
+        high,
+        clusters,
+        representation: if scheme == Scheme::State { "state-space".into() } else { method.name().into() },
+    };
+    std::fs::write(out.join(COMMANDER_JSON), serde_json::to_string(&commander)? + "\n")?;
+    let abs = std::fs::canonicalize(&out)?;
+    cfg.env_config.commander = Some(abs.display().to_string());
+    eprintln!(
+        "arcrl up: the high level commands the source's GCP v{version} with `{}` goals of {} ({})",
+        scheme.name(),
+        commander.representation,
+        abs.display()
+    );
+    Ok(())
 }
 
 /// Copies a checkpoint, naming both ends on failure.

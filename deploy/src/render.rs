@@ -30,7 +30,7 @@ use arcrl_shared::env::reach_avoid::Geometry;
 use arcrl_shared::env::Task;
 use arcrl_shared::env::{ant, linf_distance, make_env, wheeled, EnvSpec};
 use arcrl_shared::nn::checkpoint::load_policy;
-use arcrl_shared::nn::{GaussianPolicy, Mlp};
+use arcrl_shared::nn::{Mlp, Policy};
 use arcrl_shared::phi::load_phi;
 use arcrl_shared::repr::{identity_params, phi_network, Method};
 use arcrl_shared::rollout::{collect, CollectWork, InputMap, RolloutLayout, RolloutView};
@@ -130,7 +130,7 @@ pub fn obstacles(cfg: &TrainConfig) -> Result<Vec<Shape>> {
 fn task_geometry(cfg: &TrainConfig) -> Result<Option<Geometry>> {
     match cfg.env_config.task {
         Some(Task::ReachAvoid) => Ok(Some(Geometry::for_env(&cfg.env, cfg.env_config.region)?)),
-        None => Ok(None),
+        Some(Task::Waypoints | Task::RoomSequence) | None => Ok(None),
     }
 }
 
@@ -353,7 +353,7 @@ fn run_phi(run: &RunDir, cfg: &TrainConfig) -> Result<(Mlp, Vec<f32>)> {
 #[allow(clippy::too_many_arguments)]
 fn roll_out(
     cfg: &TrainConfig,
-    policy: &GaussianPolicy,
+    policy: &Policy,
     params: &[f32],
     inputs: InputMap,
     policy_path: &Path,
@@ -833,7 +833,7 @@ mod tests {
         let cfg = config::load("nav2d-wall", &[format!("env_config.horizon={horizon}")]).unwrap();
         std::fs::write(run.config(), toml::to_string(&cfg).unwrap()).unwrap();
         std::fs::create_dir_all(run.checkpoints()).unwrap();
-        let policy = GaussianPolicy::new(input_dim, 2, &cfg.policy_hidden);
+        let policy = Policy::gaussian(input_dim, 2, &cfg.policy_hidden);
         let params = policy.init(&mut Rng::new(3));
         save_policy(&run.policy(), &policy, &params, 7).unwrap();
         dir

@@ -8,11 +8,12 @@
 
 use crate::figures::{fit_offline, run_summary};
 use anyhow::{bail, Context, Result};
-use arcrl_repserver::dataset::load_run_dataset;
+use arcrl_repserver::dataset::{load_run_dataset, Dataset, Split};
 use arcrl_repserver::methods::PolicyRef;
+use arcrl_repserver::psi::fit_psi;
 use arcrl_shared::config::{self, TrainConfig};
 use arcrl_shared::nn::checkpoint::load_policy;
-use arcrl_shared::phi::save_phi;
+use arcrl_shared::phi::{load_phi, save_phi, save_psi, save_states};
 use arcrl_shared::repr::{Method, ReprConfig};
 use arcrl_shared::run_dir::RunDir;
 use clap::Args;
@@ -132,6 +133,7 @@ pub fn run(args: SourceArgs) -> Result<()> {
         );
         eprintln!("arcrl source: wrote {}", path.display());
     }
+    fits.insert("psi".into(), fit_decoders(&out, &out_cfg, &data)?);
     if out.root() != run.root() {
         let mut files = vec![(run.policy(), out.policy())];
         if refit_own {
@@ -157,6 +159,55 @@ pub fn run(args: SourceArgs) -> Result<()> {
         eprintln!("arcrl source: wrote the pretrained source {}", out.root().display());
     }
     Ok(())
+}
+
+/// States kept in a source for the hierarchical runs (k-means, ψ's checks): at most this many.
+const SOURCE_STATES: usize = 4096;
+/// Adam steps of each ψ fit, on minibatches of 256 states.
+const PSI_STEPS: usize = 3000;
+
+/// Fits ψ for every φ in `out` (the run's own and each baseline) on the dataset's training states,
+/// writes them beside their φ, and keeps a sample of the states (`repr/states.safetensors`);
+/// returns each ψ's held-out reconstruction error.
+fn fit_decoders(out: &RunDir, cfg: &TrainConfig, data: &Dataset) -> Result<Value> {
+    let sd = data.state_dim;
+    let train = data.all_states(Split::Train);
+    let held_out = data.all_states(Split::HeldOut);
+    let mut rng = arcrl_shared::rng::Rng::new(cfg.seed ^ 0x951);
+    let n = train.len() / sd;
+    let keep: Vec<f32> = (0..SOURCE_STATES.min(n))
+        .flat_map(|_| {
+            let i = rng.below(n);
+            train[i * sd..(i + 1) * sd].to_vec()
+        })
+        .collect();
+    std::fs::create_dir_all(out.repr())?;
+    save_states(&out.states(), &keep, sd).with_context(|| format!("writing {}", out.states().display()))?;
+    let mut report = serde_json::Map::new();
+    for method in Method::ALL.into_iter().filter(|m| *m != Method::State) {
+        let (phi_path, psi_path) = if method == cfg.repr.method {
+            (out.phi(), out.psi())
+        } else {
+            (out.phi_of(method), out.psi_of(method))
+        };
+        if !phi_path.exists() {
+            continue;
+        }
+        let (net, params, version) =
+            load_phi(&phi_path).with_context(|| format!("reading {}", phi_path.display()))?;
+        let repr = ReprConfig { method, ..cfg.repr.clone() };
+        let psi = fit_psi((&net, &params), &repr, &train, &held_out, PSI_STEPS, 256, &mut rng);
+        save_psi(&psi_path, &psi.net, &psi.params, version)
+            .with_context(|| format!("writing {}", psi_path.display()))?;
+        eprintln!(
+            "arcrl source: ψ for {} (held-out ‖ψ(φ(s)) − s‖ {:.4}) → {}",
+            method.name(),
+            psi.report.val_error,
+            psi_path.display()
+        );
+        report.insert(method.name().into(), serde_json::to_value(psi.report)?);
+    }
+    Ok(Value::Object(report))
 }
 
 /// The numbers a source is judged by: the run's own summary, the baselines' fits, the budget.
@@ -190,7 +241,9 @@ fn source_page(cfg: &TrainConfig, summary: &Value, args: &SourceArgs) -> String 
          A goal-conditioned policy (GCP) and its {repr} representation φ, with baselines fitted on the same\n\
          dataset, for downstream runs: `arcrl up <preset> --phi-from {out}`.\n\n\
          - GCP: `checkpoints/policy.safetensors`; φ: `checkpoints/phi.safetensors`; baselines:\n  \
-           `checkpoints/phi-<method>.safetensors` ({steps} Adam steps each on the run's dataset).\n\
+           `checkpoints/phi-<method>.safetensors` ({steps} Adam steps each on the run's dataset); each φ's\n  \
+           decoder ψ beside it (`psi.safetensors`, `psi-<method>.safetensors`); a sample of the dataset's\n  \
+           states for k-means (`repr/states.safetensors`).\n\
          - Resolved config: `config.toml` (seed {seed}). Numbers: `summary.json`.\n\n\
          ## Budget\n\n\
          {it} iterations × {traj} trajectories × {h} steps = {es} environment steps; the paper: {pit} × {ptraj} × {ph} = {pes}.\n\n\

@@ -84,6 +84,22 @@ impl RunDir {
         self.checkpoints().join(format!("phi-{}.safetensors", method.name()))
     }
 
+    /// The decoder ψ (latent → state) of the newest φ, fitted beside it.
+    pub fn psi(&self) -> PathBuf {
+        self.checkpoints().join("psi.safetensors")
+    }
+
+    /// ψ of a baseline fitted offline by `arcrl source`, beside [`RunDir::phi_of`].
+    pub fn psi_of(&self, method: crate::repr::Method) -> PathBuf {
+        self.checkpoints().join(format!("psi-{}.safetensors", method.name()))
+    }
+
+    /// A hierarchical run's commander: the frozen GCP and goal map its high level commands
+    /// through ([`crate::env::commanded::Commander`]).
+    pub fn commander(&self) -> PathBuf {
+        self.checkpoints().join("commander")
+    }
+
     /// A downstream run's starting policy: the source's GCP, copied in when the run starts.
     pub fn initial_policy(&self) -> PathBuf {
         self.checkpoints().join("initial_policy.safetensors")
@@ -102,6 +118,12 @@ impl RunDir {
     /// The representation dataset saved at the end of a run.
     pub fn dataset(&self) -> PathBuf {
         self.repr().join("dataset.safetensors")
+    }
+
+    /// A sample of the dataset's states kept in a source (`arcrl source`): what k-means clusters
+    /// and what ψ is fitted on, for downstream runs that have no dataset.
+    pub fn states(&self) -> PathBuf {
+        self.repr().join("states.safetensors")
     }
 
     /// The folder of figures.

@@ -20,6 +20,8 @@ const PRESETS: &[(&str, &str)] = &[
     ("shaping-ant", include_str!("../../presets/shaping-ant.toml")),
     ("features-wheeled", include_str!("../../presets/features-wheeled.toml")),
     ("features-ant", include_str!("../../presets/features-ant.toml")),
+    ("hrl-nav2d-wall", include_str!("../../presets/hrl-nav2d-wall.toml")),
+    ("hrl-nav2d-rooms", include_str!("../../presets/hrl-nav2d-rooms.toml")),
 ];
 
 /// A configuration error naming the key and the reason.
@@ -159,6 +161,7 @@ fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
              `state_goal` starts fresh (`downstream.init_policy = false`)",
         );
     }
+    validate_hrl(cfg, spec)?;
     if cfg.trajectories_per_iteration == 0 {
         return bad("trajectories_per_iteration", "must be at least 1");
     }
@@ -195,6 +198,49 @@ fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
     }
     if cfg.trpo.max_importance_weight.is_nan() || cfg.trpo.max_importance_weight < 1.0 {
         return bad("trpo.max_importance_weight", "must be ≥ 1");
+    }
+    Ok(())
+}
+
+/// The hierarchical settings: a sequence task, a source to command through, whole meta-steps.
+fn validate_hrl(cfg: &TrainConfig, spec: &crate::env::EnvSpec) -> Result<(), ConfigError> {
+    use crate::env::Task;
+    let bad = |k: &str, why: String| Err(ConfigError(format!("`{k}` {why}")));
+    let h = &cfg.hrl;
+    if h.clusters == 0 {
+        return bad("hrl.clusters", "must be at least 1 (the paper sweeps 4–8)".into());
+    }
+    if h.meta_step == 0 {
+        return bad("hrl.meta_step", "must be at least 1 step".into());
+    }
+    let scheme = h.scheme;
+    if scheme == crate::env::commanded::Scheme::Flat {
+        return Ok(());
+    }
+    if !matches!(cfg.env_config.task, Some(Task::Waypoints | Task::RoomSequence)) {
+        return bad(
+            "hrl.scheme",
+            format!(
+                "`{}` commands a GCP on a `waypoints` or `room-sequence` task (`env_config.task`)",
+                scheme.name()
+            ),
+        );
+    }
+    if !cfg.downstream.is_downstream() {
+        return bad("hrl.scheme", "needs a source GCP to command (`--phi-from <source>`)".into());
+    }
+    if cfg.downstream.init_policy {
+        return bad(
+            "downstream.init_policy",
+            "a high-level policy starts fresh: the source's GCP is the frozen low level".into(),
+        );
+    }
+    // Before `arcrl up` writes the commander, the horizon is still in low-level steps.
+    if cfg.env_config.commander.is_none() && !spec.horizon.is_multiple_of(h.meta_step) {
+        return bad(
+            "hrl.meta_step",
+            format!("{} does not divide the task's horizon of {} steps", h.meta_step, spec.horizon),
+        );
     }
     Ok(())
 }

@@ -72,6 +72,34 @@ pub struct TrainConfig {
     /// A downstream run: the learner uses a representation (and a GCP) another run learned.
     #[serde(default)]
     pub downstream: DownstreamConfig,
+    /// Hierarchical control through the source's frozen GCP (a downstream run on a `waypoints`
+    /// or `room-sequence` task).
+    #[serde(default)]
+    pub hrl: HrlConfig,
+}
+
+/// Hierarchical control (the paper's §4.3, §6.7): the learner trains a high-level policy whose
+/// action commands the source's frozen GCP for `meta_step` steps ([`crate::env::commanded`]).
+/// `arcrl up --phi-from` builds the commander from the source: the GCP, ψ of
+/// `downstream.representation` (latent), or k-means of its latents on the source's states
+/// (cluster); the high-level input is the task's state, base state + one-hot of the checkpoint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HrlConfig {
+    /// `latent` (a Gaussian over latents z, goal ψ(z)), `cluster` (a categorical over k clusters,
+    /// goal a member's ψ(φ(s))), `state` (a Gaussian over full goal states, HIRO-style) or `flat`
+    /// (the default: no hierarchy, the policy acts on the task directly, the flat baseline).
+    pub scheme: crate::env::commanded::Scheme,
+    /// k of the cluster scheme (the paper sweeps 4–8); at most the number of source states.
+    pub clusters: usize,
+    /// Low-level steps per high-level step (the paper: 50).
+    pub meta_step: usize,
+}
+
+impl Default for HrlConfig {
+    fn default() -> Self {
+        Self { scheme: crate::env::commanded::Scheme::Flat, clusters: 4, meta_step: 50 }
+    }
 }
 
 /// What a policy sees of each step (see [`crate::rollout::InputMap`]).
