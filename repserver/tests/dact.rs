@@ -2,7 +2,7 @@
 
 use arcrl_repserver::arc::Phi;
 use arcrl_repserver::dact::{dact, dact_general};
-use arcrl_shared::nn::GaussianPolicy;
+use arcrl_shared::nn::Policy;
 use arcrl_shared::repr::ReprConfig;
 use arcrl_shared::rng::Rng;
 
@@ -10,7 +10,7 @@ use arcrl_shared::rng::Rng;
 fn gemm_dact_matches_pairwise_symmetric_kl() {
     let mut rng = Rng::new(5);
     let (sd, ad) = (3, 2);
-    let policy = GaussianPolicy::new(2 * sd, ad, &[16, 8]);
+    let policy = Policy::gaussian(2 * sd, ad, &[16, 8]);
     let mut params = policy.init(&mut rng);
     for p in params.iter_mut() {
         *p += rng.range(-0.5, 0.5); // non-trivial means and σ ≠ 1

@@ -3,7 +3,7 @@
 
 use arcrl_repserver::dataset::{self, Dataset, Split, Trajectory};
 use arcrl_repserver::methods::{make, PolicyRef};
-use arcrl_shared::nn::GaussianPolicy;
+use arcrl_shared::nn::Policy;
 use arcrl_shared::repr::{Method, ReprConfig};
 use arcrl_shared::rng::Rng;
 use std::sync::Arc;
@@ -44,7 +44,7 @@ fn every_method_lowers_its_held_out_objective() {
         };
         let data = walks(&cfg, 40, 20, 1);
         let mut rng = Rng::new(7);
-        let policy = GaussianPolicy::new(4, 2, &[32, 32]);
+        let policy = Policy::gaussian(4, 2, &[32, 32]);
         let params = policy.init(&mut rng);
         let mut repr = make(2, 2, &cfg, &mut rng);
         assert_eq!(repr.method(), method);
@@ -123,7 +123,7 @@ fn restored_state_continues_the_refit_exactly() {
         };
         let data = walks(&cfg, 20, 10, 2);
         let mut rng = Rng::new(3);
-        let policy = GaussianPolicy::new(4, 2, &[16]);
+        let policy = Policy::gaussian(4, 2, &[16]);
         let params = policy.init(&mut rng);
         let p = || Some(PolicyRef { policy: &policy, params: &params });
         let mut a = make(2, 2, &cfg, &mut rng);

@@ -30,7 +30,7 @@ mod vae;
 use crate::arc::{latent_pair_distances, rank_correlation, upper_pairs};
 use crate::dact::dact;
 use crate::dataset::{Dataset, Split};
-use arcrl_shared::nn::{Adam, GaussianPolicy, InferScratch, Mlp};
+use arcrl_shared::nn::{Adam, InferScratch, Mlp, Policy};
 use arcrl_shared::repr::{identity_params, phi_network, Method, ReprConfig};
 use arcrl_shared::rng::Rng;
 use std::collections::HashMap;
@@ -59,7 +59,7 @@ pub struct RefitReport {
 #[derive(Clone, Copy)]
 pub struct PolicyRef<'a> {
     /// Its shape.
-    pub policy: &'a GaussianPolicy,
+    pub policy: &'a Policy,
     /// Its parameters.
     pub params: &'a [f32],
 }
@@ -204,9 +204,9 @@ mod tests {
     }
 
     /// A policy whose means depend on the goal (a fresh one's are ≈ 0), with log σ = `log_std`.
-    fn policy(log_std: f32) -> (GaussianPolicy, Vec<f32>) {
+    fn policy(log_std: f32) -> (Policy, Vec<f32>) {
         let mut rng = Rng::new(5);
-        let policy = GaussianPolicy::new(4, 2, &[32, 32]);
+        let policy = Policy::gaussian(4, 2, &[32, 32]);
         let mut params = policy.init(&mut rng);
         params.iter_mut().for_each(|p| *p += rng.range(-0.5, 0.5));
         let n = params.len();
