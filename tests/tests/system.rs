@@ -183,6 +183,39 @@ fn representation_server_refits_and_serves_phi_during_a_run() {
         std::thread::sleep(Duration::from_millis(200));
     }
     assert!(matched, "never saw a refitted φ both served and published");
+
+    // The decoder ψ beside φ, from the first refit on: latents in, states out, same protocol.
+    let mut decoder = PhiClient::decoder(&t, 2, &ReprConfig::default()).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let decoded = loop {
+        match decoder.query(&[0.0, 0.0, 0.5, -0.5], Duration::from_millis(500)) {
+            Ok(e) => break e,
+            Err(e) => assert!(Instant::now() < deadline, "no ψ server: {e}"),
+        }
+    };
+    assert_eq!((decoded.latent_dim, decoded.data.len()), (2, 4), "two 2-D states");
+    assert!(decoded.data.iter().all(|v| v.is_finite()));
+    let (s, m) = refused(decoder.query_raw(3, &[0.0; 6], long));
+    assert!(s == PhiStatus::WrongDimension && m.contains("latent dimension 3"), "{s:?}: {m}");
+    let (s, m) = refused(decoder.query(&[f32::INFINITY, 0.0], long));
+    assert!(s == PhiStatus::NotFinite && m.contains("inf"), "{s:?}: {m}");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut matched = false;
+    while Instant::now() < deadline && !matched {
+        decoder.follow().unwrap();
+        let remote = decoder.query(&[0.2, 0.1], long).unwrap();
+        if let Some(local) = decoder.embed_local(&[0.2, 0.1]) {
+            if local.version == remote.version {
+                for (a, b) in local.data.iter().zip(&remote.data) {
+                    assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "local ψ {a} vs served {b}");
+                }
+                matched = true;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(matched, "never saw one ψ version both served and published");
+    drop(decoder);
     drop(client);
     drop(t);
 
@@ -193,7 +226,9 @@ fn representation_server_refits_and_serves_phi_during_a_run() {
     for (i, r) in refits.iter().enumerate() {
         assert_eq!(r.u64("version"), Some(i as u64 + 1), "versions count up: {r:?}");
         assert!(r.f64("val_loss").is_some_and(f64::is_finite), "validation loss reported: {r:?}");
+        assert!(r.f64("psi_val_error").is_some_and(f64::is_finite), "ψ's held-out error reported: {r:?}");
     }
+    assert!(run.dir.psi().exists(), "ψ is checkpointed beside φ");
     assert!(refits.last().unwrap().u64("refused").unwrap() >= 3);
     run.assert_no_leftovers();
 

@@ -1,0 +1,93 @@
+//! Hierarchical control through real processes: a high-level policy commands the shipped
+//! nav2d-rooms GCP on the room-sequence task, with latent goals (ψ) and with cluster goals (a
+//! categorical policy), and the settings a hierarchical run refuses.
+
+use arcrl_shared::env::commanded::{CommanderSpec, Scheme, COMMANDER_JSON};
+use arcrl_tests::{finish, learner_iterations, TestRun};
+use std::path::PathBuf;
+
+fn shipped_source() -> String {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/pretrained/nav2d-rooms").display().to_string()
+}
+
+/// A small run: 10 iterations of 50 episodes of 10 meta-steps, one actor.
+const SMALL: &[&str] = &[
+    "iterations=10",
+    "trajectories_per_iteration=50",
+    "eval_every=10",
+    "eval_episodes=30",
+    "pipeline.actors=1",
+    "seed=4",
+];
+
+fn commander(run: &TestRun) -> CommanderSpec {
+    let text = std::fs::read_to_string(run.dir.commander().join(COMMANDER_JSON)).expect("the commander");
+    serde_json::from_str(&text).unwrap()
+}
+
+#[test]
+fn a_latent_high_level_learns_to_visit_rooms_through_the_frozen_gcp() {
+    let run = TestRun::new("hrl-latent");
+    let sets: Vec<&str> = SMALL.iter().copied().chain(["hrl.scheme=\"latent\""]).collect();
+    let err = finish(run.up("hrl-nav2d-rooms", &sets, &["--phi-from", &shipped_source()]));
+    let recs = run.records();
+    let its = learner_iterations(&recs);
+    assert_eq!(its.iter().map(|r| r.step).collect::<Vec<_>>(), (0..=10).collect::<Vec<_>>(), "{err}");
+    // Rooms entered per evaluation episode (10 meta-steps): the fresh high level (σ = 1 around
+    // z ≈ 0, evaluated at its mean) enters almost none; `arcrl up hrl-nav2d-rooms --set
+    // iterations=10` (seed 0, 50 episodes) measured 0.3 → 4.7.
+    let (start, end) = (its[0].f64("eval_return_mean").unwrap(), its[10].f64("eval_return_mean").unwrap());
+    assert!(end >= 2.0 && end > start + 1.0, "checkpoints per episode {start} → {end}");
+    let c = commander(&run);
+    assert_eq!((c.scheme, c.meta_step, c.low.len()), (Scheme::Latent, 50, 2));
+    assert!(run.dir.commander().join("psi.safetensors").exists());
+    let cfg = arcrl_shared::config::load(&run.dir.config().display().to_string(), &[]).unwrap();
+    assert!(!cfg.repr.enabled, "nothing to serve: the commander holds the frozen maps");
+    run.assert_no_leftovers();
+}
+
+#[test]
+fn a_categorical_high_level_picks_clusters_and_learns() {
+    let run = TestRun::new("hrl-cluster");
+    let sets: Vec<&str> = SMALL.iter().copied().chain(["hrl.scheme=\"cluster\"", "hrl.clusters=4"]).collect();
+    let err = finish(run.up("hrl-nav2d-rooms", &sets, &["--phi-from", &shipped_source()]));
+    let recs = run.records();
+    let its = learner_iterations(&recs);
+    assert_eq!(its.len(), 11, "{err}");
+    let c = commander(&run);
+    assert_eq!((c.scheme, c.clusters.len(), c.high.as_slice()), (Scheme::Cluster, 4, [3.0].as_slice()));
+    // Every cluster of the 4096 source states has members; their goals are 2-D states.
+    assert!(c.clusters.iter().all(|m| !m.is_empty() && m.len() % 2 == 0));
+    assert_eq!(c.clusters.iter().map(|m| m.len() / 2).sum::<usize>(), 4096);
+    // The categorical's entropy starts at ln 4 and falls as the policy learns which rooms pay.
+    let h0 = its[1].f64("entropy").unwrap();
+    assert!((h0 - 4f64.ln()).abs() < 0.05, "entropy after the first step {h0}");
+    let (start, end) = (its[0].f64("eval_return_mean").unwrap(), its[10].f64("eval_return_mean").unwrap());
+    assert!(end > start, "checkpoints per episode {start} → {end}");
+    run.assert_no_leftovers();
+}
+
+#[test]
+fn hierarchical_settings_that_cannot_work_are_refused_naming_the_key() {
+    let refused = |tag: &str, sets: &[&str], source: &str| {
+        let run = TestRun::new(tag);
+        let out = run.up_command("hrl-nav2d-rooms", sets, &["--phi-from", source]).output().unwrap();
+        assert!(!out.status.success(), "accepted {sets:?}");
+        String::from_utf8_lossy(&out.stderr).to_string()
+    };
+    let src = shipped_source();
+    let e = refused("k", &["hrl.scheme=\"cluster\"", "hrl.clusters=5000"], &src);
+    assert!(e.contains("`hrl.clusters`") && e.contains("4096"), "{e}");
+    let e = refused("k0", &["hrl.clusters=0"], &src);
+    assert!(e.contains("`hrl.clusters`"), "{e}");
+    let e = refused("m", &["hrl.meta_step=30"], &src);
+    assert!(e.contains("`hrl.meta_step`"), "{e}");
+    let e = refused("t", &["env_config.task=\"reach-avoid\""], &src);
+    assert!(e.contains("reach-avoid"), "{e}");
+    let e = refused("i", &["downstream.init_policy=true"], &src);
+    assert!(e.contains("`downstream.init_policy`"), "{e}");
+    // A source of another environment (the car's 6-D state).
+    let wheeled = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/pretrained/wheeled");
+    let e = refused("w", &[], &wheeled.display().to_string());
+    assert!(e.contains("state 6"), "{e}");
+}
