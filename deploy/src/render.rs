@@ -16,6 +16,11 @@
 //! each path drawn up to that step with the agent's position marked, a goal box filled once its
 //! episode has reached it.
 //!
+//! A hierarchical run (`hrl.scheme` latent, cluster or state) draws the low-level path the frozen
+//! GCP took, a cross at each goal the high level commanded it with (ψ(z), a cluster member, a state)
+//! and the task's first checkpoints (waypoints as circles of their radius, numbered; rooms with the
+//! numbers of the checkpoints they hold); its outcome is the checkpoints reached.
+//!
 //! The episodes are the evaluator's: the same environment batch (seeded like the evaluator's,
 //! episode i from stream i) rolled out by [`arcrl_shared::rollout::collect`] with the mean action,
 //! so with the run's seed episode i is episode i of the run's first evaluation, and a rendering is
@@ -208,11 +213,30 @@ pub struct Episode {
     /// For bodies with legs, in the first episode: the limbs (floor projections of both ends) at
     /// a few steps.
     pub bodies: Vec<(usize, Vec<[[f32; 2]; 2]>)>,
+    /// A hierarchical run: the goals the high level commanded, each with the step it was given at.
+    pub subgoals: Vec<(usize, (f64, f64))>,
+    /// A task of checkpoints: how many the episode reached.
+    pub checkpoints: Option<usize>,
+}
+
+/// A checkpoint of a sequence task drawn on the panel: a numbered waypoint circle, or a room's
+/// checkpoint numbers at its centre.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Landmark {
+    /// Where (m).
+    pub at: (f64, f64),
+    /// The circle's radius, for waypoints.
+    pub radius: Option<f64>,
+    /// The checkpoint numbers (1-based, in order).
+    pub label: String,
 }
 
 impl Episode {
     /// What happened, for the legend and the terminal.
     pub fn outcome(&self) -> String {
+        if let Some(k) = self.checkpoints {
+            return format!("{k} checkpoint{} reached", if k == 1 { "" } else { "s" });
+        }
         match (self.reached_after, self.final_distance) {
             (Some(t), _) => {
                 let steps = if t == 1 { "step" } else { "steps" };
@@ -234,6 +258,8 @@ struct Scene {
     episodes: Vec<Episode>,
     /// Steps between heading ticks.
     tick_every: usize,
+    /// A sequence task's first checkpoints.
+    landmarks: Vec<Landmark>,
 }
 
 /// The default `--frame-every`: the smallest step count that gives a horizon of `horizon` steps
@@ -318,21 +344,37 @@ fn prepare(args: &RenderArgs) -> Result<Scene> {
     let inputs = InputMap::of(cfg.policy_input, phi).expect("a run that sees φ(s) has its φ loaded");
     let view = view(&cfg)?;
     let seed = args.seed.unwrap_or(cfg.seed);
-    let (spec, episodes) =
-        roll_out(&cfg, &policy, &params, inputs, &policy_path, &view, args.episodes, seed)?;
+    let (spec, episodes, landmarks) = match &cfg.env_config.commander {
+        Some(_) => roll_out_hierarchical(&cfg, &policy, &params, &view, args.episodes, seed)?,
+        None => {
+            let (spec, episodes) =
+                roll_out(&cfg, &policy, &params, inputs, &policy_path, &view, args.episodes, seed)?;
+            (spec, episodes, vec![])
+        }
+    };
 
     let run_name = std::fs::canonicalize(&args.run_dir)
         .ok()
         .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
         .unwrap_or_else(|| args.run_dir.display().to_string());
     let reached = episodes.iter().filter(|e| e.reached_after.is_some()).count();
-    let title = format!(
-        "{}, run {run_name}, policy v{version}: {reached}/{} reached (seed {seed})",
-        cfg.env,
-        episodes.len()
-    );
+    let title = match cfg.env_config.commander {
+        Some(_) => {
+            let total: usize = episodes.iter().filter_map(|e| e.checkpoints).sum();
+            format!(
+                "{}, run {run_name}, high level v{version}: {:.1} checkpoints an episode (seed {seed})",
+                cfg.env,
+                total as f64 / episodes.len() as f64
+            )
+        }
+        None => format!(
+            "{}, run {run_name}, policy v{version}: {reached}/{} reached (seed {seed})",
+            cfg.env,
+            episodes.len()
+        ),
+    };
     let tick_every = spec.horizon.div_ceil(HEADING_TICKS).max(1);
-    Ok(Scene { title, view, spec, episodes, tick_every })
+    Ok(Scene { title, view, spec, episodes, tick_every, landmarks })
 }
 
 /// The φ a run's policy sees states through: the run's frozen `checkpoints/phi.safetensors`
@@ -420,10 +462,115 @@ fn roll_out(
                 final_distance,
                 final_linf,
                 bodies,
+                subgoals: vec![],
+                checkpoints: None,
             }
         })
         .collect();
     Ok((spec, episodes))
+}
+
+/// Checkpoints drawn: as many as the high level has meta-steps, at most this many.
+const MAX_LANDMARKS: usize = 12;
+
+/// `n` deterministic episodes of a hierarchical run: the high level's mode every meta-step, the
+/// low-level path of the frozen GCP in between. Returns the low-level view of the task (its
+/// horizon in low-level steps), the episodes and the first checkpoints.
+fn roll_out_hierarchical(
+    cfg: &TrainConfig,
+    policy: &Policy,
+    params: &[f32],
+    view: &View,
+    n: usize,
+    seed: u64,
+) -> Result<(EnvSpec, Vec<Episode>, Vec<Landmark>)> {
+    use arcrl_shared::env::commanded::{Commanded, Commander};
+    use arcrl_shared::env::sequence::Checkpoints;
+    use arcrl_shared::env::{make_sequence, Env};
+    let env_config = eval_env_config(cfg);
+    let dir = env_config.commander.clone().expect("a hierarchical run");
+    let commander = Commander::shared(Path::new(&dir))?;
+    let low = make_sequence(&cfg.env, &env_config)?;
+    let (low_spec, checkpoints) = (low.spec().clone(), low.checkpoints().clone());
+    let meta_step = commander.spec.meta_step;
+    let [px, py] = view.pos;
+    let mut envs = (0..n)
+        .map(|_| Ok(Commanded::new(make_sequence(&cfg.env, &env_config)?, commander.clone())?))
+        .collect::<Result<Vec<_>>>()?;
+    let spec = envs[0].spec().clone();
+    if policy.input_dim() != spec.state_dim || policy.act_dim != spec.action_dim {
+        bail!(
+            "the high-level policy takes {} inputs and gives {} actions; the task has state {} and action {}",
+            policy.input_dim(),
+            policy.act_dim,
+            spec.state_dim,
+            spec.action_dim
+        );
+    }
+    let sd = spec.state_dim;
+    let mut work = arcrl_shared::nn::MlpWork::default();
+    let (mut out, mut action) = (vec![0.0; policy.output_dim()], vec![0.0; spec.action_dim]);
+    let episodes = envs
+        .iter_mut()
+        .enumerate()
+        .map(|(i, env)| {
+            let mut rng = arcrl_shared::rng::Rng::stream(seed, i as u64);
+            let (mut s, mut next) = (vec![0.0; sd], vec![0.0; sd]);
+            env.reset(&mut rng, &mut s);
+            let mut path = vec![(s[px] as f64, s[py] as f64)];
+            let (mut subgoals, mut reached) = (vec![], 0.0f32);
+            for t in 0..spec.horizon {
+                policy.forward(params, &s, 1, &mut work, &mut out);
+                policy.mode(&out, &mut action);
+                reached += env.step(&action, &[], &mut next)?.reward;
+                let g = env.last_goal();
+                subgoals.push((t * meta_step, (g[px] as f64, g[py] as f64)));
+                path.extend(env.last_trace().chunks(sd).map(|r| (r[px] as f64, r[py] as f64)));
+                std::mem::swap(&mut s, &mut next);
+            }
+            Ok(Episode {
+                path,
+                heading: vec![],
+                goal: None,
+                goal_heading: None,
+                reached_after: None,
+                ends_at_goal: false,
+                final_distance: None,
+                final_linf: None,
+                bodies: vec![],
+                subgoals,
+                checkpoints: Some(reached.round() as usize),
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let shown = spec.horizon.clamp(1, MAX_LANDMARKS);
+    let landmarks = match checkpoints {
+        Checkpoints::Waypoints { points, radius } => points
+            .iter()
+            .take(shown)
+            .enumerate()
+            .map(|(k, p)| Landmark {
+                at: (p[0] as f64, p[1] as f64),
+                radius: Some(radius as f64),
+                label: (k + 1).to_string(),
+            })
+            .collect(),
+        Checkpoints::Rooms(rooms) => {
+            let h = view.border.map_or(1.0, |(h, _)| h as f64);
+            (0..4)
+                .filter_map(|room| {
+                    let ks: Vec<String> =
+                        (0..shown).filter(|&k| rooms[k] == room).map(|k| (k + 1).to_string()).collect();
+                    let at = (
+                        if room % 2 == 1 { h / 2.0 } else { -h / 2.0 },
+                        if room >= 2 { h / 2.0 } else { -h / 2.0 },
+                    );
+                    (!ks.is_empty()).then(|| Landmark { at, radius: None, label: ks.join(" ") })
+                })
+                .collect()
+        }
+    };
+    Ok((EnvSpec { horizon: spec.horizon * meta_step, ..low_spec }, episodes, landmarks))
 }
 
 /// Intervals a legged body is drawn at: the start, then every 1/4 of the episode.
@@ -564,6 +711,19 @@ fn draw_panel(
         let style = colour(GREY).stroke_width(2);
         ctx.draw_series(std::iter::once(PathElement::new(box_points(0.0, 0.0, h as f64), style)))?;
     }
+    for l in &scene.landmarks {
+        if let Some(r) = l.radius {
+            let ring = PathElement::new(circle_points(l.at.0, l.at.1, r), colour(GREY).stroke_width(2));
+            ctx.draw_series(std::iter::once(ring))?;
+        }
+        let label = text(if l.radius.is_some() { 13 } else { 18 }).pos(Pos::new(HPos::Center, VPos::Center));
+        ctx.draw_series(std::iter::once(Text::new(l.label.clone(), l.at, label)))?;
+    }
+    for (i, e) in scene.episodes.iter().enumerate() {
+        let c = colour(episode_colour(i));
+        let given = e.subgoals.iter().filter(|(t, _)| *t <= upto);
+        ctx.draw_series(given.map(|(_, g)| Cross::new(*g, sizes.dot + 1, c.stroke_width(2))))?;
+    }
     for (i, e) in scene.episodes.iter().enumerate() {
         let c = colour(episode_colour(i));
         if let Some((gx, gy)) = e.goal {
@@ -669,6 +829,7 @@ enum Key {
     Border,
     Tick,
     Limbs,
+    Subgoal,
     /// No mark: the row continues the one above.
     Continued,
 }
@@ -719,6 +880,18 @@ fn draw_legend(area: &DrawingArea<BitMapBackend, Shift>, scene: &Scene) -> Resul
     if scene.episodes.iter().any(|e| !e.bodies.is_empty()) {
         key.push((Key::Limbs, format!("episode 1's legs, at the start and every 1/{BODY_FRAMES}")));
     }
+    if scene.episodes.iter().any(|e| !e.subgoals.is_empty()) {
+        key.push((Key::Subgoal, "goal the high level commanded".into()));
+        key.push((Key::Continued, "(the GCP then acts for a meta-step)".into()));
+    }
+    if !scene.landmarks.is_empty() {
+        let what = if scene.landmarks.iter().any(|l| l.radius.is_some()) {
+            "waypoint k (reached in its circle)"
+        } else {
+            "checkpoints k of each room"
+        };
+        key.push((Key::Continued, format!("numbers: {what}")));
+    }
     let style = text(15);
     let mut y = 22;
     area.draw_text("episodes (mean action)", &text(16).pos(Pos::new(HPos::Left, VPos::Center)), (8, y))?;
@@ -737,6 +910,7 @@ fn draw_legend(area: &DrawingArea<BitMapBackend, Shift>, scene: &Scene) -> Resul
                 area.draw(&Cross::new((x + m / 2, y), 4, black.stroke_width(2)))?
             }
             Key::Continued => {}
+            Key::Subgoal => area.draw(&Cross::new((x + m / 2, y), 6, black.stroke_width(2)))?,
             Key::Wall => area.draw(&Rectangle::new([(x, y - 5), (x + m, y + 5)], black.filled()))?,
             Key::Disc => area.draw(&Circle::new((x + m / 2, y), 8, RGBColor(70, 70, 70).filled()))?,
             Key::Border => {
@@ -970,8 +1144,11 @@ mod tests {
             final_distance: Some(1.3),
             final_linf: Some(0.9),
             bodies: vec![(1, vec![[[-0.4, -0.5], [-0.2, -0.3]]])],
+            subgoals: vec![(0, (0.2, 0.2))],
+            checkpoints: None,
         };
-        let scene = Scene { title: "t".into(), view: v, spec, episodes: vec![e], tick_every: 1 };
+        let landmarks = vec![Landmark { at: (0.5, 0.5), radius: Some(0.1), label: "1".into() }];
+        let scene = Scene { title: "t".into(), view: v, spec, episodes: vec![e], tick_every: 1, landmarks };
         let dir = tempfile::tempdir().unwrap();
         draw_png(&dir.path().join("d.png"), &scene).unwrap();
     }

@@ -215,6 +215,7 @@ pub struct Commanded {
     gcp_action: Vec<f32>,
     goal: Vec<f32>,
     low_state: Vec<f32>,
+    trace: Vec<f32>,
 }
 
 impl Commanded {
@@ -261,12 +262,19 @@ impl Commanded {
             gcp_action: vec![0.0; ad],
             goal: vec![0.0; bd],
             low_state: vec![0.0; bd + CHECKPOINTS],
+            trace: vec![],
         })
     }
 
     /// The goal the GCP was commanded with at the last meta-step.
     pub fn last_goal(&self) -> &[f32] {
         &self.goal
+    }
+
+    /// The task states after each low-level step of the last meta-step (`meta_step` rows): what
+    /// `arcrl render` draws the path from.
+    pub fn last_trace(&self) -> &[f32] {
+        &self.trace
     }
 }
 
@@ -297,6 +305,7 @@ impl Env for Commanded {
         self.task.state(&mut self.low_state);
         self.gcp_input[bd..].copy_from_slice(&self.goal);
         let mut reward = 0.0;
+        self.trace.clear();
         for _ in 0..c.spec.meta_step {
             self.gcp_input[..bd].copy_from_slice(&self.low_state[..bd]);
             c.gcp.forward(&c.gcp_params, &self.gcp_input, 1, &mut self.work, &mut self.gcp_action);
@@ -304,6 +313,7 @@ impl Env for Commanded {
             let out =
                 self.task.step(&self.gcp_action, &[], &mut self.low_state).expect("a finite GCP action");
             reward += out.reward;
+            self.trace.extend_from_slice(&self.low_state);
         }
         next_state.copy_from_slice(&self.low_state);
         reward

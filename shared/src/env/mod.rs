@@ -311,6 +311,21 @@ pub fn make_env(name: &str, config: &EnvConfig) -> Result<Box<dyn Env>, EnvError
     }
 }
 
+/// The sequence task of `config` (`waypoints` or `room-sequence`) on environment `name`, as its
+/// own type (what a commanded high level and `arcrl render` wrap); the commander is not applied.
+pub fn make_sequence(name: &str, config: &EnvConfig) -> Result<sequence::Sequence, EnvError> {
+    let base = make_env(name, &EnvConfig { task: None, commander: None, ..config.clone() })?;
+    match config.task {
+        Some(Task::Waypoints) => sequence::Sequence::waypoints(base, config.region),
+        Some(Task::RoomSequence) => sequence::Sequence::rooms(base),
+        _ => Err(EnvError::Config {
+            env: base.spec().name,
+            key: "task",
+            reason: "not a sequence task (`waypoints`, `room-sequence`)".into(),
+        }),
+    }
+}
+
 /// Validates the settings common to every environment and applies them to `spec`.
 pub(crate) fn apply_common(spec: &mut EnvSpec, config: &EnvConfig) -> Result<(), EnvError> {
     if let Some(eps) = config.epsilon {
