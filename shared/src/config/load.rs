@@ -22,6 +22,7 @@ const PRESETS: &[(&str, &str)] = &[
     ("features-ant", include_str!("../../presets/features-ant.toml")),
     ("hrl-nav2d-wall", include_str!("../../presets/hrl-nav2d-wall.toml")),
     ("hrl-nav2d-rooms", include_str!("../../presets/hrl-nav2d-rooms.toml")),
+    ("hrl-wheeled-rooms", include_str!("../../presets/hrl-wheeled-rooms.toml")),
 ];
 
 /// A configuration error naming the key and the reason.
@@ -272,6 +273,32 @@ mod tests {
         assert!(e.contains("`downstream.init_policy`") && e.contains("state_goal"), "{e}");
         let e = err("nav2d-wall", &["policy_input=\"pixels\""]);
         assert!(e.contains("policy_input") || e.contains("pixels"), "{e}");
+    }
+
+    #[test]
+    fn the_hierarchical_presets_load_and_refuse_impossible_settings_naming_the_key() {
+        use crate::env::commanded::Scheme;
+        for (preset, task) in [
+            ("hrl-nav2d-wall", crate::env::Task::Waypoints),
+            ("hrl-nav2d-rooms", crate::env::Task::RoomSequence),
+            ("hrl-wheeled-rooms", crate::env::Task::RoomSequence),
+        ] {
+            let cfg = load(preset, &[]).unwrap();
+            assert_eq!((cfg.env_config.task, cfg.hrl.scheme, cfg.hrl.meta_step), (Some(task), Scheme::Latent, 50));
+            assert!(!cfg.downstream.init_policy && cfg.downstream.is_downstream());
+        }
+        let e = err("hrl-nav2d-rooms", &["hrl.clusters=0"]);
+        assert!(e.contains("`hrl.clusters`"), "{e}");
+        let e = err("hrl-nav2d-rooms", &["hrl.meta_step=30"]);
+        assert!(e.contains("`hrl.meta_step`") && e.contains("500"), "{e}");
+        let e = err("hrl-nav2d-rooms", &["downstream.init_policy=true"]);
+        assert!(e.contains("`downstream.init_policy`"), "{e}");
+        let e = err("nav2d-wall", &["hrl.scheme=\"latent\""]);
+        assert!(e.contains("`hrl.scheme`") && e.contains("waypoints"), "{e}");
+        let e = err("hrl-nav2d-rooms", &["downstream.phi_from=\"\""]);
+        assert!(e.contains("`hrl.scheme`") && e.contains("--phi-from"), "{e}");
+        // The flat baseline needs neither a commander nor a source.
+        assert_eq!(load("hrl-nav2d-rooms", &["hrl.scheme=\"flat\"".into()]).unwrap().hrl.scheme, Scheme::Flat);
     }
 
     #[test]
