@@ -196,7 +196,7 @@ fn fit_decoders(out: &RunDir, cfg: &TrainConfig, data: &Dataset) -> Result<Value
         let (net, params, version) =
             load_phi(&phi_path).with_context(|| format!("reading {}", phi_path.display()))?;
         let repr = ReprConfig { method, ..cfg.repr.clone() };
-        let psi = fit_psi((&net, &params), &repr, &train, &held_out, PSI_STEPS, 256, &mut rng);
+        let psi = fit_psi((&net, &params), &repr, None, &train, &held_out, PSI_STEPS, 256, &mut rng);
         save_psi(&psi_path, &psi.net, &psi.params, version)
             .with_context(|| format!("writing {}", psi_path.display()))?;
         eprintln!(

@@ -55,24 +55,12 @@ pub fn reconstruction_error(phi: (&Mlp, &[f32]), psi: (&Mlp, &[f32]), states: &[
 }
 
 /// Fits ψ for the φ `(net, params)` of `cfg` on `train` states (`n × state_dim`), reporting its
-/// error on `held_out`: `steps` Adam steps on minibatches of `batch` states drawn with `rng`.
-/// The raw state's ψ is the identity, fitted by nothing.
-pub fn fit_psi(
-    phi: (&Mlp, &[f32]),
-    cfg: &ReprConfig,
-    train: &[f32],
-    held_out: &[f32],
-    steps: usize,
-    batch: usize,
-    rng: &mut Rng,
-) -> Psi {
-    fit_psi_from(phi, cfg, None, train, held_out, steps, batch, rng)
-}
-
-/// [`fit_psi`] starting from `init` (the previous ψ's parameters, when φ changed only by a refit)
-/// instead of a fresh initialisation; an `init` of the wrong size is ignored.
+/// error on `held_out`: `steps` Adam steps on minibatches of `batch` states drawn with `rng`,
+/// starting from `init` (the previous ψ's parameters, when φ changed only by a refit; an `init`
+/// of the wrong size is ignored) or a fresh initialisation. The raw state's ψ is the identity,
+/// fitted by nothing.
 #[allow(clippy::too_many_arguments)]
-pub fn fit_psi_from(
+pub fn fit_psi(
     phi: (&Mlp, &[f32]),
     cfg: &ReprConfig,
     init: Option<&[f32]>,
@@ -150,7 +138,7 @@ mod tests {
         let mut rng = Rng::new(7);
         let states: Vec<f32> = (0..2000).map(|_| rng.range(-1.0, 1.0)).collect();
         let (train, held_out) = states.split_at(1600);
-        let psi = fit_psi((&phi, &phi_params), &cfg, train, held_out, 3000, 64, &mut rng);
+        let psi = fit_psi((&phi, &phi_params), &cfg, None, train, held_out, 3000, 64, &mut rng);
         let untrained = {
             let net = psi_network(2, &cfg);
             let p = net.init(&mut Rng::new(1), 1.0);
@@ -170,7 +158,7 @@ mod tests {
         let phi = arcrl_shared::repr::phi_network(3, &cfg);
         let id = identity_params(3);
         let states = [0.1, -0.5, 2.0, 1.0, 0.0, -3.0];
-        let psi = fit_psi((&phi, &id), &cfg, &states, &states, 100, 8, &mut Rng::new(0));
+        let psi = fit_psi((&phi, &id), &cfg, None, &states, &states, 100, 8, &mut Rng::new(0));
         assert_eq!(psi.report.val_error, 0.0);
         assert_eq!(psi.report.steps, 0);
     }

@@ -5,7 +5,7 @@
 
 use crate::dataset::{Dataset, Split};
 use crate::methods::{PolicyRef, RefitReport, Representation};
-use crate::psi::{fit_psi_from, Psi};
+use crate::psi::{fit_psi, Psi};
 use anyhow::Result;
 use arcrl_shared::nn::Policy;
 use arcrl_shared::repr::ReprConfig;
@@ -123,7 +123,7 @@ fn run(mut job: Job) -> Done {
     let psi = job.psi.take().filter(|_| job.data.has(Split::Train)).map(|mut p| {
         let (train, held_out) = (job.data.all_states(Split::Train), job.data.all_states(Split::HeldOut));
         let phi = (job.repr.encoder(), job.repr.params());
-        fit_psi_from(phi, &p.cfg, p.init.as_deref(), &train, &held_out, p.steps, 256, &mut p.rng)
+        fit_psi(phi, &p.cfg, p.init.as_deref(), &train, &held_out, p.steps, 256, &mut p.rng)
     });
     Done {
         psi,
