@@ -91,3 +91,56 @@ fn hierarchical_settings_that_cannot_work_are_refused_naming_the_key() {
     let e = refused("w", &[], &wheeled.display().to_string());
     assert!(e.contains("state 6"), "{e}");
 }
+
+#[test]
+fn a_tiny_hierarchical_grid_runs_reports_every_scheme_and_renders() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("grid.toml");
+    let grid = format!(
+        r#"name = "tiny-hrl"
+preset = "hrl-nav2d-rooms"
+seeds = [1]
+metric = "eval_return_mean"
+set = ["iterations=2", "trajectories_per_iteration=10", "eval_every=1", "eval_episodes=10", "pipeline.actors=1", {src:?}]
+
+[[methods]]
+name = "arc-cluster"
+set = ["hrl.scheme=\"cluster\""]
+sweep = {{ key = "hrl.clusters", values = [2, 3] }}
+
+[[methods]]
+name = "state-space"
+set = ["hrl.scheme=\"state\""]
+
+[[methods]]
+name = "flat"
+set = ["hrl.scheme=\"flat\""]
+"#,
+        src = format!("downstream.phi_from={:?}", shipped_source())
+    );
+    std::fs::write(&file, grid).unwrap();
+    let out = tmp.path().join("out");
+    let run =
+        arcrl_tests::arcrl().args(["experiment", "run", "--out"]).arg(&out).arg(&file).output().unwrap();
+    let say = |o: &std::process::Output| {
+        format!("{}\n{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+    };
+    assert!(run.status.success(), "{}", say(&run));
+    let rep = arcrl_tests::arcrl().args(["experiment", "report"]).arg(&out).output().unwrap();
+    assert!(rep.status.success(), "{}", say(&rep));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report/report.json")).unwrap()).unwrap();
+    let methods = json["methods"].as_array().unwrap();
+    let names: Vec<&str> = methods.iter().map(|m| m["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["arc-cluster", "state-space", "flat"]);
+    assert!(methods.iter().all(|m| m["status"] == "ok"), "{methods:?}");
+    // A commanded run renders its GCP's path, the commanded goals and the checkpoints.
+    let render = arcrl_tests::arcrl()
+        .args(["render", "--episodes", "2"])
+        .arg(out.join("arc-cluster-clusters3-s1"))
+        .output()
+        .unwrap();
+    assert!(render.status.success(), "{}", say(&render));
+    assert!(String::from_utf8_lossy(&render.stdout).contains("checkpoint"), "{}", say(&render));
+    assert!(out.join("arc-cluster-clusters3-s1/plots/render.png").exists());
+}
