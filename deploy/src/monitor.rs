@@ -86,6 +86,8 @@ struct PhiRow {
     train_loss: Option<f64>,
     /// Adam steps of the refit.
     steps: Option<u64>,
+    /// Held-out ‖ψ(φ(s)) − s‖ of the decoder fitted after the refit.
+    psi_val_error: Option<f64>,
     refit_s: f64,
     policy_version: u64,
     served: u64,
@@ -151,6 +153,7 @@ impl RunView {
                     val_rank_corr: r.f64("val_rank_corr"),
                     train_loss: r.f64("train_loss"),
                     steps: r.u64("steps"),
+                    psi_val_error: r.f64("psi_val_error"),
                     refit_s: r.f64("refit_s").unwrap_or(f64::NAN),
                     policy_version: r.u64("policy_version").unwrap_or(0),
                     served: r.u64("served").unwrap_or(0),
@@ -326,7 +329,7 @@ fn draw(frame: &mut Frame, view: &RunView, dir: &Path, live: bool, now: f64) {
         Constraint::Length(3),
         Constraint::Min(10),
         Constraint::Length(14),
-        Constraint::Length(4),
+        Constraint::Length(5),
     ])
     .areas(frame.area());
     let last = view.iterations.last();
@@ -485,8 +488,15 @@ fn draw(frame: &mut Frame, view: &RunView, dir: &Path, live: bool, now: f64) {
             p.refused
         ),
     };
+    let psi = match &view.phi {
+        Some(p) if p.psi_val_error.is_some() => {
+            format!("ψ of φ v{}: held-out ‖ψ(φ(s)) − s‖ {}", p.version, opt(p.psi_val_error, 4))
+        }
+        _ => "ψ: none fitted yet".to_string(),
+    };
     frame.render_widget(
-        Paragraph::new(vec![Line::from(lag), Line::from(phi)]).block(Block::bordered().title(" lag and φ ")),
+        Paragraph::new(vec![Line::from(lag), Line::from(phi), Line::from(psi)])
+            .block(Block::bordered().title(" lag, φ and ψ ")),
         foot,
     );
 }
@@ -568,12 +578,13 @@ mod tests {
     fn the_phi_line_shows_the_fit_next_to_the_validation_loss() {
         let refit = r#"{"process":"repserver","kind":"refit","step":2,"time":11.0,"version":2,"method":"arc",
             "train_loss":0.01,"val_loss":0.0123,"val_fit":0.934,"val_rank_corr":0.951,"steps":1500,
-            "refit_s":1.3,"policy_version":20,"served":7,"refused":0}"#
+            "refit_s":1.3,"policy_version":20,"served":7,"refused":0,"psi_val_error":0.0421}"#
             .replace('\n', "");
         let f = frame(&[&refit]);
         let line = f.lines().find(|l| l.contains("φ (arc) v2")).expect(&f);
         assert!(line.contains("val loss 0.0123 (fit 0.934, rank ρ 0.951)"), "{line}");
         assert!(line.contains("1500 steps in 1.3 s") && line.contains("served 7, refused 0"), "{line}");
+        assert!(f.contains("ψ of φ v2: held-out ‖ψ(φ(s)) − s‖ 0.0421"), "{f}");
         // No held-out data yet: the record carries nulls (NaN is not JSON).
         let f = frame(&[&refit.replace("0.934", "null").replace("0.951", "null")]);
         assert!(f.contains("(fit –, rank ρ –)"), "{f}");
