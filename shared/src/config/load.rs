@@ -284,7 +284,10 @@ mod tests {
             ("hrl-wheeled-rooms", crate::env::Task::RoomSequence),
         ] {
             let cfg = load(preset, &[]).unwrap();
-            assert_eq!((cfg.env_config.task, cfg.hrl.scheme, cfg.hrl.meta_step), (Some(task), Scheme::Latent, 50));
+            assert_eq!(
+                (cfg.env_config.task, cfg.hrl.scheme, cfg.hrl.meta_step),
+                (Some(task), Scheme::Latent, 50)
+            );
             assert!(!cfg.downstream.init_policy && cfg.downstream.is_downstream());
         }
         let e = err("hrl-nav2d-rooms", &["hrl.clusters=0"]);
@@ -298,7 +301,10 @@ mod tests {
         let e = err("hrl-nav2d-rooms", &["downstream.phi_from=\"\""]);
         assert!(e.contains("`hrl.scheme`") && e.contains("--phi-from"), "{e}");
         // The flat baseline needs neither a commander nor a source.
-        assert_eq!(load("hrl-nav2d-rooms", &["hrl.scheme=\"flat\"".into()]).unwrap().hrl.scheme, Scheme::Flat);
+        assert_eq!(
+            load("hrl-nav2d-rooms", &["hrl.scheme=\"flat\"".into()]).unwrap().hrl.scheme,
+            Scheme::Flat
+        );
     }
 
     #[test]
