@@ -23,6 +23,7 @@ const PRESETS: &[(&str, &str)] = &[
     ("hrl-nav2d-wall", include_str!("../../presets/hrl-nav2d-wall.toml")),
     ("hrl-nav2d-rooms", include_str!("../../presets/hrl-nav2d-rooms.toml")),
     ("hrl-wheeled-rooms", include_str!("../../presets/hrl-wheeled-rooms.toml")),
+    ("hrl-wheeled", include_str!("../../presets/hrl-wheeled.toml")),
 ];
 
 /// A configuration error naming the key and the reason.
@@ -282,6 +283,7 @@ mod tests {
             ("hrl-nav2d-wall", crate::env::Task::Waypoints),
             ("hrl-nav2d-rooms", crate::env::Task::RoomSequence),
             ("hrl-wheeled-rooms", crate::env::Task::RoomSequence),
+            ("hrl-wheeled", crate::env::Task::Waypoints),
         ] {
             let cfg = load(preset, &[]).unwrap();
             assert_eq!(
