@@ -233,9 +233,9 @@ fn write_commander(
         _ => {
             let phi_path = phi_file(source, source_cfg, method)?.expect("not the raw state");
             let psi_path = if phi_path == source.phi() { source.psi() } else { source.psi_of(method) };
-            let (phi, phi_params, _) =
+            let (phi, phi_params, phi_version) =
                 load_phi(&phi_path).with_context(|| format!("reading {}", phi_path.display()))?;
-            let (psi, psi_params, _) = load_psi(&psi_path).with_context(|| {
+            let (psi, psi_params, psi_version) = load_psi(&psi_path).with_context(|| {
                 format!(
                     "{}: no decoder ψ for `{}`; remake the source with `arcrl source`",
                     psi_path.display(),
@@ -249,6 +249,13 @@ fn write_commander(
                     psi_path.display(),
                     phi.sizes,
                     psi.sizes
+                );
+            }
+            if psi_version != phi_version {
+                bail!(
+                    "{}: this ψ decodes φ v{psi_version}, but {} holds φ v{phi_version}; remake the source with `arcrl source`",
+                    psi_path.display(),
+                    phi_path.display()
                 );
             }
             Some(LatentMaps { phi: (phi, phi_params), psi: (psi, psi_params), psi_path })
@@ -267,6 +274,17 @@ fn write_commander(
         }
     };
     let latent_dim = latents.len() / n;
+    if maps.is_some() {
+        let err: f64 = decoded
+            .chunks(sd)
+            .zip(states.chunks(sd))
+            .map(|(a, b)| a.iter().zip(b).map(|(p, q)| (p - q) * (p - q)).sum::<f32>().sqrt() as f64)
+            .sum::<f64>()
+            / n as f64;
+        eprintln!(
+            "arcrl up: ψ(φ(s)) reconstructs the source's {n} states to a mean ‖ψ(φ(s)) − s‖ of {err:.4}"
+        );
+    }
     let (low, high, clusters) = match scheme {
         Scheme::Flat => unreachable!("no commander for the flat baseline"),
         Scheme::State => {

@@ -133,7 +133,6 @@ pub fn run(args: SourceArgs) -> Result<()> {
         );
         eprintln!("arcrl source: wrote {}", path.display());
     }
-    fits.insert("psi".into(), fit_decoders(&out, &out_cfg, &data)?);
     if out.root() != run.root() {
         let mut files = vec![(run.policy(), out.policy())];
         if refit_own {
@@ -148,6 +147,10 @@ pub fn run(args: SourceArgs) -> Result<()> {
             std::fs::copy(&from, &to)
                 .with_context(|| format!("copying {} to {}", from.display(), to.display()))?;
         }
+    }
+    // After the copies: every φ of the source is in `out` now, the run's own included.
+    fits.insert("psi".into(), fit_decoders(&out, &out_cfg, &data)?);
+    if out.root() != run.root() {
         let mut summary = summary(&out_cfg, &run, fits);
         summary["latent_dim"] = json!(out_cfg.repr.latent_dim);
         if refit_own {
@@ -166,7 +169,8 @@ const SOURCE_STATES: usize = 4096;
 /// Adam steps of each ψ fit, on minibatches of 256 states.
 const PSI_STEPS: usize = 3000;
 
-/// Fits ψ for every φ in `out` (the run's own and each baseline) on the dataset's training states,
+/// Fits ψ for every φ in `out` (the run's own and each baseline, all already written there) on the
+/// dataset's training states,
 /// writes them beside their φ, and keeps a sample of the states (`repr/states.safetensors`);
 /// returns each ψ's held-out reconstruction error.
 fn fit_decoders(out: &RunDir, cfg: &TrainConfig, data: &Dataset) -> Result<Value> {
