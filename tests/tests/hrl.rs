@@ -38,6 +38,10 @@ fn a_latent_high_level_learns_to_visit_rooms_through_the_frozen_gcp() {
     // iterations=10` (seed 0, 50 episodes) measured 0.3 → 4.7.
     let (start, end) = (its[0].f64("eval_return_mean").unwrap(), its[10].f64("eval_return_mean").unwrap());
     assert!(end >= 2.0 && end > start + 1.0, "checkpoints per episode {start} → {end}");
+    // The shipped ψ decodes the shipped φ: the source's states come back within a few centimetres.
+    let said = err.lines().find(|l| l.contains("reconstructs the source's")).expect(&err);
+    let recon: f64 = said.rsplit(' ').next().unwrap().parse().unwrap();
+    assert!(recon < 0.05, "{said}");
     let c = commander(&run);
     assert_eq!((c.scheme, c.meta_step, c.low.len()), (Scheme::Latent, 50, 2));
     assert!(run.dir.commander().join("psi.safetensors").exists());
