@@ -46,6 +46,8 @@ pub struct Sequence {
     /// Index of the current checkpoint (`CHECKPOINTS` = all reached).
     current: usize,
     com: [usize; 2],
+    /// The base state before a step (kept to avoid an allocation per step).
+    before: Vec<f32>,
 }
 
 /// The side (m) of the square the goals of base environment `env` are drawn in.
@@ -122,7 +124,8 @@ impl Sequence {
             });
         }
         let spec = EnvSpec { state_dim: b.state_dim + CHECKPOINTS, goal_dim: 0, ..b.clone() };
-        Ok(Self { base, spec, checkpoints, current: 0, com })
+        let before = vec![0.0; b.state_dim];
+        Ok(Self { base, spec, checkpoints, current: 0, com, before })
     }
 
     /// The fixed checkpoints.
@@ -198,11 +201,13 @@ impl Env for Sequence {
     /// +1 when the step reaches the current checkpoint, which then advances.
     fn advance(&mut self, action: &[f32], next_state: &mut [f32]) -> f32 {
         let bd = self.base_state_dim();
-        let mut before = vec![0.0; bd];
+        let mut before = std::mem::take(&mut self.before);
         self.base.state(&mut before);
         let own = self.base.advance(action, &mut next_state[..bd]);
         let mut reward = own;
-        if self.current < CHECKPOINTS && self.reaches(self.current, &before, &next_state[..bd]) {
+        let reached = self.current < CHECKPOINTS && self.reaches(self.current, &before, &next_state[..bd]);
+        self.before = before;
+        if reached {
             reward += 1.0;
             self.current += 1;
         }
