@@ -24,6 +24,7 @@ const PRESETS: &[(&str, &str)] = &[
     ("hrl-nav2d-rooms", include_str!("../../presets/hrl-nav2d-rooms.toml")),
     ("hrl-wheeled-rooms", include_str!("../../presets/hrl-wheeled-rooms.toml")),
     ("hrl-wheeled", include_str!("../../presets/hrl-wheeled.toml")),
+    ("hrl-ant", include_str!("../../presets/hrl-ant.toml")),
 ];
 
 /// A configuration error naming the key and the reason.
@@ -284,6 +285,7 @@ mod tests {
             ("hrl-nav2d-rooms", crate::env::Task::RoomSequence),
             ("hrl-wheeled-rooms", crate::env::Task::RoomSequence),
             ("hrl-wheeled", crate::env::Task::Waypoints),
+            ("hrl-ant", crate::env::Task::Waypoints),
         ] {
             let cfg = load(preset, &[]).unwrap();
             assert_eq!(
