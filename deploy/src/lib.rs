@@ -11,6 +11,7 @@ pub mod embed;
 pub mod experiment;
 pub mod figures;
 pub mod monitor;
+pub mod mpc;
 pub mod plot;
 pub mod render;
 pub mod shm;

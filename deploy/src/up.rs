@@ -150,17 +150,14 @@ fn check_resumable(run: &RunDir, iterations: u64) -> Result<()> {
 /// Runs `arcrl up`: returns when training ends, a process fails for good, or on Ctrl-C.
 pub fn run(args: UpArgs) -> Result<()> {
     let cfg = resolve(&args)?;
+    if cfg.mpc.enabled {
+        return run_mpc(&args, &cfg);
+    }
     if let Some(dir) = &args.resume {
         check_resumable(&RunDir::new(dir), cfg.iterations as u64)?;
         return run_resolved(cfg, dir, args.verify_zero_copy, args.quiet);
     }
-    let run_dir = args.run_dir.clone().unwrap_or_else(|| {
-        let t = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
-        PathBuf::from(format!("runs/{}-{t}", cfg.env))
-    });
+    let run_dir = args.run_dir.clone().unwrap_or_else(|| default_run_dir(&cfg.env));
     if RunDir::new(&run_dir).learner_state().exists() {
         anyhow::bail!(
             "{} already holds a run; continue it with `arcrl up --resume {}` or choose another --run-dir",
@@ -170,6 +167,28 @@ pub fn run(args: UpArgs) -> Result<()> {
     }
     let cfg = if cfg.downstream.is_downstream() { crate::downstream::prepare(cfg, &run_dir)? } else { cfg };
     run_resolved(cfg, &run_dir, args.verify_zero_copy, args.quiet)
+}
+
+/// `runs/<name>-<unix time>`: where a run goes without `--run-dir`.
+fn default_run_dir(name: &str) -> PathBuf {
+    let t =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    PathBuf::from(format!("runs/{name}-{t}"))
+}
+
+/// A model-based MPC run ([`crate::mpc`]): one process, no checkpoint to resume from.
+fn run_mpc(args: &UpArgs, cfg: &TrainConfig) -> Result<()> {
+    if let Some(dir) = &args.resume {
+        anyhow::bail!(
+            "{} is a model-based MPC run (`mpc.enabled`), which keeps no checkpoint: start it again in a new --run-dir",
+            dir.display()
+        );
+    }
+    let run_dir = args.run_dir.clone().unwrap_or_else(|| default_run_dir(&format!("mpc-{}", cfg.env)));
+    if RunDir::new(&run_dir).metrics().exists() {
+        anyhow::bail!("{} already holds a run; choose another --run-dir", run_dir.display());
+    }
+    crate::mpc::run(cfg, &run_dir, args.quiet)
 }
 
 /// [`run`] on a resolved config.

@@ -7,6 +7,7 @@ pub mod env;
 pub mod ipc;
 pub mod kmeans;
 pub mod metrics;
+pub mod mpc;
 pub mod nn;
 pub mod phi;
 pub mod repr;

@@ -34,6 +34,10 @@ pub struct RunArgs {
     /// (on one host or several sharing the output directory) run every run exactly once.
     #[arg(long, value_name = "i/n")]
     pub shard: Option<Shard>,
+    /// Only the runs of these methods (names from the file, comma-separated), e.g. to add a
+    /// method to a grid whose other runs are done or were run elsewhere.
+    #[arg(long, value_delimiter = ',', value_name = "NAME,...")]
+    pub methods: Vec<String>,
     /// Print each run's command line and whether it would be started, resumed or skipped; start
     /// nothing and write nothing.
     #[arg(long)]
@@ -99,8 +103,17 @@ fn plan(
     file_path: &Path,
     out: &Path,
     shard: Option<Shard>,
+    methods: &[String],
     jobs: usize,
 ) -> Result<Vec<Planned>> {
+    if let Some(unknown) = methods.iter().find(|m| !file.methods.iter().any(|f| &f.name == *m)) {
+        let known: Vec<&str> = file.methods.iter().map(|m| m.name.as_str()).collect();
+        bail!(
+            "--methods {unknown}: {} has no such method (it has {})",
+            file_path.display(),
+            known.join(", ")
+        );
+    }
     let preset = file.preset_for(file_path);
     let grid = file.grid();
     let mut resolved = Vec::with_capacity(grid.len());
@@ -127,7 +140,8 @@ fn plan(
     }
     let mut planned = Vec::new();
     for (r, cfg) in grid.into_iter().zip(resolved) {
-        if shard.is_some_and(|s| !s.contains(r.index)) {
+        if shard.is_some_and(|s| !s.contains(r.index)) || !(methods.is_empty() || methods.contains(&r.method))
+        {
             continue;
         }
         let dir = out.join(&r.name);
@@ -375,7 +389,7 @@ pub fn run(args: RunArgs) -> Result<()> {
     }
     let (file, text) = ExperimentFile::load(&args.file)?;
     let out = args.out.clone().unwrap_or_else(|| default_out(&file));
-    let planned = plan(&file, &args.file, &out, args.shard, args.jobs)?;
+    let planned = plan(&file, &args.file, &out, args.shard, &args.methods, args.jobs)?;
     let shard = args.shard.map(|s| format!(", shard {}/{}", s.index, s.count)).unwrap_or_default();
     let count = |f: fn(&RunState) -> bool| planned.iter().filter(|p| f(&p.state)).count();
     let fresh = count(|s| matches!(s, RunState::New | RunState::Partial));
@@ -451,13 +465,27 @@ mod tests {
                     [[methods]]\nname = \"a\"\nset = [\"trpo.no_such_key=1\"]\n";
         let file = ExperimentFile::parse(text, "e.toml").unwrap();
         let tmp = tempfile::tempdir().unwrap();
-        let e = plan(&file, Path::new("e.toml"), tmp.path(), None, 1).err().unwrap();
+        let e = plan(&file, Path::new("e.toml"), tmp.path(), None, &[], 1).err().unwrap();
         let e = format!("{e:#}");
         assert!(e.contains("a-s1") && e.contains("no_such_key"), "{e}");
         let prefixed = text.replace("trpo.no_such_key=1", "pipeline.prefix=mine_");
         let file = ExperimentFile::parse(&prefixed, "e.toml").unwrap();
-        assert!(plan(&file, Path::new("e.toml"), tmp.path(), None, 1).is_ok());
-        let e = plan(&file, Path::new("e.toml"), tmp.path(), None, 2).err().unwrap().to_string();
+        assert!(plan(&file, Path::new("e.toml"), tmp.path(), None, &[], 1).is_ok());
+        let e = plan(&file, Path::new("e.toml"), tmp.path(), None, &[], 2).err().unwrap().to_string();
         assert!(e.contains("pipeline.prefix"), "{e}");
+    }
+
+    #[test]
+    fn methods_select_their_runs_and_an_unknown_name_is_refused_naming_it() {
+        let text = "name = \"e\"\npreset = \"nav2d-wall\"\nseeds = [1, 2]\n\
+                    [[methods]]\nname = \"a\"\n[[methods]]\nname = \"b\"\n";
+        let file = ExperimentFile::parse(text, "e.toml").unwrap();
+        let tmp = tempfile::tempdir().unwrap();
+        let only_b = plan(&file, Path::new("e.toml"), tmp.path(), None, &["b".into()], 1).unwrap();
+        let names: Vec<&str> = only_b.iter().map(|p| p.run.name.as_str()).collect();
+        assert_eq!(names, ["b-s1", "b-s2"]);
+        let e =
+            plan(&file, Path::new("e.toml"), tmp.path(), None, &["c".into()], 1).err().unwrap().to_string();
+        assert!(e.contains("--methods c") && e.contains("a, b"), "{e}");
     }
 }

@@ -165,6 +165,7 @@ fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
         );
     }
     validate_hrl(cfg, spec)?;
+    validate_mpc(cfg)?;
     if cfg.trajectories_per_iteration == 0 {
         return bad("trajectories_per_iteration", "must be at least 1");
     }
@@ -201,6 +202,33 @@ fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
     }
     if cfg.trpo.max_importance_weight.is_nan() || cfg.trpo.max_importance_weight < 1.0 {
         return bad("trpo.max_importance_weight", "must be ≥ 1");
+    }
+    Ok(())
+}
+
+/// Model-based MPC: settings that can run, the one task whose reward the planner knows, and none
+/// of the processes a TRPO run would start.
+fn validate_mpc(cfg: &TrainConfig) -> Result<(), ConfigError> {
+    let m = &cfg.mpc;
+    if let Some(problem) = m.problem() {
+        return Err(ConfigError(problem));
+    }
+    if !m.enabled {
+        return Ok(());
+    }
+    let bad = |k: &str, why: &str| Err(ConfigError(format!("`{k}` {why}")));
+    if cfg.env_config.task != Some(crate::env::Task::ReachAvoid) {
+        return bad(
+            "mpc.enabled",
+            "plans with the known reward of reach-while-avoid: set `env_config.task = \"reach-avoid\"`",
+        );
+    }
+    if cfg.repr.enabled || cfg.hrl.scheme != crate::env::commanded::Scheme::Flat {
+        return bad(
+            "mpc.enabled",
+            "runs in one process with no representation server and no hierarchy: set \
+             `repr.enabled = false` and leave `hrl.scheme` flat",
+        );
     }
     Ok(())
 }

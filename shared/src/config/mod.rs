@@ -76,6 +76,9 @@ pub struct TrainConfig {
     /// or `room-sequence` task).
     #[serde(default)]
     pub hrl: HrlConfig,
+    /// Model-based MPC instead of TRPO (the paper's reach-while-avoid comparison, §6.6).
+    #[serde(default)]
+    pub mpc: crate::mpc::MpcConfig,
 }
 
 /// Hierarchical control (the paper's §4.3, §6.7): the learner trains a high-level policy whose
