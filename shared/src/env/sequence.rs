@@ -2,8 +2,11 @@
 //! [`CHECKPOINTS`] checkpoints, +1 for reaching the current one, which then advances.
 //!
 //! - **Waypoints** (A.5): 50 target positions drawn once (fixed seed) from the base environment's
-//!   goal distribution; reached within 0.5 m in the paper's 8 × 8 m square, a radius scaled with
-//!   the square the base's goals live in (0.125 m in nav2d's 2 m square, 0.1875 m in the car's 3 m).
+//!   goal distribution; reached within the paper's 0.5 m. The paper's body, the Ant, keeps the
+//!   paper's radius whatever its goal square (its GCP reaches goals to ε = 1 m, the paper's too);
+//!   the point and the car, whose whole task is laid out in a smaller square, get the radius
+//!   scaled with that square against the paper's 8 m (0.125 m in nav2d's 2 m, 0.1875 m in the
+//!   car's 3 m).
 //! - **Room sequence** (A.6): 50 rooms of the four-rooms layouts, never the same room twice in a
 //!   row, drawn once; +1 on entering the current room from another.
 //!
@@ -80,7 +83,10 @@ impl Sequence {
                 [goal[com[0]], goal[com[1]]]
             })
             .collect();
-        let radius = WAYPOINT_RADIUS * square / WAYPOINT_SQUARE;
+        let radius = match base.spec().name {
+            "ant" => WAYPOINT_RADIUS,
+            _ => WAYPOINT_RADIUS * square / WAYPOINT_SQUARE,
+        };
         Self::new(base, Checkpoints::Waypoints { points, radius }, com)
     }
 
@@ -254,6 +260,10 @@ mod tests {
         assert_eq!(points.len(), CHECKPOINTS);
         assert!((radius - 0.125).abs() < 1e-6);
         assert!(points.iter().all(|p| p[0].abs() <= 1.0 && p[1].abs() <= 1.0));
+        // The paper's own body keeps the paper's radius.
+        let ant = Sequence::waypoints(make_env("ant", &EnvConfig::default()).unwrap(), None).unwrap();
+        let Checkpoints::Waypoints { radius, .. } = ant.checkpoints() else { panic!("waypoints") };
+        assert_eq!(*radius, 0.5);
         assert_eq!(a.spec().state_dim, 2 + CHECKPOINTS);
         assert_eq!(a.spec().goal_dim, 0);
     }
