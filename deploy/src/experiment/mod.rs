@@ -33,6 +33,7 @@ pub const FORMAT: &str = r#"EXPERIMENT FILE (TOML; unknown keys are refused):
   [[methods]]
   name = "sparse"
   set = ["shaping.alpha=0"]
+  final_only = false               # true: charts draw its final score as a level line (optional)
 
 GRID: methods in file order, then sweep values, then seeds. Run names: <method>, then with a
 sweep -<last segment of the key><value>, then -s<seed> (arc-alpha4-s1, sparse-s2). Each run is

@@ -244,6 +244,8 @@ pub struct MethodSummary {
     /// Index into `values` of the best one.
     #[serde(skip)]
     pub best: Option<usize>,
+    /// Drawn as a level line at its final score ([`super::spec::MethodSpec::final_only`]).
+    pub final_only: bool,
 }
 
 /// The whole report, as `report.json` holds it.
@@ -377,6 +379,7 @@ pub fn summarise(file: &ExperimentFile, runs: &[RunData]) -> Report {
             values,
             curves,
             best,
+            final_only: m.final_only,
         });
     }
     Report {
@@ -542,20 +545,30 @@ fn chart_file(metric: &str) -> String {
     format!("{safe}.png")
 }
 
-/// Draws one chart per metric (the main one, then each extra): every method at its best sweep
-/// value, mean over seeds with ± one standard deviation shaded. Returns the files written.
-fn draw(report: &Report, dir: &Path) -> Result<Vec<PathBuf>> {
-    let mut written = Vec::new();
-    let metrics = std::iter::once(&report.metric).chain(&report.extra_metrics);
-    for metric in metrics {
-        let bands: Vec<Band> = report
-            .methods
-            .iter()
-            .enumerate()
-            .filter_map(|(i, m)| {
-                let points: Vec<BandPoint> = m
-                    .curves
-                    .get(metric)?
+/// The bands of one chart: every method at its best sweep value, mean over seeds ± one sd; a
+/// [`MethodSummary::final_only`] method as a level band at its final score, spanning the
+/// iterations of the others.
+fn chart_bands(report: &Report, metric: &str) -> Vec<Band> {
+    // Level lines span the iterations of the methods drawn as curves.
+    let curves_end = report
+        .methods
+        .iter()
+        .filter(|m| !m.final_only)
+        .filter_map(|m| m.curves.get(metric)?.last().map(|p| p.iteration))
+        .max();
+    report
+        .methods
+        .iter()
+        .enumerate()
+        .filter_map(|(i, m)| {
+            let curve = m.curves.get(metric)?;
+            let points: Vec<BandPoint> = if m.final_only {
+                let stat = if metric == report.metric.as_str() { m.metric } else { *m.extras.get(metric)? };
+                let (y, sd) = (stat.mean?, stat.sd.unwrap_or(0.0));
+                let end = curves_end.or(curve.last().map(|p| p.iteration))? as f64;
+                [0.0, end].map(|x| BandPoint { x, y, low: y - sd, high: y + sd }).to_vec()
+            } else {
+                curve
                     .iter()
                     .map(|p| BandPoint {
                         x: p.iteration as f64,
@@ -563,14 +576,25 @@ fn draw(report: &Report, dir: &Path) -> Result<Vec<PathBuf>> {
                         low: p.mean - p.sd,
                         high: p.mean + p.sd,
                     })
-                    .collect();
-                let seeds = m.curves.get(metric)?.iter().map(|p| p.n).max().unwrap_or(0);
-                let at = m.best_label.as_ref().map(|l| format!("{l}, ")).unwrap_or_default();
-                let name = format!("{} ({at}{seeds} seed{})", m.name, if seeds == 1 { "" } else { "s" });
-                Some(Band { name, colour: PALETTE[i % PALETTE.len()], points })
-            })
-            .filter(|b| !b.points.is_empty())
-            .collect();
+                    .collect()
+            };
+            let seeds = curve.iter().map(|p| p.n).max().unwrap_or(0);
+            let at = m.best_label.as_ref().map(|l| format!("{l}, ")).unwrap_or_default();
+            let fin = if m.final_only { "final, " } else { "" };
+            let name = format!("{} ({fin}{at}{seeds} seed{})", m.name, if seeds == 1 { "" } else { "s" });
+            Some(Band { name, colour: PALETTE[i % PALETTE.len()], points })
+        })
+        .filter(|b| !b.points.is_empty())
+        .collect()
+}
+
+/// Draws one chart per metric (the main one, then each extra): every method at its best sweep
+/// value, mean over seeds with ± one standard deviation shaded. Returns the files written.
+fn draw(report: &Report, dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut written = Vec::new();
+    let metrics = std::iter::once(&report.metric).chain(&report.extra_metrics);
+    for metric in metrics {
+        let bands = chart_bands(report, metric);
         if bands.is_empty() {
             continue;
         }
@@ -812,5 +836,33 @@ name = "never"
         assert_eq!(c.iter().map(|p| (p.iteration, p.value)).collect::<Vec<_>>(), [(1, 0.1), (2, 0.3)]);
         assert_eq!(c[1].env_steps, Some(20.0));
         assert_eq!((r.iterations_done, r.complete, r.exists), (3, false, true));
+    }
+
+    #[test]
+    fn a_final_only_method_is_a_level_band_at_its_final_score_across_the_other_curves() {
+        let text = "name = \"t\"\npreset = \"nav2d-wall\"\nseeds = [1, 2]\n\
+                    [[methods]]\nname = \"trpo\"\n[[methods]]\nname = \"mpc\"\nfinal_only = true\n";
+        let file = ExperimentFile::parse(text, "t.toml").unwrap();
+        let grid = file.grid();
+        let runs: Vec<RunData> = grid
+            .iter()
+            .map(|r| match (r.method.as_str(), r.seed) {
+                ("trpo", _) => data(r, &[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8], true),
+                (_, 1) => data(r, &[0.0, 0.2, 0.2, 0.2], true),
+                _ => data(r, &[0.0, 0.4, 0.4, 0.4], true),
+            })
+            .collect();
+        let report = summarise(&file, &runs);
+        let bands = chart_bands(&report, "eval_success_rate");
+        assert_eq!(bands.len(), 2);
+        assert_eq!(bands[0].points.len(), 8, "the TRPO method is its curve");
+        let line = &bands[1];
+        assert!(line.name.contains("final"), "{}", line.name);
+        let xs: Vec<f64> = line.points.iter().map(|p| p.x).collect();
+        assert_eq!(xs, [0.0, 8.0], "from the start to the others' last iteration");
+        let sd = (0.02f64).sqrt();
+        for p in &line.points {
+            assert!((p.y - 0.3).abs() < 1e-9 && (p.high - p.low - 2.0 * sd).abs() < 1e-9, "{p:?}");
+        }
     }
 }

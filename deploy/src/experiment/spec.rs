@@ -50,6 +50,10 @@ pub struct MethodSpec {
     /// One run per value of one key (per seed); the report picks the best value.
     #[serde(default)]
     pub sweep: Option<Sweep>,
+    /// Draw only its final score, as a level line across the charts: how the paper draws
+    /// model-based MPC, whose rounds are not iterations of the other methods.
+    #[serde(default)]
+    pub final_only: bool,
 }
 
 /// A sweep: one config key and the values it takes, each given to `arcrl up` as `--set key=value`.
