@@ -170,9 +170,8 @@ const SOURCE_STATES: usize = 4096;
 const PSI_STEPS: usize = 3000;
 
 /// Fits ψ for every φ in `out` (the run's own and each baseline, all already written there) on the
-/// dataset's training states,
-/// writes them beside their φ, and keeps a sample of the states (`repr/states.safetensors`);
-/// returns each ψ's held-out reconstruction error.
+/// dataset's training states, writes them beside their φ, and keeps a sample of the states
+/// (`repr/states.safetensors`); returns each ψ's held-out reconstruction error.
 fn fit_decoders(out: &RunDir, cfg: &TrainConfig, data: &Dataset) -> Result<Value> {
     let sd = data.state_dim;
     let train = data.all_states(Split::Train);

@@ -25,13 +25,7 @@ pub struct TrainArgs {
 /// Runs `arcrl train`.
 pub fn run(args: TrainArgs) -> Result<()> {
     let cfg = config::load(&args.preset, &args.overrides)?;
-    let run_dir = args.run_dir.unwrap_or_else(|| {
-        let t = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
-        PathBuf::from(format!("runs/{}-{t}", cfg.env))
-    });
+    let run_dir = args.run_dir.unwrap_or_else(|| crate::up::default_run_dir(&cfg.env));
     let total = cfg.iterations;
     let mut trainer = Trainer::new(cfg)?;
     eprintln!("training {} for {total} iterations into {}", trainer.learner.cfg.env, run_dir.display());

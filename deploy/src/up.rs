@@ -170,7 +170,7 @@ pub fn run(args: UpArgs) -> Result<()> {
 }
 
 /// `runs/<name>-<unix time>`: where a run goes without `--run-dir`.
-fn default_run_dir(name: &str) -> PathBuf {
+pub(crate) fn default_run_dir(name: &str) -> PathBuf {
     let t =
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
     PathBuf::from(format!("runs/{name}-{t}"))

@@ -207,13 +207,9 @@ impl Env for Sequence {
     /// +1 when the step reaches the current checkpoint, which then advances.
     fn advance(&mut self, action: &[f32], next_state: &mut [f32]) -> f32 {
         let bd = self.base_state_dim();
-        let mut before = std::mem::take(&mut self.before);
-        self.base.state(&mut before);
-        let own = self.base.advance(action, &mut next_state[..bd]);
-        let mut reward = own;
-        let reached = self.current < CHECKPOINTS && self.reaches(self.current, &before, &next_state[..bd]);
-        self.before = before;
-        if reached {
+        self.base.state(&mut self.before);
+        let mut reward = self.base.advance(action, &mut next_state[..bd]);
+        if self.current < CHECKPOINTS && self.reaches(self.current, &self.before, &next_state[..bd]) {
             reward += 1.0;
             self.current += 1;
         }
