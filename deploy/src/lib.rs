@@ -13,6 +13,7 @@ pub mod figures;
 pub mod monitor;
 pub mod mpc;
 pub mod plot;
+pub mod ppoc;
 pub mod render;
 pub mod shm;
 pub mod source;

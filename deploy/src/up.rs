@@ -153,6 +153,9 @@ pub fn run(args: UpArgs) -> Result<()> {
     if cfg.mpc.enabled {
         return run_mpc(&args, &cfg);
     }
+    if cfg.ppoc.enabled {
+        return run_ppoc(&args, &cfg);
+    }
     if let Some(dir) = &args.resume {
         check_resumable(&RunDir::new(dir), cfg.iterations as u64)?;
         return run_resolved(cfg, dir, args.verify_zero_copy, args.quiet);
@@ -189,6 +192,21 @@ fn run_mpc(args: &UpArgs, cfg: &TrainConfig) -> Result<()> {
         anyhow::bail!("{} already holds a run; choose another --run-dir", run_dir.display());
     }
     crate::mpc::run(cfg, &run_dir, args.quiet)
+}
+
+/// An option-critic run ([`crate::ppoc`]): one process, no checkpoint to resume from.
+fn run_ppoc(args: &UpArgs, cfg: &TrainConfig) -> Result<()> {
+    if let Some(dir) = &args.resume {
+        anyhow::bail!(
+            "{} is an option-critic run (`ppoc.enabled`), which keeps no checkpoint: start it again in a new --run-dir",
+            dir.display()
+        );
+    }
+    let run_dir = args.run_dir.clone().unwrap_or_else(|| default_run_dir(&format!("ppoc-{}", cfg.env)));
+    if RunDir::new(&run_dir).metrics().exists() {
+        anyhow::bail!("{} already holds a run; choose another --run-dir", run_dir.display());
+    }
+    crate::ppoc::run(cfg, &run_dir, args.quiet)
 }
 
 /// [`run`] on a resolved config.

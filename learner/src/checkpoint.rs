@@ -62,16 +62,32 @@ pub fn save_learner(
     if let Some(r) = &counters.last_record {
         meta.insert("last_record".into(), r.clone());
     }
-    save(
-        path,
-        &[
-            ("policy", &learner.params),
-            ("value", &v.params),
-            ("value_adam_m", &v.adam.m),
-            ("value_adam_v", &v.adam.v),
-        ],
-        meta,
-    )
+    let mut tensors: Vec<(&str, &[f32])> = vec![
+        ("policy", &learner.params),
+        ("value", &v.params),
+        ("value_adam_m", &v.adam.m),
+        ("value_adam_v", &v.adam.v),
+    ];
+    // VIME's model, its optimiser and its whole replay pool: a resumed run's bonus continues
+    // exactly (the pool is a few MB at its default 100 000 transitions).
+    if let Some(x) = &learner.vime {
+        tensors.extend([
+            ("vime_bnn", x.bnn.params.as_slice()),
+            ("vime_adam_m", &x.adam.m),
+            ("vime_adam_v", &x.adam.v),
+            ("vime_pool_states", &x.pool.states),
+            ("vime_pool_actions", &x.pool.actions),
+            ("vime_pool_next_states", &x.pool.next_states),
+        ]);
+        let medians: Vec<String> = x.medians.iter().map(|m| m.to_string()).collect();
+        meta.extend([
+            ("vime_adam_t".to_string(), x.adam.t.to_string()),
+            ("vime_pool_top".to_string(), x.pool.top.to_string()),
+            ("vime_medians".to_string(), medians.join(",")),
+            ("vime_rng".to_string(), x.rng.to_hex()),
+        ]);
+    }
+    save(path, &tensors, meta)
 }
 
 /// Rebuilds a learner and evaluator for `cfg` from [`save_learner`]'s file, refusing a file of
@@ -95,6 +111,8 @@ pub fn load_learner(
     }
     let mut learner = Learner::new(cfg.clone()).map_err(|e| bad(e.to_string()))?;
     let mut evaluator = Evaluator::new(cfg, cfg.eval_episodes).map_err(|e| bad(e.to_string()))?;
+    let pool_lens = ["vime_pool_states", "vime_pool_actions", "vime_pool_next_states"]
+        .map(|name| ck.tensors.get(name).map_or(0, Vec::len));
     let mut take = |name: &str, len: usize| -> Result<Vec<f32>, CheckpointError> {
         let t = ck.tensors.remove(name).ok_or_else(|| bad(format!("tensor `{name}` missing")))?;
         if t.len() != len {
@@ -122,6 +140,28 @@ pub fn load_learner(
     };
     learner.value.shift = stat("value_shift", 0.0)?;
     learner.value.scale = stat("value_scale", 1.0)?;
+    if let Some(x) = &mut learner.vime {
+        let n = x.bnn.params.len();
+        x.bnn.set_params(take("vime_bnn", n)?).map_err(bad)?;
+        x.adam.m = take("vime_adam_m", n)?;
+        x.adam.v = take("vime_adam_v", n)?;
+        x.adam.t = num("vime_adam_t")?;
+        // The pool's length is whatever it held; `restore` checks the three agree.
+        let [s, a, s2] = pool_lens;
+        let (states, actions, next) =
+            (take("vime_pool_states", s)?, take("vime_pool_actions", a)?, take("vime_pool_next_states", s2)?);
+        x.pool.restore(states, actions, next, num("vime_pool_top")? as usize).map_err(bad)?;
+        x.refresh_statistics();
+        let medians = get("vime_medians")?;
+        x.medians = medians
+            .split(',')
+            .filter(|m| !m.is_empty())
+            .map(|m| m.parse::<f32>().ok().filter(|m| m.is_finite()))
+            .collect::<Option<_>>()
+            .ok_or_else(|| bad("metadata `vime_medians` is not a list of numbers".into()))?;
+        x.rng = Rng::from_hex(&get("vime_rng")?)
+            .ok_or_else(|| bad("metadata `vime_rng` is not a random state".into()))?;
+    }
     learner.version = num("version")?;
     learner.env_steps = num("env_steps")?;
     let one =
@@ -140,4 +180,48 @@ pub fn load_learner(
         last_record: meta.get("last_record").cloned(),
     };
     Ok((learner, evaluator, counters))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::trainer::Trainer;
+
+    fn vime_config() -> TrainConfig {
+        let sets: Vec<String> = [
+            "vime.enabled=true",
+            "vime.eta=0.1",
+            "vime.updates_per_iteration=20",
+            "vime.min_pool=100",
+            "trajectories_per_iteration=10",
+            "env_config.horizon=20",
+            "eval_every=0",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        arcrl_shared::config::load("nav2d-wall", &sets).unwrap()
+    }
+
+    #[test]
+    fn a_vime_learner_adds_its_bonus_and_resumes_exactly() {
+        let mut a = Trainer::new(vime_config()).unwrap();
+        let first = a.iterate().unwrap().update;
+        // The model trains after the first batch; the bonus starts with the second.
+        assert_eq!(first.vime.map(|v| v.bonus_mean), Some(0.0));
+        let second = a.iterate().unwrap().update.vime.unwrap();
+        assert!(second.bonus_mean > 0.0 && second.kl_mean > 0.0, "{second:?}");
+        assert!(second.model_mse.is_some_and(f32::is_finite));
+
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("learner.safetensors");
+        let cfg = vime_config();
+        let evaluator = Evaluator::new(&cfg, cfg.eval_episodes).unwrap();
+        save_learner(&path, &a.learner, &evaluator, &Counters::default()).unwrap();
+        let (restored, _, _) = load_learner(&path, &vime_config()).unwrap();
+        let (x, y) = (a.learner.vime.as_ref().unwrap(), restored.vime.as_ref().unwrap());
+        assert_eq!((&x.bnn, &x.pool, &x.medians, x.adam.t), (&y.bnn, &y.pool, &y.medians, y.adam.t));
+        assert_eq!(x.rng.to_hex(), y.rng.to_hex());
+        assert_eq!(x.pool.len(), 400);
+    }
 }

@@ -15,6 +15,7 @@ use arcrl_shared::rng::Rng;
 use arcrl_shared::rollout::{
     collect, CollectWork, InputMap, MappedInputs, PolicyInputs, RolloutLayout, RolloutView,
 };
+use arcrl_shared::vime::{Vime, VimeStats};
 use serde_json::{json, Map, Value};
 use std::time::Instant;
 
@@ -52,6 +53,8 @@ pub struct UpdateReport {
     pub update_ms: f64,
     /// Version of the φ the rewards were shaped with, if they were.
     pub shaped_with: Option<u64>,
+    /// VIME's bonus and model training this iteration, when `vime.enabled`.
+    pub vime: Option<VimeStats>,
 }
 
 impl UpdateReport {
@@ -71,6 +74,15 @@ impl UpdateReport {
         }
         if let Some(v) = self.shaped_with {
             obj.insert("shaping_phi_version".into(), v.into());
+        }
+        if let Some(v) = self.vime {
+            obj.insert("vime_kl_mean".into(), v.kl_mean.into());
+            obj.insert("vime_kl_median".into(), v.kl_median.into());
+            obj.insert("vime_bonus_mean".into(), v.bonus_mean.into());
+            if let Some(mse) = v.model_mse {
+                obj.insert("vime_model_mse".into(), mse.into());
+            }
+            obj.insert("vime_ms".into(), v.ms.into());
         }
         obj.clone()
     }
@@ -99,6 +111,8 @@ pub struct Learner {
     pub input_phi: Option<PhiSnapshot>,
     /// The value fit's minibatch stream (checkpointed).
     pub rng: Rng,
+    /// VIME's dynamics model, pool and normaliser, when `vime.enabled` (checkpointed).
+    pub vime: Option<Vime>,
     trpo: Trpo,
     advantages: Vec<f32>,
     returns: Vec<f32>,
@@ -113,6 +127,9 @@ impl Learner {
         let policy = cfg.policy(&spec);
         let params = policy.init(&mut rng);
         let value = ValueFunction::new(policy.input_dim(), &cfg.value, &mut rng);
+        let vime = cfg.vime.enabled.then(|| {
+            Vime::new(&cfg.vime, spec.state_dim, spec.action_dim, Rng::stream(cfg.seed, VIME_STREAM))
+        });
         Ok(Self {
             cfg,
             spec,
@@ -124,6 +141,7 @@ impl Learner {
             shaping: None,
             input_phi: None,
             rng,
+            vime,
             trpo: Trpo::default(),
             advantages: vec![],
             returns: vec![],
@@ -151,10 +169,26 @@ impl Learner {
         self.advantages.resize(rows, 0.0);
         self.returns.resize(rows, 0.0);
         let (mut a, mut l) = (0, 0);
-        let shaped: Option<Vec<Vec<f32>>> = self
+        let mut shaped: Option<Vec<Vec<f32>>> = self
             .shaping
             .as_ref()
             .map(|phi| batches.iter().map(|b| phi.shape(b, self.cfg.shaping.alpha)).collect());
+        let vime_start = Instant::now();
+        let mut vime_stats = None;
+        if let Some(vime) = self.vime.as_mut().filter(|v| v.is_trained()) {
+            // VIME's bonus is computed with the model as it was before this batch trains it.
+            let mut gains: Vec<Vec<f32>> = batches.iter().map(|b| vime.info_gains(b)).collect();
+            let kl_mean = mean_of(&gains);
+            let kl_median = vime.normalise(&mut gains);
+            let rewards =
+                shaped.get_or_insert_with(|| batches.iter().map(|b| b.rewards().to_vec()).collect());
+            for (r, g) in rewards.iter_mut().zip(&gains) {
+                r.iter_mut().zip(g).for_each(|(r, g)| *r += g);
+            }
+            let bonus_mean = mean_of(&gains);
+            vime_stats = Some(VimeStats { kl_mean, kl_median, bonus_mean, ..Default::default() });
+        }
+        let mut vime_ms = vime_start.elapsed().as_secs_f64() * 1e3;
         for (bi, b) in batches.iter().enumerate() {
             let (k, n) = (b.layout.steps(), b.layout.n_traj);
             gae(
@@ -187,6 +221,15 @@ impl Learner {
         };
         let trpo = self.trpo.step(&self.policy, &mut self.params, &batch, &self.cfg.trpo);
         let value_loss = self.value.fit(&inputs, &self.returns, &mut self.rng);
+        if let Some(vime) = &mut self.vime {
+            let t = Instant::now();
+            batches.iter().for_each(|b| vime.observe(b));
+            let model_mse = vime.train();
+            vime_ms += t.elapsed().as_secs_f64() * 1e3;
+            let stats = vime_stats.get_or_insert_with(VimeStats::default);
+            stats.model_mse = model_mse;
+            stats.ms = vime_ms;
+        }
 
         let trajectories: usize = batches.iter().map(|b| b.layout.n_traj).sum();
         let reward_sum: f64 = batches.iter().flat_map(|b| b.rewards()).map(|&r| r as f64).sum();
@@ -205,8 +248,18 @@ impl Learner {
             value_loss,
             update_ms: start.elapsed().as_secs_f64() * 1e3,
             shaped_with: self.shaping.as_ref().map(|p| p.version),
+            vime: vime_stats,
         }
     }
+}
+
+/// Random stream of VIME's model, apart from the learner's others.
+const VIME_STREAM: u64 = 0x71e;
+
+/// Mean over every value of every batch.
+fn mean_of(values: &[Vec<f32>]) -> f32 {
+    let n: usize = values.iter().map(Vec::len).sum();
+    values.iter().flatten().map(|&v| v as f64).sum::<f64>() as f32 / n.max(1) as f32
 }
 
 /// What one deterministic evaluation measured.

@@ -166,6 +166,8 @@ fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
     }
     validate_hrl(cfg, spec)?;
     validate_mpc(cfg)?;
+    validate_vime(cfg)?;
+    validate_ppoc(cfg)?;
     if cfg.trajectories_per_iteration == 0 {
         return bad("trajectories_per_iteration", "must be at least 1");
     }
@@ -206,6 +208,20 @@ fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
     Ok(())
 }
 
+/// VIME: settings that can run, on a TRPO learner (MPC has no rewards to add a bonus to).
+fn validate_vime(cfg: &TrainConfig) -> Result<(), ConfigError> {
+    if let Some(problem) = cfg.vime.problem() {
+        return Err(ConfigError(problem));
+    }
+    if cfg.vime.enabled && cfg.mpc.enabled {
+        return Err(ConfigError(
+            "`vime.enabled` adds a bonus to TRPO's rewards; a model-based MPC run (`mpc.enabled`) has none"
+                .into(),
+        ));
+    }
+    Ok(())
+}
+
 /// Model-based MPC: settings that can run, the one task whose reward the planner knows, and none
 /// of the processes a TRPO run would start.
 fn validate_mpc(cfg: &TrainConfig) -> Result<(), ConfigError> {
@@ -229,6 +245,34 @@ fn validate_mpc(cfg: &TrainConfig) -> Result<(), ConfigError> {
             "runs in one process with no representation server and no hierarchy: set \
              `repr.enabled = false` and leave `hrl.scheme` flat",
         );
+    }
+    Ok(())
+}
+
+/// Option-critic (PPOC): settings that can run, on the task's own actions (the flat scheme), in
+/// one process with no representation server and no other method's machinery beside it.
+fn validate_ppoc(cfg: &TrainConfig) -> Result<(), ConfigError> {
+    if let Some(problem) = cfg.ppoc.problem() {
+        return Err(ConfigError(problem));
+    }
+    if !cfg.ppoc.enabled {
+        return Ok(());
+    }
+    let bad = |k: &str, why: &str| Err(ConfigError(format!("`{k}` {why}")));
+    if cfg.hrl.scheme != crate::env::commanded::Scheme::Flat {
+        return bad(
+            "ppoc.enabled",
+            "learns its own options on the task's actions: set `hrl.scheme = \"flat\"`",
+        );
+    }
+    if cfg.repr.enabled {
+        return bad(
+            "ppoc.enabled",
+            "runs in one process with no representation server: set `repr.enabled = false`",
+        );
+    }
+    if cfg.mpc.enabled || cfg.vime.enabled {
+        return bad("ppoc.enabled", "is a method of its own: leave `mpc.enabled` and `vime.enabled` false");
     }
     Ok(())
 }

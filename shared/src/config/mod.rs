@@ -79,6 +79,13 @@ pub struct TrainConfig {
     /// Model-based MPC instead of TRPO (the paper's reach-while-avoid comparison, §6.6).
     #[serde(default)]
     pub mpc: crate::mpc::MpcConfig,
+    /// VIME's information-gain exploration bonus added to the rewards TRPO learns from (the
+    /// paper's reward-shaping comparison, §6.5).
+    #[serde(default)]
+    pub vime: crate::vime::VimeConfig,
+    /// Option-critic (PPOC) instead of TRPO (the paper's hierarchical comparison, §6.7).
+    #[serde(default)]
+    pub ppoc: crate::ppoc::PpocConfig,
 }
 
 /// Hierarchical control (the paper's §4.3, §6.7): the learner trains a high-level policy whose
