@@ -67,7 +67,12 @@ pub fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Bench { what } => bench::run(what),
         Command::Train(args) => train::run(args),
-        Command::Up(args) => up::run(args),
+        Command::Up(args) => up::run(args).inspect_err(|e| {
+            if let Some(stop) = e.downcast_ref::<up::Interrupted>() {
+                eprintln!("arcrl up: {stop}");
+                std::process::exit(130);
+            }
+        }),
         Command::Actor(args) => arcrl_actor::run(args),
         Command::Learner(args) => arcrl_learner::pipeline::run(args),
         Command::Repserver(args) => arcrl_repserver::server::run(args),

@@ -217,6 +217,10 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
     let exe = std::env::current_exe().context("locating the arcrl executable")?;
     let prefix = cfg.pipeline.prefix.clone();
     let actors = cfg.pipeline.actors;
+    let dead = shm::remove_dead_runs();
+    if !dead.is_empty() && !quiet {
+        eprintln!("arcrl up: removed {} shared-memory files of earlier runs that were killed", dead.len());
+    }
     // Our own node: installs the SIGINT/SIGTERM handler that `terminating` reads.
     let transport = Transport::new(&prefix, "up", Limits { actors })?;
     shm::restrict_to_user(&prefix)?;
@@ -271,7 +275,9 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
         std::thread::sleep(Duration::from_millis(100));
         sup.log.beat();
         if transport.terminating() {
-            break Err(anyhow::anyhow!("interrupted"));
+            break Err(
+                Interrupted { run_dir: run_dir.to_path_buf(), iteration: 0, total: cfg.iterations }.into()
+            );
         }
         if let Some(done) = learner_done {
             let final_refit_running = match &mut repserver {
@@ -357,10 +363,43 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
     status.update(&dir.metrics());
     if !quiet {
         eprintln!("{}", status.line(cfg.iterations, 0, actors, restarts, start.elapsed().as_secs_f64()));
+    }
+    // Where an interrupted run stopped: the newest iteration its checkpoint and metrics both hold.
+    let outcome = outcome.map_err(|e| match e.downcast::<Interrupted>() {
+        Ok(i) => Interrupted { iteration: arcrl_learner::pipeline::last_logged_iteration(&dir), ..i }.into(),
+        Err(e) => e,
+    });
+    if !quiet && outcome.is_ok() {
         eprintln!("arcrl up: done, {}", run_dir.display());
     }
     outcome
 }
+
+/// `arcrl up` stopped by SIGINT or SIGTERM: every process was stopped cleanly and the run can
+/// continue. `arcrl` prints it without "Error:" and exits with status 130 (128 + SIGINT).
+#[derive(Debug)]
+pub struct Interrupted {
+    /// The run directory.
+    pub run_dir: PathBuf,
+    /// The newest completed iteration.
+    pub iteration: u64,
+    /// The iterations the run was asked for.
+    pub total: usize,
+}
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "interrupted after iteration {} of {}; continue with `arcrl up --resume {}`",
+            self.iteration,
+            self.total,
+            self.run_dir.display()
+        )
+    }
+}
+
+impl std::error::Error for Interrupted {}
 
 #[cfg(test)]
 mod tests {

@@ -224,3 +224,25 @@ fn processes_of_a_killed_supervisor_stop_instead_of_lingering() {
         let _ = std::fs::remove_file(f);
     }
 }
+
+#[test]
+fn ctrl_c_stops_the_run_saying_where_and_how_to_resume() {
+    let run = TestRun::new("ci");
+    let mut sets = NAV.to_vec();
+    sets.push("iterations=100000");
+    let mut child = run.up("nav2d-wall", &sets, &[]);
+    run.wait_for_iteration(3);
+    // SAFETY: SIGINT (what Ctrl-C sends) to the `arcrl up` child this test started.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let status = child.wait().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    let done = learner_iterations(&run.records()).len();
+    assert_eq!(status.code(), Some(130), "{err}");
+    let expected = format!(
+        "arcrl up: interrupted after iteration {done} of 100000; continue with `arcrl up --resume {}`",
+        run.path().display()
+    );
+    assert!(err.contains(&expected) && !err.contains("Error:"), "expected `{expected}` in:\n{err}");
+    run.assert_no_leftovers();
+}
