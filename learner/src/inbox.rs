@@ -57,17 +57,18 @@ impl BatchInbox {
                 break;
             };
             let h = *s.user_header();
-            let problem = match h.layout(s.payload().len()) {
-                Err(e) => Some(e),
-                Ok(l) if l != RolloutLayout::for_spec(&self.spec, l.n_traj) => {
-                    Some(format!("batch of shape {l:?} does not match environment {}", self.spec.name))
-                }
-                Ok(_) if h.policy_version > version => Some(format!(
-                    "policy version {} is from the future (learner at {version})",
-                    h.policy_version
-                )),
-                Ok(_) => None,
-            };
+            let problem =
+                match h.layout(s.payload().len()).and_then(|l| h.check_payload(s.payload()).map(|_| l)) {
+                    Err(e) => Some(e),
+                    Ok(l) if l != RolloutLayout::for_spec(&self.spec, l.n_traj) => {
+                        Some(format!("batch of shape {l:?} does not match environment {}", self.spec.name))
+                    }
+                    Ok(_) if h.policy_version > version => Some(format!(
+                        "policy version {} is from the future (learner at {version})",
+                        h.policy_version
+                    )),
+                    Ok(_) => None,
+                };
             if let Some(why) = problem {
                 self.rejected += 1;
                 eprintln!("learner: rejected a rollout: {why}");

@@ -487,6 +487,7 @@ impl Inbox {
         while let Some(s) = self.rollouts.receive().map_err(|e| anyhow::anyhow!("rollout receive: {e:?}"))? {
             let h = *s.user_header();
             let checked = h.layout(s.payload().len()).and_then(|l| {
+                h.check_payload(s.payload())?;
                 if l == RolloutLayout::for_spec(&self.spec, l.n_traj) {
                     RolloutView::new(l, h.policy_version, s.payload())
                 } else {

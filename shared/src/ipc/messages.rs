@@ -74,6 +74,25 @@ impl RolloutHeader {
         }
         Ok(layout)
     }
+
+    /// Whether the payload is what its sender wrote and usable: its FNV-1a checksum matches the
+    /// header's, and every value is finite (a NaN reward or state would poison every update after it).
+    pub fn check_payload(&self, payload: &[f32]) -> Result<(), String> {
+        let sum = crate::rollout::checksum(payload);
+        if sum != self.checksum {
+            return Err(format!(
+                "rollout from actor {} seq {}: checksum {sum:016x} does not match the header's {:016x}",
+                self.actor_id, self.seq, self.checksum
+            ));
+        }
+        if let Some(i) = payload.iter().position(|x| !x.is_finite()) {
+            return Err(format!(
+                "rollout from actor {} seq {}: value {i} of the payload is {}",
+                self.actor_id, self.seq, payload[i]
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// Header of a weights message; the payload is the flat parameter vector.
@@ -217,5 +236,29 @@ impl PhiResponse {
     pub fn message(&self) -> String {
         let end = self.message.iter().position(|&b| b == 0).unwrap_or(PHI_MESSAGE_LEN);
         String::from_utf8_lossy(&self.message[..end]).into_owned()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rollout::{checksum, RolloutLayout};
+
+    #[test]
+    fn a_payload_is_accepted_only_as_written_and_finite() {
+        let layout = RolloutLayout { n_traj: 2, n_steps: 3, state_dim: 2, goal_dim: 1, act_dim: 1 };
+        let mut payload: Vec<f32> = (0..layout.len()).map(|i| i as f32 * 0.5).collect();
+        let mut h = RolloutHeader::new(7, 3, 1, &layout);
+        h.checksum = checksum(&payload);
+        assert_eq!(h.layout(payload.len()), Ok(layout));
+        assert_eq!(h.check_payload(&payload), Ok(()));
+        payload[4] += 1.0; // changed after it was checksummed
+        assert!(h.check_payload(&payload).unwrap_err().contains("checksum"));
+        payload[4] = f32::NAN;
+        h.checksum = checksum(&payload);
+        assert!(h.check_payload(&payload).unwrap_err().contains("value 4 of the payload is NaN"));
+        assert!(h.layout(payload.len() + 1).unwrap_err().contains("header implies"));
+        h.schema += 1;
+        assert!(h.layout(payload.len()).unwrap_err().contains("schema"));
     }
 }
