@@ -27,6 +27,7 @@ pub struct BatchInbox {
     held: VecDeque<RolloutSample>,
     spec: EnvSpec,
     limits: Limits,
+    max_trajectories: usize,
     /// Batches dropped because they became older than the largest accepted policy lag.
     pub discarded: u64,
     /// Batches refused as malformed (wrong shape, version from the future).
@@ -34,15 +35,24 @@ pub struct BatchInbox {
 }
 
 impl BatchInbox {
-    /// Subscribes to the run's rollouts for environment `spec`; the counters continue from a
+    /// Subscribes to the run's rollouts for environment `spec`, refusing batches of more than
+    /// `max_trajectories` (what one of the run's actors sends); the counters continue from a
     /// resumed learner's.
-    pub fn new(t: &Transport, spec: EnvSpec, limits: Limits, discarded: u64, rejected: u64) -> Result<Self> {
+    pub fn new(
+        t: &Transport,
+        spec: EnvSpec,
+        limits: Limits,
+        max_trajectories: usize,
+        discarded: u64,
+        rejected: u64,
+    ) -> Result<Self> {
         Ok(Self {
             subscriber: t.rollout_subscriber()?,
             ready: Waiter::new(t.listener("arcrl/rollouts/ready")?)?,
             held: VecDeque::new(),
             spec,
             limits,
+            max_trajectories,
             discarded,
             rejected,
         })
@@ -57,19 +67,7 @@ impl BatchInbox {
                 break;
             };
             let h = *s.user_header();
-            let problem =
-                match h.layout(s.payload().len()).and_then(|l| h.check_payload(s.payload()).map(|_| l)) {
-                    Err(e) => Some(e),
-                    Ok(l) if l != RolloutLayout::for_spec(&self.spec, l.n_traj) => {
-                        Some(format!("batch of shape {l:?} does not match environment {}", self.spec.name))
-                    }
-                    Ok(_) if h.policy_version > version => Some(format!(
-                        "policy version {} is from the future (learner at {version})",
-                        h.policy_version
-                    )),
-                    Ok(_) => None,
-                };
-            if let Some(why) = problem {
+            if let Err(why) = self.check(&h, s.payload(), version) {
                 self.rejected += 1;
                 eprintln!("learner: rejected a rollout: {why}");
                 metrics.write(
@@ -82,6 +80,29 @@ impl BatchInbox {
             self.held.push_back(s);
         }
         Ok(())
+    }
+
+    /// Why the learner at `version` cannot use a batch: a header that does not describe its
+    /// payload, bytes changed since they were checksummed, NaN/Inf, another environment's shape,
+    /// more trajectories than an actor sends, a version from the future.
+    fn check(&self, h: &RolloutHeader, payload: &[f32], version: u64) -> Result<(), String> {
+        let l = h.layout(payload.len())?;
+        if l != RolloutLayout::for_spec(&self.spec, l.n_traj) {
+            return Err(format!("batch of shape {l:?} does not match environment {}", self.spec.name));
+        }
+        if l.n_traj > self.max_trajectories {
+            return Err(format!(
+                "batch of {} trajectories; this run's actors send at most {}",
+                l.n_traj, self.max_trajectories
+            ));
+        }
+        if h.policy_version > version {
+            return Err(format!(
+                "policy version {} is from the future (learner at {version})",
+                h.policy_version
+            ));
+        }
+        h.check_payload(payload)
     }
 
     /// Drops what became older than `max_lag` versions now that the learner is at `version`.

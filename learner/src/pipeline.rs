@@ -70,7 +70,14 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
     let limits = Limits { actors: cfg.pipeline.actors };
     let t = Transport::new(&cfg.pipeline.prefix, "learner", limits)?;
     metrics.go_live(&t)?;
-    let mut inbox = BatchInbox::new(&t, learner.spec.clone(), limits, counters.discarded, counters.rejected)?;
+    let mut inbox = BatchInbox::new(
+        &t,
+        learner.spec.clone(),
+        limits,
+        cfg.envs_per_actor(),
+        counters.discarded,
+        counters.rejected,
+    )?;
     let weights = t.weights_publisher("arcrl/policy", learner.params.len())?;
     let weights_ready = t.notifier("arcrl/policy/ready")?;
     let want = cfg.trajectories_per_iteration;

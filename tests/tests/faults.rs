@@ -246,3 +246,92 @@ fn ctrl_c_stops_the_run_saying_where_and_how_to_resume() {
     assert!(err.contains(&expected) && !err.contains("Error:"), "expected `{expected}` in:\n{err}");
     run.assert_no_leftovers();
 }
+
+#[test]
+fn a_rogue_publishers_malformed_rollouts_are_each_rejected_and_counted_and_the_run_learns_on() {
+    use arcrl_shared::ipc::{Limits, RolloutHeader, Transport};
+    use arcrl_shared::rollout::{checksum, RolloutLayout};
+    let run = TestRun::new("rogue");
+    let mut sets = NAV.to_vec();
+    sets.push("iterations=40");
+    let child = run.up("nav2d-wall", &sets, &[]);
+    run.wait_for_iteration(2);
+
+    // A process of the run's prefix that is not one of its actors, on the run's rollout service.
+    let cfg = arcrl_shared::config::load("nav2d-wall", &[]).unwrap();
+    let spec = arcrl_shared::env::make_env(&cfg.env, &cfg.env_config).unwrap().spec().clone();
+    let t = Transport::new(&run.prefix, "rogue", Limits { actors: cfg.pipeline.actors }).unwrap();
+    let publisher = t.rollout_publisher(1 << 16).unwrap();
+    let ready = t.notifier("arcrl/rollouts/ready").unwrap();
+    let good = RolloutLayout::for_spec(&spec, 5);
+    let rejected = || run.records().iter().filter(|r| r.is("learner", "rejected")).count();
+    let sent = std::cell::Cell::new(0);
+    // One at a time: the rollout buffer holds 4 batches, and what waits longer than the
+    // back-pressure timeout while the learner updates is dropped by the transport, not refused.
+    let send = |layout: RolloutLayout, payload_len: usize, edit: &dyn Fn(&mut RolloutHeader, &mut [f32])| {
+        let mut payload: Vec<f32> = (0..payload_len).map(|i| (i % 7) as f32 * 0.1).collect();
+        let mut h = RolloutHeader::new(99, 0, 0, &layout);
+        h.checksum = checksum(&payload);
+        edit(&mut h, &mut payload);
+        let sample = publisher.loan_slice_uninit(payload.len()).unwrap();
+        let mut sample = sample.write_from_fn(|i| payload[i]);
+        *sample.user_header_mut() = h;
+        sample.send().unwrap();
+        ready.notify().unwrap();
+        sent.set(sent.get() + 1);
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while rejected() < sent.get() {
+            assert!(Instant::now() < deadline, "message {} was never refused", sent.get());
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    };
+    let other_env = RolloutLayout { state_dim: spec.state_dim + 1, ..good };
+    let oversized = RolloutLayout::for_spec(&spec, cfg.envs_per_actor() + 1);
+    let with_value = |v: f32| {
+        move |h: &mut RolloutHeader, p: &mut [f32]| {
+            p[3] = v;
+            h.checksum = checksum(p);
+        }
+    };
+    send(good, good.len(), &|h, _| h.schema += 1);
+    send(good, good.len() - 1, &|_, _| {});
+    send(other_env, other_env.len(), &|_, _| {});
+    send(oversized, oversized.len(), &|_, _| {});
+    send(good, good.len(), &|_, p| p[0] += 1.0);
+    send(good, good.len(), &with_value(f32::NAN));
+    send(good, good.len(), &with_value(f32::INFINITY));
+    send(good, good.len(), &|h, _| h.policy_version = u64::MAX);
+    let tried = sent.get();
+    drop(send);
+    drop((publisher, ready, t)); // the rogue leaves before the run ends and cleans up
+    finish(child);
+
+    let recs = run.records();
+    let reasons: Vec<&str> =
+        recs.iter().filter(|r| r.is("learner", "rejected")).filter_map(|r| r.str("reason")).collect();
+    let expected = [
+        "schema",
+        "header implies",
+        "does not match environment",
+        "actors send at most",
+        "checksum",
+        "is NaN",
+        "is inf",
+        "from the future",
+    ];
+    for (reason, want) in reasons.iter().zip(expected) {
+        assert!(reason.contains(want), "expected a refusal for `{want}`, got `{reason}`");
+    }
+    assert_eq!(reasons.len(), tried, "{reasons:#?}");
+    let its = learner_iterations(&recs);
+    assert_eq!(its.last().unwrap().u64("rejected"), Some(tried as u64));
+    assert_iterations_continuous(&recs, 40);
+    let last = its[39].f64("eval_success_rate").unwrap();
+    let first = its[0].f64("success_rate").unwrap();
+    eprintln!(
+        "rogue publisher: {tried} messages tried, {} rejected, success {first:.2} → {last:.2}",
+        reasons.len()
+    );
+    assert!(last > first + 0.2, "learning went on: {first} → {last}");
+    run.assert_no_leftovers();
+}
