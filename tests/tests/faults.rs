@@ -302,7 +302,6 @@ fn a_rogue_publishers_malformed_rollouts_are_each_rejected_and_counted_and_the_r
     send(good, good.len(), &with_value(f32::INFINITY));
     send(good, good.len(), &|h, _| h.policy_version = u64::MAX);
     let tried = sent.get();
-    drop(send);
     drop((publisher, ready, t)); // the rogue leaves before the run ends and cleans up
     finish(child);
 
