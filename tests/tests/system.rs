@@ -162,6 +162,30 @@ fn representation_server_refits_and_serves_phi_during_a_run() {
     assert!(s == PhiStatus::NotFinite && m.contains("NaN"), "{s:?}: {m}");
     let (s, m) = refused(client.query(&vec![0.0; 2 * 1001], long));
     assert!(s == PhiStatus::TooLarge && m.contains("1001"), "{s:?}: {m}");
+    // Fuzz: random header dimensions, payload sizes and bit patterns (NaN, ±Inf, subnormals,
+    // huge values): every request is answered or refused, none goes unanswered.
+    let mut rng = arcrl_shared::rng::Rng::new(0xf022);
+    let (mut answered, mut refused_n) = (0, 0);
+    for _ in 0..300 {
+        let dim = rng.below(6) as u32;
+        let len = rng.below(2 * 1200);
+        let states: Vec<f32> = (0..len)
+            .map(|_| match rng.below(3) {
+                0 => f32::from_bits(rng.next_u64() as u32),
+                1 => rng.range(-1e30, 1e30),
+                _ => rng.range(-1.0, 1.0),
+            })
+            .collect();
+        match client.query_raw(dim, &states, long) {
+            Ok(e) => {
+                assert!(e.data.iter().all(|v| v.is_finite()), "a served embedding is not finite");
+                answered += 1;
+            }
+            Err(PhiError::Refused { .. }) => refused_n += 1,
+            Err(other) => panic!("request of dimension {dim} and {len} floats got {other}"),
+        }
+    }
+    eprintln!("φ fuzz: 300 requests, {answered} answered, {refused_n} refused, 0 unanswered");
     // Still serving, and the same state embeds the same way under one φ version.
     let again = client.query(&[0.1, -0.2, 0.5, 0.5], long).expect("the server survived bad requests");
     assert_eq!(again.latent_dim, 2);
