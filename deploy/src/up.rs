@@ -151,10 +151,10 @@ fn check_resumable(run: &RunDir, iterations: u64) -> Result<()> {
 pub fn run(args: UpArgs) -> Result<()> {
     let cfg = resolve(&args)?;
     if cfg.mpc.enabled {
-        return run_mpc(&args, &cfg);
+        return run_in_process(&args, &cfg, "mpc", "a model-based MPC", crate::mpc::run);
     }
     if cfg.ppoc.enabled {
-        return run_ppoc(&args, &cfg);
+        return run_in_process(&args, &cfg, "ppoc", "an option-critic", crate::ppoc::run);
     }
     if let Some(dir) = &args.resume {
         check_resumable(&RunDir::new(dir), cfg.iterations as u64)?;
@@ -179,34 +179,26 @@ pub(crate) fn default_run_dir(name: &str) -> PathBuf {
     PathBuf::from(format!("runs/{name}-{t}"))
 }
 
-/// A model-based MPC run ([`crate::mpc`]): one process, no checkpoint to resume from.
-fn run_mpc(args: &UpArgs, cfg: &TrainConfig) -> Result<()> {
+/// A comparison method that runs in this one process and keeps no checkpoint to resume from:
+/// model-based MPC ([`crate::mpc`]) or option-critic ([`crate::ppoc`]).
+fn run_in_process(
+    args: &UpArgs,
+    cfg: &TrainConfig,
+    short: &str,
+    what: &str,
+    run: fn(&TrainConfig, &Path, bool) -> Result<()>,
+) -> Result<()> {
     if let Some(dir) = &args.resume {
         anyhow::bail!(
-            "{} is a model-based MPC run (`mpc.enabled`), which keeps no checkpoint: start it again in a new --run-dir",
+            "{} is {what} run (`{short}.enabled`), which keeps no checkpoint: start it again in a new --run-dir",
             dir.display()
         );
     }
-    let run_dir = args.run_dir.clone().unwrap_or_else(|| default_run_dir(&format!("mpc-{}", cfg.env)));
+    let run_dir = args.run_dir.clone().unwrap_or_else(|| default_run_dir(&format!("{short}-{}", cfg.env)));
     if RunDir::new(&run_dir).metrics().exists() {
         anyhow::bail!("{} already holds a run; choose another --run-dir", run_dir.display());
     }
-    crate::mpc::run(cfg, &run_dir, args.quiet)
-}
-
-/// An option-critic run ([`crate::ppoc`]): one process, no checkpoint to resume from.
-fn run_ppoc(args: &UpArgs, cfg: &TrainConfig) -> Result<()> {
-    if let Some(dir) = &args.resume {
-        anyhow::bail!(
-            "{} is an option-critic run (`ppoc.enabled`), which keeps no checkpoint: start it again in a new --run-dir",
-            dir.display()
-        );
-    }
-    let run_dir = args.run_dir.clone().unwrap_or_else(|| default_run_dir(&format!("ppoc-{}", cfg.env)));
-    if RunDir::new(&run_dir).metrics().exists() {
-        anyhow::bail!("{} already holds a run; choose another --run-dir", run_dir.display());
-    }
-    crate::ppoc::run(cfg, &run_dir, args.quiet)
+    run(cfg, &run_dir, args.quiet)
 }
 
 /// [`run`] on a resolved config.

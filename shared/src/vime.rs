@@ -671,71 +671,66 @@ mod tests {
         VimeConfig { enabled: true, ..VimeConfig::default() }
     }
 
-    #[test]
-    fn the_likelihood_gradient_matches_finite_differences() {
-        let mut rng = Rng::new(3);
-        let mut bnn = Bnn::new(&[3, 5, 2], 0.5, &mut rng);
+    /// A BNN with σ spread between its weights, so that every gradient term matters.
+    fn spread_bnn(sizes: &[usize], spread: f32, rng: &mut Rng) -> Bnn {
+        let mut bnn = Bnn::new(sizes, 0.5, rng);
         let n = bnn.num_weights();
-        // Spread ρ so that σ differs between weights.
         for i in 0..n {
-            bnn.params[n + i] += 0.3 * rng.normal();
+            bnn.params[n + i] += spread * rng.normal();
         }
         bnn.refresh();
-        let (x, t) = ([0.3, -1.2, 0.7], [0.5, -0.4]);
-        let mut s =
-            BnnScratch { eps: (0..bnn.units()).map(|_| rng.normal()).collect(), ..Default::default() };
-        let eps = s.eps.clone();
-        let mut grad = vec![0.0; 2 * n];
-        bnn.pass(&x, &t, 0.7, &mut s, &mut grad);
+        bnn
+    }
+
+    /// Asserts that `analytic[i]` is the central difference of `f` in parameter i, for every
+    /// `every`-th parameter.
+    fn assert_finite_differences(
+        bnn: &Bnn,
+        analytic: &[f32],
+        every: usize,
+        tol: f32,
+        f: impl Fn(&Bnn) -> f32,
+    ) {
         let h = 1e-3;
-        for i in (0..2 * n).step_by(3) {
-            let mut up = bnn.clone();
-            up.params[i] += h;
-            up.refresh();
-            let mut down = bnn.clone();
-            down.params[i] -= h;
-            down.refresh();
-            let mut sink = vec![0.0; 2 * n];
-            let f = |b: &Bnn, sink: &mut Vec<f32>| {
-                let mut s = BnnScratch { eps: eps.clone(), ..Default::default() };
-                b.pass(&x, &t, 0.7, &mut s, sink)
+        for i in (0..analytic.len()).step_by(every) {
+            let moved = |d: f32| {
+                let mut b = bnn.clone();
+                b.params[i] += d;
+                b.refresh();
+                f(&b)
             };
-            let fd = (f(&up, &mut sink) - f(&down, &mut sink)) / (2.0 * h);
+            let fd = (moved(h) - moved(-h)) / (2.0 * h);
             assert!(
-                (fd - grad[i]).abs() < 2e-2 * (1.0 + fd.abs()),
+                (fd - analytic[i]).abs() < tol * (1.0 + fd.abs()),
                 "param {i}: analytic {} fd {fd}",
-                grad[i]
+                analytic[i]
             );
         }
     }
 
     #[test]
+    fn the_likelihood_gradient_matches_finite_differences() {
+        let mut rng = Rng::new(3);
+        let bnn = spread_bnn(&[3, 5, 2], 0.3, &mut rng);
+        let (x, t) = ([0.3, -1.2, 0.7], [0.5, -0.4]);
+        let eps: Vec<f32> = (0..bnn.units()).map(|_| rng.normal()).collect();
+        let nll = |b: &Bnn, grad: &mut Vec<f32>| {
+            let mut s = BnnScratch { eps: eps.clone(), ..Default::default() };
+            b.pass(&x, &t, 0.7, &mut s, grad)
+        };
+        let mut grad = vec![0.0; bnn.params.len()];
+        nll(&bnn, &mut grad);
+        assert_finite_differences(&bnn, &grad, 3, 2e-2, |b| nll(b, &mut vec![0.0; b.params.len()]));
+    }
+
+    #[test]
     fn the_prior_kl_gradient_matches_finite_differences() {
-        let mut rng = Rng::new(4);
-        let mut bnn = Bnn::new(&[2, 3, 1], 0.5, &mut rng);
-        let n = bnn.num_weights();
-        for i in 0..n {
-            bnn.params[n + i] += 0.5 * rng.normal();
-        }
-        bnn.refresh();
-        let mut grad = vec![0.0; 2 * n];
-        let kl = bnn.kl_prior(0.5, 1.0, &mut grad);
-        assert!(kl > 0.0);
-        let h = 1e-3;
-        for (i, &analytic) in grad.iter().enumerate() {
-            let mut up = bnn.clone();
-            up.params[i] += h;
-            up.refresh();
-            let mut down = bnn.clone();
-            down.params[i] -= h;
-            down.refresh();
-            let mut sink = vec![0.0; 2 * n];
-            let fd = (up.kl_prior(0.5, 1.0, &mut sink) - down.kl_prior(0.5, 1.0, &mut sink)) / (2.0 * h);
-            assert!(
-                (fd - analytic).abs() < 1e-2 * (1.0 + fd.abs()),
-                "param {i}: analytic {analytic} fd {fd}"
-            );
-        }
+        let bnn = spread_bnn(&[2, 3, 1], 0.5, &mut Rng::new(4));
+        let mut grad = vec![0.0; bnn.params.len()];
+        assert!(bnn.kl_prior(0.5, 1.0, &mut grad) > 0.0);
+        assert_finite_differences(&bnn, &grad, 1, 1e-2, |b| {
+            b.kl_prior(0.5, 1.0, &mut vec![0.0; b.params.len()])
+        });
     }
 
     /// One batch of `n` trajectories of `steps` steps of s' = s + 0.1 a, states in `[lo, hi)²`.
