@@ -123,7 +123,9 @@ pub fn run(cfg: &TrainConfig, run_dir: &Path, quiet: bool) -> Result<()> {
             f.insert("log_std_mean".into(), json!(ls.iter().sum::<f32>() / ls.len().max(1) as f32));
             f.insert("adam_steps".into(), json!(stats.steps));
         }
-        let evaluate = iteration % cfg.eval_every.max(1) == 0 || iteration == cfg.iterations;
+        // As TRPO runs: `eval_every = 0` evaluates never; otherwise iteration 0, every
+        // `eval_every`-th and the last.
+        let evaluate = cfg.eval_every > 0 && (iteration % cfg.eval_every == 0 || iteration == cfg.iterations);
         let eval = if evaluate {
             let t = Instant::now();
             let r = agent.collect(&mut eval_envs, None)?;
