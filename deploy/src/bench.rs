@@ -64,9 +64,12 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 1.0)]
         seconds: f64,
     },
-    /// Environment steps per second of the whole actor → learner pipeline (`arcrl up`) and of the
-    /// in-process trainer on the same preset, network and machine, their ratio, and the traffic
-    /// through the rollout service. Evaluation is switched off in both.
+    /// Environment steps per second of the in-process trainer, of the actor → learner pipeline
+    /// (`arcrl up` without the representation server: like with like, the GCP alone) and, when the
+    /// preset interleaves ARC, of `arcrl up` with its representation server refitting beside it;
+    /// the pipeline's ratio to the in-process trainer, the representation server's (interleaved
+    /// over GCP-only), mean and spread over `--repeats` rounds run back to back, and the traffic
+    /// through the rollout service. Evaluation is switched off in every run.
     Pipeline {
         /// Print one JSON object instead of a sentence.
         #[arg(long)]
@@ -80,7 +83,10 @@ pub enum BenchCommand {
         /// Iterations of each run.
         #[arg(long, default_value_t = 40)]
         iterations: usize,
-        /// Further config overrides for both runs.
+        /// Rounds of the (two or three) runs, alternating, for the spread of each ratio.
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        /// Further config overrides for every run.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         overrides: Vec<String>,
     },
@@ -105,8 +111,8 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         BenchCommand::Phi { json, batches, state_dim, seconds } => {
             bench_phi(json, &batches, state_dim, seconds)
         }
-        BenchCommand::Pipeline { json, preset, actors, iterations, overrides } => {
-            bench_pipeline(json, &preset, actors, iterations, overrides)
+        BenchCommand::Pipeline { json, preset, actors, iterations, repeats, overrides } => {
+            bench_pipeline(json, &preset, actors, iterations, repeats.max(1), overrides)
         }
         BenchCommand::Checkpoint { json, repeats } => bench_checkpoint(json, repeats),
     }
@@ -253,70 +259,133 @@ fn bench_trpo(json: bool, repeats: usize) -> Result<()> {
     Ok(())
 }
 
-fn bench_pipeline(
-    json: bool,
-    preset: &str,
-    actors: usize,
-    iterations: usize,
-    mut overrides: Vec<String>,
-) -> Result<()> {
-    use arcrl_learner::trainer::Trainer;
+/// What one `arcrl up` run of the pipeline bench measured.
+struct UpRun {
+    steps_per_sec: f64,
+    learner_clock_steps_per_sec: f64,
+    wall_s: f64,
+    batches: usize,
+}
+
+/// One `arcrl up` of `preset` with `overrides` in a fresh directory under `tmp`.
+fn bench_up_run(preset: &str, actors: usize, overrides: &[String], dir: &std::path::Path) -> Result<UpRun> {
     use arcrl_shared::metrics::read_records;
     use arcrl_shared::run_dir::RunDir;
-    overrides.extend([
-        format!("iterations={iterations}"),
-        "eval_every=0".into(),
-        format!("pipeline.actors={actors}"),
-    ]);
-    let tmp = tempfile::tempdir()?;
-
-    let cfg = arcrl_shared::config::load(preset, &overrides)?;
-    let t = Instant::now();
-    Trainer::new(cfg.clone())?.run(&tmp.path().join("inproc"), |_| {})?;
-    let inproc_s = t.elapsed().as_secs_f64();
-    let spec = make_env(&cfg.env, &cfg.env_config)?.spec().clone();
-    let steps = (iterations * cfg.trajectories_per_iteration * spec.horizon) as f64;
-
     let args = crate::up::UpArgs {
         preset: Some(preset.into()),
         resume: None,
         actors: Some(actors),
         phi_from: None,
-        overrides,
-        run_dir: Some(tmp.path().join("up")),
+        overrides: overrides.to_vec(),
+        run_dir: Some(dir.to_path_buf()),
         verify_zero_copy: false,
         quiet: true,
     };
     let cfg_up = crate::up::resolve(&args)?;
     let t = Instant::now();
-    crate::up::run_resolved(cfg_up, &tmp.path().join("up"), false, true)?;
-    let up_s = t.elapsed().as_secs_f64();
-    let recs = read_records(&RunDir::new(tmp.path().join("up")).metrics());
+    crate::up::run_resolved(cfg_up, dir, false, true)?;
+    let wall_s = t.elapsed().as_secs_f64();
+    let recs = read_records(&RunDir::new(dir).metrics());
     let last = recs.iter().rev().find(|r| r.is("learner", "iteration"));
     let learner_s = last.and_then(|r| r.f64("elapsed_s")).unwrap_or(f64::NAN);
-    let learned_steps = last.and_then(|r| r.f64("env_steps")).unwrap_or(f64::NAN);
-    let batches = recs.iter().filter(|r| r.kind == "batch").count();
+    let steps = last.and_then(|r| r.f64("env_steps")).unwrap_or(f64::NAN);
+    Ok(UpRun {
+        steps_per_sec: steps / wall_s,
+        learner_clock_steps_per_sec: steps / learner_s,
+        wall_s,
+        batches: recs.iter().filter(|r| r.kind == "batch").count(),
+    })
+}
+
+/// Mean and sample standard deviation.
+fn mean_sd(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = if v.len() > 1 { v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
+    (m, var.sqrt())
+}
+
+fn bench_pipeline(
+    json: bool,
+    preset: &str,
+    actors: usize,
+    iterations: usize,
+    repeats: usize,
+    mut overrides: Vec<String>,
+) -> Result<()> {
+    use arcrl_learner::trainer::Trainer;
+    overrides.extend([
+        format!("iterations={iterations}"),
+        "eval_every=0".into(),
+        format!("pipeline.actors={actors}"),
+    ]);
+    let cfg = arcrl_shared::config::load(preset, &overrides)?;
+    let interleaved = cfg.repr.enabled;
+    let mut gcp_only = overrides.clone();
+    gcp_only.push("repr.enabled=false".into());
+    let spec = make_env(&cfg.env, &cfg.env_config)?.spec().clone();
+    let steps = (iterations * cfg.trajectories_per_iteration * spec.horizon) as f64;
+    let (mut pipeline_ratio, mut repserver_ratio) = (vec![], vec![]);
+    let (mut inproc_sps, mut pipe_sps, mut with_sps) = (vec![], vec![], vec![]);
+    let mut last = None;
+    for round in 0..repeats {
+        let tmp = tempfile::tempdir()?;
+        let t = Instant::now();
+        // The in-process trainer has no representation server: GCP-only in every case.
+        let inproc_cfg = arcrl_shared::config::load(preset, &gcp_only)?;
+        Trainer::new(inproc_cfg)?.run(&tmp.path().join("inproc"), |_| {})?;
+        let inproc = steps / t.elapsed().as_secs_f64();
+        let pipe = bench_up_run(preset, actors, &gcp_only, &tmp.path().join("up"))?;
+        pipeline_ratio.push(pipe.steps_per_sec / inproc);
+        inproc_sps.push(inproc);
+        pipe_sps.push(pipe.steps_per_sec);
+        if interleaved {
+            let with = bench_up_run(preset, actors, &overrides, &tmp.path().join("up-arc"))?;
+            repserver_ratio.push(with.steps_per_sec / pipe.steps_per_sec);
+            with_sps.push(with.steps_per_sec);
+        }
+        if !json {
+            let arc = repserver_ratio
+                .last()
+                .map(|r| format!(", with ARC refits / GCP-only {r:.3}"))
+                .unwrap_or_default();
+            eprintln!(
+                "round {}/{repeats}: pipeline / in-process {:.3}{arc}",
+                round + 1,
+                pipeline_ratio[round]
+            );
+        }
+        last = Some(pipe);
+    }
+    let pipe = last.expect("at least one round");
     let layout = arcrl_shared::rollout::RolloutLayout::for_spec(&spec, cfg.envs_per_actor());
-    let bytes = batches as f64 * (layout.len() * 4) as f64;
-    let inproc_sps = steps / inproc_s;
-    let pipe_sps = learned_steps / up_s;
+    let bytes = pipe.batches as f64 * (layout.len() * 4) as f64;
+    let (ratio, ratio_sd) = mean_sd(&pipeline_ratio);
+    let with_ratio = (!repserver_ratio.is_empty()).then(|| mean_sd(&repserver_ratio));
     let out = serde_json::json!({
-        "preset": preset, "actors": actors, "iterations": iterations,
-        "inprocess_steps_per_sec": inproc_sps, "pipeline_steps_per_sec": pipe_sps,
-        "ratio": pipe_sps / inproc_sps,
-        "pipeline_steps_per_sec_learner_clock": learned_steps / learner_s,
-        "inprocess_wall_s": inproc_s, "pipeline_wall_s": up_s,
-        "rollout_messages_per_sec": batches as f64 / up_s, "rollout_bytes_per_sec": bytes / up_s,
+        "preset": preset, "actors": actors, "iterations": iterations, "repeats": repeats,
+        "inprocess_steps_per_sec": mean_sd(&inproc_sps).0, "pipeline_steps_per_sec": mean_sd(&pipe_sps).0,
+        "ratio": ratio, "ratio_sd": ratio_sd, "ratios": pipeline_ratio,
+        "interleaved_steps_per_sec": (!with_sps.is_empty()).then(|| mean_sd(&with_sps).0),
+        "interleaved_over_gcp_only": with_ratio.map(|r| r.0), "interleaved_over_gcp_only_sd": with_ratio.map(|r| r.1),
+        "interleaved_ratios": repserver_ratio,
+        "pipeline_steps_per_sec_learner_clock": pipe.learner_clock_steps_per_sec,
+        "pipeline_wall_s": pipe.wall_s,
+        "rollout_messages_per_sec": pipe.batches as f64 / pipe.wall_s, "rollout_bytes_per_sec": bytes / pipe.wall_s,
         "message_bytes": layout.len() * 4,
     });
     if json {
         println!("{out}");
     } else {
+        let arc = with_ratio
+            .map(|(m, sd)| format!("; with the representation server refitting beside it {:.0} steps/s, {m:.3} ± {sd:.3} of GCP-only", mean_sd(&with_sps).0))
+            .unwrap_or_default();
         println!(
-            "{preset}: in-process {inproc_sps:.0} steps/s, pipeline ({actors} actors) {pipe_sps:.0} steps/s, ratio {:.3}; rollouts {:.1} msg/s, {:.1} MB/s",
-            pipe_sps / inproc_sps,
-            batches as f64 / up_s,
-            bytes / up_s / 1e6
+            "{preset}: in-process {:.0} steps/s, pipeline ({actors} actors, GCP only) {:.0} steps/s, ratio {ratio:.3} ± {ratio_sd:.3} over {repeats}{arc}; rollouts {:.1} msg/s, {:.1} MB/s",
+            mean_sd(&inproc_sps).0,
+            mean_sd(&pipe_sps).0,
+            pipe.batches as f64 / pipe.wall_s,
+            bytes / pipe.wall_s / 1e6
         );
     }
     Ok(())
