@@ -523,17 +523,24 @@ impl Vime {
         self.adam.t > 0
     }
 
-    fn input(&self, s: &[f32], a: &[f32], x: &mut Vec<f32>) {
+    /// The model's standardised input x = (s, a) and target t = s' of a transition.
+    fn example(&self, s: &[f32], a: &[f32], s2: &[f32], x: &mut Vec<f32>, t: &mut Vec<f32>) {
         let st = &self.stats;
+        let standard = |v: &[f32], mean: &[f32], sd: &[f32], out: &mut Vec<f32>| {
+            out.extend(v.iter().zip(mean).zip(sd).map(|((v, m), d)| (v - m) / d))
+        };
         x.clear();
-        x.extend(s.iter().zip(&st.s_mean).zip(&st.s_std).map(|((v, m), d)| (v - m) / d));
-        x.extend(a.iter().zip(&st.a_mean).zip(&st.a_std).map(|((v, m), d)| (v - m) / d));
+        standard(s, &st.s_mean, &st.s_std, x);
+        standard(a, &st.a_mean, &st.a_std, x);
+        t.clear();
+        standard(s2, &st.s_mean, &st.s_std, t);
     }
 
-    fn target(&self, s2: &[f32], t: &mut Vec<f32>) {
-        let st = &self.stats;
-        t.clear();
-        t.extend(s2.iter().zip(&st.s_mean).zip(&st.s_std).map(|((v, m), d)| (v - m) / d));
+    /// [`Self::example`] of pool transition `i`.
+    fn pool_example(&self, i: usize, x: &mut Vec<f32>, t: &mut Vec<f32>) {
+        let (sd, ad, p) = (self.pool.state_dim, self.pool.action_dim, &self.pool);
+        let (s, s2) = (&p.states[i * sd..(i + 1) * sd], &p.next_states[i * sd..(i + 1) * sd]);
+        self.example(s, &p.actions[i * ad..(i + 1) * ad], s2, x, t);
     }
 
     /// The raw information gain of every transition of a batch, `T × n` rows like its rewards.
@@ -551,8 +558,7 @@ impl Vime {
                     let s = &batch.states_at(step)[i * sd..(i + 1) * sd];
                     let s2 = &batch.states_at(step + 1)[i * sd..(i + 1) * sd];
                     let a = &batch.actions()[row * ad..(row + 1) * ad];
-                    this.input(s, a, x);
-                    this.target(s2, t);
+                    this.example(s, a, s2, x, t);
                     let mut rng = Rng::stream(seed, row as u64);
                     this.bnn.info_gain(x, t, &this.cfg, &mut rng, scratch, grad)
                 },
@@ -611,7 +617,6 @@ impl Vime {
             return None;
         }
         self.refresh_statistics();
-        let (sd, ad) = (self.pool.state_dim, self.pool.action_dim);
         let inv_var = 1.0 / (self.cfg.likelihood_std * self.cfg.likelihood_std);
         let mut grad = vec![0.0; self.bnn.params.len()];
         let (mut scratch, mut x, mut t) = (BnnScratch::default(), vec![], vec![]);
@@ -620,12 +625,7 @@ impl Vime {
             grad.iter_mut().for_each(|g| *g = 0.0);
             for _ in 0..self.cfg.batch {
                 let i = self.rng.below(self.pool.len());
-                self.input(
-                    &self.pool.states[i * sd..(i + 1) * sd],
-                    &self.pool.actions[i * ad..(i + 1) * ad],
-                    &mut x,
-                );
-                self.target(&self.pool.next_states[i * sd..(i + 1) * sd], &mut t);
+                self.pool_example(i, &mut x, &mut t);
                 for _ in 0..self.cfg.samples {
                     scratch.eps.clear();
                     scratch.eps.extend((0..units).map(|_| self.rng.normal()));
@@ -643,18 +643,13 @@ impl Vime {
 
     /// Mean squared error of the mean prediction on `n` random pool transitions (standardised).
     pub fn model_mse(&mut self, n: usize) -> f32 {
-        let (sd, ad) = (self.pool.state_dim, self.pool.action_dim);
+        let sd = self.pool.state_dim;
         let (mut x, mut t, mut y) = (vec![], vec![], vec![]);
         let mut total = 0.0;
         let n = n.min(self.pool.len()).max(1);
         for _ in 0..n {
             let i = self.rng.below(self.pool.len());
-            self.input(
-                &self.pool.states[i * sd..(i + 1) * sd],
-                &self.pool.actions[i * ad..(i + 1) * ad],
-                &mut x,
-            );
-            self.target(&self.pool.next_states[i * sd..(i + 1) * sd], &mut t);
+            self.pool_example(i, &mut x, &mut t);
             self.bnn.predict_mean(&x, &mut y);
             total += y.iter().zip(&t).map(|(a, b)| (a - b) * (a - b)).sum::<f32>() / sd as f32;
         }
