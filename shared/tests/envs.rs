@@ -313,6 +313,32 @@ fn nav2d_blocked_goal_curriculum_draws_goals_behind_the_wall() {
 }
 
 #[test]
+fn nav2d_curriculum_detour_threshold_selects_goals_further_behind_the_wall() {
+    // Mean detour ratio of the curriculum's goals among pairs that are blocked at all.
+    let mean_detour = |detour: Option<f32>| {
+        let cfg =
+            EnvConfig { blocked_goal_fraction: Some(1.0), blocked_goal_detour: detour, ..Default::default() };
+        let mut env = make_env("nav2d-wall", &cfg).unwrap();
+        let (mut rng, mut s, mut g) = (Rng::new(9), [0.0; 2], [0.0; 2]);
+        let ratios: Vec<f32> = (0..1000)
+            .filter_map(|_| {
+                env.reset(&mut rng, &mut s);
+                env.sample_goal(&mut rng, &mut g);
+                env.detour_ratio(&s, &g).filter(|&r| r >= 1.3)
+            })
+            .collect();
+        ratios.iter().sum::<f32>() / ratios.len() as f32
+    };
+    let (default, far) = (mean_detour(None), mean_detour(Some(2.5)));
+    assert!(far > default + 0.5, "mean detour {default} → {far}");
+    for bad in [0.5, f32::NAN] {
+        let cfg = EnvConfig { blocked_goal_detour: Some(bad), ..Default::default() };
+        let err = make_env("nav2d-wall", &cfg).err().expect("detour below 1 or NaN").to_string();
+        assert!(err.contains("blocked_goal_detour"), "{err}");
+    }
+}
+
+#[test]
 fn the_large_region_task_keeps_the_step_length_and_scales_the_walls() {
     // The shaping task: 8 m square, 0.1 m per full-action step, ε 0.1 m, uniform goals.
     let cfg =

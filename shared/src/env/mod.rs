@@ -243,6 +243,10 @@ pub struct EnvConfig {
     /// redrawn until a wall blocks the pair (detour ≥ 1.3×). Unset = uniform goals (the paper);
     /// evaluation always uses uniform goals.
     pub blocked_goal_fraction: Option<f32>,
+    /// nav2d only: the detour ratio a curriculum goal must reach to count as blocked. Unset =
+    /// 1.3 ([`nav2d::BLOCKED_DETOUR`], the evaluation's threshold); larger values train more on
+    /// goals just behind a wall, where a GCP fails most.
+    pub blocked_goal_detour: Option<f32>,
     /// nav2d only: metres moved per step at full action. Unset = 5 % of the region side (0.1 m in
     /// the 2 m square), so the whole task scales with the region; the shaping task sets 0.1 m in
     /// the 8 m square, so the small-region GCP meets the same dynamics over a larger space.

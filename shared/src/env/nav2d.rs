@@ -90,6 +90,7 @@ pub struct Nav2d {
     obstacles: Vec<Block>,
     pos: [f32; 2],
     blocked_goal_fraction: f32,
+    blocked_goal_detour: f32,
 }
 
 impl Nav2d {
@@ -147,6 +148,14 @@ impl Nav2d {
                 reason: format!("must be in [0, 1], got {blocked_goal_fraction}"),
             });
         }
+        let blocked_goal_detour = config.blocked_goal_detour.unwrap_or(BLOCKED_DETOUR);
+        if !(blocked_goal_detour.is_finite() && blocked_goal_detour >= 1.0) {
+            return Err(EnvError::Config {
+                env: name,
+                key: "blocked_goal_detour",
+                reason: format!("must be a finite ratio ≥ 1, got {blocked_goal_detour}"),
+            });
+        }
         let max_step = config.step_length.unwrap_or(MAX_STEP * side);
         if !(max_step.is_finite() && max_step > 0.0) {
             return Err(EnvError::Config {
@@ -165,6 +174,7 @@ impl Nav2d {
             obstacles,
             pos: [0.0; 2],
             blocked_goal_fraction,
+            blocked_goal_detour,
         })
     }
 
@@ -382,7 +392,7 @@ impl Env for Nav2d {
         if self.blocked_goal_fraction > 0.0 && rng.uniform() < self.blocked_goal_fraction as f64 {
             // Bounded: a start from which nothing is blocked keeps its last uniform goal.
             for _ in 0..100 {
-                if self.detour_ratio(&self.pos, goal).is_some_and(|r| r >= BLOCKED_DETOUR) {
+                if self.detour_ratio(&self.pos, goal).is_some_and(|r| r >= self.blocked_goal_detour) {
                     break;
                 }
                 self.sample_free(rng, goal);
