@@ -75,14 +75,40 @@ pub struct RefitWorker {
     thread: Option<JoinHandle<()>>,
 }
 
+/// Lowers the calling thread's scheduling priority to `nice` (Linux: niceness is per thread).
+fn set_thread_nice(nice: i32) -> Result<()> {
+    if nice == 0 {
+        return Ok(());
+    }
+    // SAFETY: setpriority only reads its integer arguments; `who = 0` is the calling thread.
+    let rc = unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, nice) };
+    if rc != 0 {
+        anyhow::bail!("setpriority({nice}) for the refit thread: {}", std::io::Error::last_os_error());
+    }
+    Ok(())
+}
+
 impl RefitWorker {
-    /// Starts the thread; it waits for jobs.
-    pub fn spawn() -> Result<Self> {
+    /// Starts the thread; it waits for jobs. The refit and its own rayon pool run at niceness
+    /// `nice` (`repr.refit_nice`), so that on a busy machine they take only the cycles the actors
+    /// and the learner leave; the φ request service keeps the process's priority.
+    pub fn spawn(nice: i32) -> Result<Self> {
         let (job_tx, job_rx) = mpsc::channel::<Job>();
         let (done_tx, done_rx) = mpsc::channel::<Done>();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .thread_name(|i| format!("refit-{i}"))
+            .start_handler(move |_| {
+                if let Err(e) = set_thread_nice(nice) {
+                    eprintln!("repserver: {e:#}");
+                }
+            })
+            .build()?;
         let thread = std::thread::Builder::new().name("refit".into()).spawn(move || {
+            if let Err(e) = set_thread_nice(nice) {
+                eprintln!("repserver: {e:#}");
+            }
             for job in job_rx {
-                if done_tx.send(run(job)).is_err() {
+                if done_tx.send(pool.install(|| run(job))).is_err() {
                     break;
                 }
             }
@@ -132,5 +158,26 @@ fn run(mut job: Job) -> Done {
         seconds: start.elapsed().as_secs_f64(),
         policy_version: job.policy.as_ref().map_or(0, |p| p.version),
         rng: job.rng,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::set_thread_nice;
+
+    #[test]
+    fn niceness_is_set_for_the_calling_thread_only() {
+        // SAFETY: getpriority reads integers only; `who = 0` is the calling thread.
+        let own = || unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) };
+        let before = own();
+        let inside = std::thread::spawn(move || {
+            set_thread_nice(before + 5).unwrap();
+            // SAFETY: as above.
+            unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) }
+        })
+        .join()
+        .unwrap();
+        assert_eq!(inside, before + 5);
+        assert_eq!(own(), before, "the spawning thread keeps its priority");
     }
 }

@@ -230,7 +230,7 @@ impl Server {
             rc.max_request_states,
             initial,
         )?;
-        let worker = RefitWorker::spawn()?;
+        let worker = RefitWorker::spawn(rc.refit_nice)?;
         eprintln!(
             "repserver: {} φ for {} (state {sd} → {}), version {version}{}",
             rc.method.name(),

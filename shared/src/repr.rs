@@ -129,6 +129,11 @@ pub struct ReprConfig {
     pub refit_every_versions: u64,
     /// … or after this many new training trajectories, whichever comes first.
     pub refit_min_new_trajectories: usize,
+    /// Scheduling niceness (0–19) of the refit thread and its rayon pool: 0 shares the cores
+    /// equally with the actors and the learner; 19 lets a refit take only what they leave idle.
+    /// Request serving keeps normal priority either way. See the `bench pipeline` numbers in the
+    /// README for the choice of default.
+    pub refit_nice: i32,
     /// Largest batch one φ(s) request may carry; larger requests get a `TooLarge` error.
     pub max_request_states: usize,
     /// VAE: weight β of the KL term.
@@ -162,6 +167,7 @@ impl Default for ReprConfig {
             pairs_per_step: 1024,
             refit_every_versions: 10,
             refit_min_new_trajectories: 500,
+            refit_nice: 0,
             max_request_states: 65_536,
             vae_beta: 1.0,
             inverse_forward_beta: 1.0,
@@ -207,6 +213,9 @@ impl ReprConfig {
         }
         if self.refit_max_steps != 0 && self.refit_max_steps < self.steps_per_refit {
             return bad("refit_max_steps", "must be 0 (off) or at least `repr.steps_per_refit`");
+        }
+        if !(0..=19).contains(&self.refit_nice) {
+            return bad("refit_nice", "must be a niceness in 0..=19");
         }
         if self.refit_every_versions == 0 {
             return bad("refit_every_versions", "must be at least 1");

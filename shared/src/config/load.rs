@@ -340,6 +340,14 @@ mod tests {
     }
 
     #[test]
+    fn a_refit_niceness_outside_the_kernels_range_is_refused() {
+        for bad in ["-1", "20"] {
+            let e = err("nav2d-wall", &[&format!("repr.refit_nice={bad}")]);
+            assert!(e.contains("`repr.refit_nice`") && e.contains("0..=19"), "{e}");
+        }
+    }
+
+    #[test]
     fn policy_inputs_that_cannot_work_are_refused_naming_the_key() {
         let e = err("features-wheeled", &["repr.enabled=false"]);
         assert!(e.contains("`policy_input`") && e.contains("representation server"), "{e}");
