@@ -265,6 +265,8 @@ struct UpRun {
     learner_clock_steps_per_sec: f64,
     wall_s: f64,
     batches: usize,
+    /// φ refits the representation server published during the run.
+    refits: usize,
 }
 
 /// One `arcrl up` of `preset` with `overrides` in a fresh directory under `tmp`.
@@ -294,6 +296,7 @@ fn bench_up_run(preset: &str, actors: usize, overrides: &[String], dir: &std::pa
         learner_clock_steps_per_sec: steps / learner_s,
         wall_s,
         batches: recs.iter().filter(|r| r.kind == "batch").count(),
+        refits: recs.iter().filter(|r| r.is("repserver", "refit")).count(),
     })
 }
 
@@ -325,7 +328,8 @@ fn bench_pipeline(
     gcp_only.push("repr.enabled=false".into());
     let spec = make_env(&cfg.env, &cfg.env_config)?.spec().clone();
     let steps = (iterations * cfg.trajectories_per_iteration * spec.horizon) as f64;
-    let (mut pipeline_ratio, mut repserver_ratio) = (vec![], vec![]);
+    let (mut pipeline_ratio, mut repserver_ratio, mut repserver_learner_ratio) = (vec![], vec![], vec![]);
+    let mut refits = vec![];
     let (mut inproc_sps, mut pipe_sps, mut with_sps) = (vec![], vec![], vec![]);
     let mut last = None;
     for round in 0..repeats {
@@ -342,12 +346,22 @@ fn bench_pipeline(
         if interleaved {
             let with = bench_up_run(preset, actors, &overrides, &tmp.path().join("up-arc"))?;
             repserver_ratio.push(with.steps_per_sec / pipe.steps_per_sec);
+            // The GCP's own rate: env steps over the learner's clock, without start-up and the
+            // wait for the final refit after the last iteration.
+            repserver_learner_ratio.push(with.learner_clock_steps_per_sec / pipe.learner_clock_steps_per_sec);
+            refits.push(with.refits as f64);
             with_sps.push(with.steps_per_sec);
         }
         if !json {
             let arc = repserver_ratio
                 .last()
-                .map(|r| format!(", with ARC refits / GCP-only {r:.3}"))
+                .zip(repserver_learner_ratio.last())
+                .map(|(r, l)| {
+                    format!(
+                        ", with ARC refits / GCP-only {r:.3} (learner clock {l:.3}, {} refits)",
+                        refits[round]
+                    )
+                })
                 .unwrap_or_default();
             eprintln!(
                 "round {}/{repeats}: pipeline / in-process {:.3}{arc}",
@@ -362,6 +376,7 @@ fn bench_pipeline(
     let bytes = pipe.batches as f64 * (layout.len() * 4) as f64;
     let (ratio, ratio_sd) = mean_sd(&pipeline_ratio);
     let with_ratio = (!repserver_ratio.is_empty()).then(|| mean_sd(&repserver_ratio));
+    let with_learner_ratio = (!repserver_learner_ratio.is_empty()).then(|| mean_sd(&repserver_learner_ratio));
     let out = serde_json::json!({
         "preset": preset, "actors": actors, "iterations": iterations, "repeats": repeats,
         "inprocess_steps_per_sec": mean_sd(&inproc_sps).0, "pipeline_steps_per_sec": mean_sd(&pipe_sps).0,
@@ -369,6 +384,9 @@ fn bench_pipeline(
         "interleaved_steps_per_sec": (!with_sps.is_empty()).then(|| mean_sd(&with_sps).0),
         "interleaved_over_gcp_only": with_ratio.map(|r| r.0), "interleaved_over_gcp_only_sd": with_ratio.map(|r| r.1),
         "interleaved_ratios": repserver_ratio,
+        "interleaved_over_gcp_only_learner_clock": with_learner_ratio.map(|r| r.0),
+        "interleaved_over_gcp_only_learner_clock_sd": with_learner_ratio.map(|r| r.1),
+        "interleaved_refits": refits,
         "pipeline_steps_per_sec_learner_clock": pipe.learner_clock_steps_per_sec,
         "pipeline_wall_s": pipe.wall_s,
         "rollout_messages_per_sec": pipe.batches as f64 / pipe.wall_s, "rollout_bytes_per_sec": bytes / pipe.wall_s,
@@ -378,7 +396,15 @@ fn bench_pipeline(
         println!("{out}");
     } else {
         let arc = with_ratio
-            .map(|(m, sd)| format!("; with the representation server refitting beside it {:.0} steps/s, {m:.3} ± {sd:.3} of GCP-only", mean_sd(&with_sps).0))
+            .zip(with_learner_ratio)
+            .map(|((m, sd), (lm, lsd))| {
+                format!(
+                    "; with the representation server refitting beside it {:.0} steps/s, {m:.3} ± {sd:.3} of GCP-only \
+                     (learner clock {lm:.3} ± {lsd:.3}; {:.1} refits a run)",
+                    mean_sd(&with_sps).0,
+                    mean_sd(&refits).0
+                )
+            })
             .unwrap_or_default();
         println!(
             "{preset}: in-process {:.0} steps/s, pipeline ({actors} actors, GCP only) {:.0} steps/s, ratio {ratio:.3} ± {ratio_sd:.3} over {repeats}{arc}; rollouts {:.1} msg/s, {:.1} MB/s",
