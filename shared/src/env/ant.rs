@@ -2,8 +2,9 @@
 //!
 //! Torso sphere (r 0.25) with four legs, each a hip hinge about z (±30°) and an ankle hinge
 //! (30°–70° in magnitude), capsules of radius 0.08, density 5, joint armature 1 and damping 1,
-//! torque actuators with gear 150 and control range ±1. Control step 0.05 s = 5 × 0.01 s (feet sink
-//! through the floor at larger contact steps). Rapier limits are hard, so starts are gym's in-range
+//! torque actuators with gear 150 and control range ±1. Control step 0.05 s = 5 × 0.01 s, one solver
+//! substep each (feet sink through the floor at larger contact steps). Only the floor touches the
+//! body, as in ant.xml. Rapier limits are hard, so starts are gym's in-range
 //! `init_qpos` (ankles at ±1 rad) rather than MuJoCo's soft-limit zero pose.
 //!
 //! State (15-D): torso xyz, torso orientation quaternion (w, x, y, z), then the eight joint angles
@@ -21,6 +22,17 @@ pub const GEAR: f32 = 150.0;
 pub const DT: f32 = 0.01;
 /// Physics steps per control step.
 pub const FRAMES: usize = 5;
+/// Solver substeps per physics step: 1, so a substep is MuJoCo's 10 ms timestep. rapier rebuilds
+/// the dense multibody mass matrix at every substep, which dominated the Ant's profile. Measured
+/// with `arcrl bench envs --only ant` (3 s, other runs beside it) and the random-torque test
+/// (`ant_random_torques_stay_physical`: deepest penetration, worst joint-limit overshoot):
+///   2 substeps (before)                         2.31 k steps/s   1.3 cm   3.5°
+///   1 substep (chosen)                          3.86 k           2.1 cm   7.4°
+///   1 substep, 2 / 4 PGS iterations             2.71 k / 2.37 k  3.2 / 4.1 cm   7.0 / 7.7°
+///   one 0.05 s step of 5 substeps (1 collision pass)  3.73 k     24 cm: the feet sink
+/// MuJoCo's own Ant (ant.xml, soft limits) overshoots its joint limits by 8.5° under the same
+/// random torques (`deploy/bench/mujoco_ant.py`'s protocol).
+pub const SOLVER_SUBSTEPS: usize = 1;
 /// Torso height at the start (m), as gym's init_qpos.
 pub const START_HEIGHT: f32 = 0.75;
 /// Joint armature (kg·m²), ant.xml default.
@@ -37,6 +49,14 @@ pub const GOAL_HALF: f32 = 2.5;
 pub const GOAL_HEIGHT: f32 = 0.55;
 
 const CAPSULE_RADIUS: f32 = 0.08;
+
+/// ant.xml's body geoms have `conaffinity="0"`: only the floor touches the body, never the body
+/// itself. The same filter here keeps the broad and narrow phases to the foot–floor pairs.
+const BODY_GROUPS: InteractionGroups =
+    InteractionGroups::new(Group::GROUP_1, Group::GROUP_2, InteractionTestMode::And);
+/// The floor's side of [`BODY_GROUPS`].
+const FLOOR_GROUPS: InteractionGroups =
+    InteractionGroups::new(Group::GROUP_2, Group::GROUP_1, InteractionTestMode::And);
 const DEG: f32 = std::f32::consts::PI / 180.0;
 
 /// One leg of ant.xml: horizontal direction of the leg and sign of its ankle range/start.
@@ -99,14 +119,17 @@ fn free_body(at: Vector) -> RigidBodyBuilder {
 fn insert_limb(world: &mut PhysicsWorld, at: Vector, end: Vector) -> RigidBodyHandle {
     let body = world.insert_body(free_body(at));
     world.insert_collider(
-        ColliderBuilder::capsule_from_endpoints(Vector::ZERO, end, CAPSULE_RADIUS).density(5.0).friction(1.0),
+        ColliderBuilder::capsule_from_endpoints(Vector::ZERO, end, CAPSULE_RADIUS)
+            .density(5.0)
+            .friction(1.0)
+            .collision_groups(BODY_GROUPS),
         Some(body),
     );
     body
 }
 
 impl Ant {
-    /// The Ant on a flat floor; `solver_iterations` defaults to 2.
+    /// The Ant on a flat floor.
     pub fn new(config: &EnvConfig) -> Result<Self, EnvError> {
         let mut spec = EnvSpec {
             name: "ant",
@@ -124,13 +147,16 @@ impl Ant {
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::new(0.0, 0.0, -9.81);
         world.integration_parameters.dt = DT;
-        world.integration_parameters.num_solver_iterations = 2;
+        world.integration_parameters.num_solver_iterations = SOLVER_SUBSTEPS;
         world.insert(
             RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -0.5)),
-            ColliderBuilder::cuboid(50.0, 50.0, 0.5).friction(1.0),
+            ColliderBuilder::cuboid(50.0, 50.0, 0.5).friction(1.0).collision_groups(FLOOR_GROUPS),
         );
         let torso = world.insert_body(free_body(Vector::new(0.0, 0.0, START_HEIGHT)));
-        world.insert_collider(ColliderBuilder::ball(0.25).density(5.0), Some(torso));
+        world.insert_collider(
+            ColliderBuilder::ball(0.25).density(5.0).collision_groups(BODY_GROUPS),
+            Some(torso),
+        );
         let init = init_joint_angles();
         let mut joints = Vec::new();
         let mut limb_ends = Vec::new();
@@ -143,7 +169,8 @@ impl Ant {
                     Vector::new(dx, dy, 0.0),
                     CAPSULE_RADIUS,
                 )
-                .density(5.0),
+                .density(5.0)
+                .collision_groups(BODY_GROUPS),
                 Some(torso),
             );
             let hip_at = Vector::new(dx, dy, START_HEIGHT);
