@@ -32,9 +32,19 @@ fn main() -> anyhow::Result<()> {
     let mut env = Nav2d::new(if rooms { Layout::Rooms } else { Layout::Wall }, &cfg.env_config)?;
     let h = env.half_side();
     let mut rng = Rng::new(7);
-    let states = uniform(&mut env, 128, &mut rng);
-    let goals = uniform(&mut env, 256, &mut rng);
-    let held = uniform(&mut env, 400, &mut rng);
+    // DATA=1: the run's own dataset (as its refits and figure 4 see it) instead of uniform states.
+    let (states, goals, held) = if std::env::var("DATA").is_ok() {
+        use arcrl_repserver::dataset::{load_run_dataset, Split};
+        let data = load_run_dataset(&dir, &cfg)?;
+        let split = if data.has(Split::HeldOut) { Split::HeldOut } else { Split::Train };
+        (
+            data.sample_states(Split::Train, 128, &mut rng),
+            data.sample_states(Split::Train, 256, &mut rng),
+            data.sample_states(split, 400, &mut rng),
+        )
+    } else {
+        (uniform(&mut env, 128, &mut rng), uniform(&mut env, 256, &mut rng), uniform(&mut env, 400, &mut rng))
+    };
     let d_train = dact(&policy, &params, &states, &goals);
     let mut d_held = dact(&policy, &params, &states, &held);
     if std::env::var("CLIP").is_ok() {
