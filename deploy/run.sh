@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The README's run command: builds arcrl, then trains the 2-D wall goal-conditioned policy (100
-# trajectories × 50 steps per iteration as in the paper, 400 iterations where the paper has 200)
+# trajectories × 50 steps per iteration as in the paper, 800 iterations where the paper has 200)
 # and ARC interleaved, across processes: one learner, two actor processes and the representation
-# server over iceoryx2 shared memory (`arcrl up`, about 1.5 minutes on 2 cores). Then draws the
+# server over iceoryx2 shared memory (`arcrl up`, about 3.5 minutes on 2 cores). Then draws the
 # paper's figure 4 for the run (`arcrl figures`: ARC, VAE and state latent maps with the
 # wall-separation number) and the learning curves (`arcrl plot`). Watch it live from another
 # terminal: arcrl monitor <run-dir>.
