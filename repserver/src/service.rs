@@ -18,10 +18,8 @@ use std::time::{Duration, Instant};
 /// How long the service spins after its last request before it blocks on the request event:
 /// a client that sends its next request within this time gets its answer without a wake-up.
 pub const ACTIVE_SPIN: Duration = Duration::from_millis(5);
-/// Requests at least this large are embedded on the rayon pool rather than the serving thread,
-/// in chunks of half this size. Refits run on a pool of their own (`refit.rs`), so this pool is
-/// free for requests.
-const PARALLEL_STATES: usize = 4096;
+/// Requests at least this large are embedded on the rayon pool rather than the serving thread.
+const PARALLEL_STATES: usize = 8192;
 
 /// The φ the service answers with.
 pub struct PhiModel {
