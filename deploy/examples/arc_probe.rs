@@ -45,7 +45,7 @@ fn main() -> anyhow::Result<()> {
     } else {
         (uniform(&mut env, 128, &mut rng), uniform(&mut env, 256, &mut rng), uniform(&mut env, 400, &mut rng))
     };
-    let d_train = dact(&policy, &params, &states, &goals);
+    let mut d_train = dact(&policy, &params, &states, &goals);
     let mut d_held = dact(&policy, &params, &states, &held);
     if std::env::var("CLIP").is_ok() {
         // D_act of the clipped means: only what the environment can act on.
@@ -65,12 +65,11 @@ fn main() -> anyhow::Result<()> {
         // D_act between the action distributions the environment executes: each Gaussian clipped
         // to [-1, 1] (point masses at the bounds), binned into BINS interior bins.
         let bins: usize = std::env::var("BINS").map_or(16, |s| s.parse().unwrap());
+        d_train = binned_dact(&policy, &params, &states, &goals, bins, &div);
         d_held = binned_dact(&policy, &params, &states, &held, bins, &div);
-        let d_tr = binned_dact(&policy, &params, &states, &goals, bins, &div);
         println!("(D_act as {div} of clipped Gaussians, {bins} bins)");
-        return report(&policy, &params, &cfg, rooms, h, steps, &goals, &held, &d_tr, &d_held);
     }
-    report(&policy, &params, &cfg, rooms, h, steps, &goals, &held, &d_train, &d_held)
+    report(&policy, &params, rooms, h, steps, &goals, &held, &d_train, &d_held)
 }
 
 fn phi_cdf(x: f64) -> f64 {
@@ -140,7 +139,6 @@ fn binned_dact(
 fn report(
     policy: &arcrl_shared::nn::Policy,
     params: &[f32],
-    cfg: &arcrl_shared::config::TrainConfig,
     rooms: bool,
     h: f32,
     steps: usize,
@@ -149,7 +147,6 @@ fn report(
     d_train: &[f32],
     d_held: &[f32],
 ) -> anyhow::Result<()> {
-    let _ = cfg;
     let log_std: Vec<f32> = policy.split(params).1.to_vec();
     println!(
         "log σ {log_std:?}, mean D_act {:.3}",

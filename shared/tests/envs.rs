@@ -315,6 +315,7 @@ fn nav2d_blocked_goal_curriculum_draws_goals_behind_the_wall() {
 
 #[test]
 fn nav2d_curriculum_detour_threshold_selects_goals_further_behind_the_wall() {
+    use arcrl_shared::env::nav2d::BLOCKED_DETOUR;
     // Mean detour ratio of the curriculum's goals among pairs that are blocked at all.
     let mean_detour = |detour: Option<f32>| {
         let cfg =
@@ -325,7 +326,7 @@ fn nav2d_curriculum_detour_threshold_selects_goals_further_behind_the_wall() {
             .filter_map(|_| {
                 env.reset(&mut rng, &mut s);
                 env.sample_goal(&mut rng, &mut g);
-                env.detour_ratio(&s, &g).filter(|&r| r >= 1.3)
+                env.detour_ratio(&s, &g).filter(|&r| r >= BLOCKED_DETOUR)
             })
             .collect();
         ratios.iter().sum::<f32>() / ratios.len() as f32
