@@ -2,6 +2,7 @@
 //! process roles `arcrl up` starts. `main.rs` (and the system tests' copy of the command) call [`main`].
 
 use anyhow::Result;
+use arcrl_shared::nn::checkpoint::exit_if_refused_write;
 use clap::{Parser, Subcommand};
 
 pub mod bench;
@@ -74,8 +75,8 @@ pub fn main() -> Result<()> {
             }
         }),
         Command::Actor(args) => arcrl_actor::run(args),
-        Command::Learner(args) => arcrl_learner::pipeline::run(args),
-        Command::Repserver(args) => arcrl_repserver::server::run(args),
+        Command::Learner(args) => exit_if_refused_write(arcrl_learner::pipeline::run(args)),
+        Command::Repserver(args) => exit_if_refused_write(arcrl_repserver::server::run(args)),
         Command::Embed(args) => embed::run(args),
         Command::Source(args) => source::run(args),
         Command::Figures(args) => figures::run(args),

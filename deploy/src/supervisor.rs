@@ -4,6 +4,7 @@
 
 use anyhow::{Context, Result};
 use arcrl_shared::metrics::{fields, MetricsWriter};
+use arcrl_shared::nn::checkpoint::EXIT_CANNOT_CHECKPOINT;
 use arcrl_shared::run_dir::RunDir;
 use serde_json::json;
 use std::fs::File;
@@ -53,6 +54,9 @@ pub enum Health {
     Finished,
     /// Died more often than its limit allows.
     GaveUp,
+    /// Stopped because the file system refused its checkpoint
+    /// ([`EXIT_CANNOT_CHECKPOINT`]): not restarted, since it would only fail again.
+    CannotCheckpoint,
 }
 
 impl Supervisor {
@@ -109,8 +113,8 @@ impl Proc {
         Ok(())
     }
 
-    /// Notices an exit: a success finishes it, a failure restarts it unless it died more than
-    /// `max_restarts` times.
+    /// Notices an exit: a success finishes it, a refused checkpoint ends it, any other failure
+    /// restarts it unless it died more than `max_restarts` times.
     pub fn check(&mut self, max_restarts: u32, sup: &mut Supervisor) -> Result<Health> {
         let Some(status) = self.poll()? else {
             return Ok(if self.child.is_some() { Health::Running } else { Health::Finished });
@@ -118,6 +122,15 @@ impl Proc {
         if status.success() {
             self.child = None;
             return Ok(Health::Finished);
+        }
+        if status.code() == Some(EXIT_CANNOT_CHECKPOINT) {
+            self.child = None;
+            sup.log.write(
+                "cannot_checkpoint",
+                sup.restarts as u64,
+                fields(json!({"name": self.name, "exit": status.to_string()})),
+            )?;
+            return Ok(Health::CannotCheckpoint);
         }
         Ok(if self.restart(status, max_restarts, sup)? { Health::Running } else { Health::GaveUp })
     }

@@ -299,13 +299,18 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
                 Health::GaveUp => {
                     break Err(anyhow::anyhow!("the learner keeps failing; see {}", log_of("learner")))
                 }
+                Health::CannotCheckpoint => break Err(CannotCheckpoint::of("learner", &dir).into()),
             }
             if let Some(r) = repserver.as_mut().filter(|_| learner_done.is_none()) {
-                if r.check(MAX_REPSERVER_RESTARTS, &mut sup)? == Health::GaveUp {
-                    break Err(anyhow::anyhow!(
-                        "the representation server keeps dying; see {}",
-                        log_of("repserver")
-                    ));
+                match r.check(MAX_REPSERVER_RESTARTS, &mut sup)? {
+                    Health::GaveUp => {
+                        break Err(anyhow::anyhow!(
+                            "the representation server keeps dying; see {}",
+                            log_of("repserver")
+                        ))
+                    }
+                    Health::CannotCheckpoint => break Err(CannotCheckpoint::of("repserver", &dir).into()),
+                    Health::Running | Health::Finished => {}
                 }
             }
         }
@@ -357,9 +362,13 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
         eprintln!("{}", status.line(cfg.iterations, 0, actors, restarts, start.elapsed().as_secs_f64()));
     }
     // Where an interrupted run stopped: the newest iteration its checkpoint and metrics both hold.
+    let last = arcrl_learner::pipeline::last_logged_iteration(&dir);
     let outcome = outcome.map_err(|e| match e.downcast::<Interrupted>() {
-        Ok(i) => Interrupted { iteration: arcrl_learner::pipeline::last_logged_iteration(&dir), ..i }.into(),
-        Err(e) => e,
+        Ok(i) => Interrupted { iteration: last, ..i }.into(),
+        Err(e) => match e.downcast::<CannotCheckpoint>() {
+            Ok(c) => CannotCheckpoint { iteration: last, ..c }.into(),
+            Err(e) => e,
+        },
     });
     if !quiet && outcome.is_ok() {
         eprintln!("arcrl up: done, {}", run_dir.display());
@@ -392,6 +401,49 @@ impl std::fmt::Display for Interrupted {
 }
 
 impl std::error::Error for Interrupted {}
+
+/// The learner or the representation server stopped because the file system refused its
+/// checkpoint (disk full, quota, read-only): the run stops rather than restart it into the same
+/// failure, and the last checkpoint written (atomically) is intact, so the run can be resumed.
+#[derive(Debug)]
+pub struct CannotCheckpoint {
+    /// The process that could not write.
+    pub name: String,
+    /// Its error, from the last `Error:` line of its log.
+    pub reason: String,
+    /// The run directory.
+    pub run_dir: PathBuf,
+    /// The newest completed iteration.
+    pub iteration: u64,
+}
+
+impl CannotCheckpoint {
+    /// What `name` reported in its log (iteration filled in once the run has stopped).
+    fn of(name: &str, dir: &RunDir) -> Self {
+        let log = std::fs::read_to_string(dir.log(name)).unwrap_or_default();
+        let reason =
+            log.lines().rev().find_map(|l| l.strip_prefix("Error: ")).unwrap_or("see its log").to_string();
+        Self { name: name.into(), reason, run_dir: dir.root().to_path_buf(), iteration: 0 }
+    }
+}
+
+impl std::fmt::Display for CannotCheckpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "the {} could not write its checkpoint ({}). The run stopped after iteration {}; its \
+             checkpoints are intact: free space in (or give write access to) {}, then continue with \
+             `arcrl up --resume {}`",
+            self.name,
+            self.reason,
+            self.iteration,
+            self.run_dir.display(),
+            self.run_dir.display()
+        )
+    }
+}
+
+impl std::error::Error for CannotCheckpoint {}
 
 #[cfg(test)]
 mod tests {

@@ -175,8 +175,8 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
             last_record: Some(Value::Object(f.clone()).to_string()),
         };
         let state_path = dir.learner_state();
-        checkpoint::save_learner(&state_path, &learner, &evaluator, &counters)
-            .with_context(|| format!("checkpoint {}", state_path.display()))?;
+        // The error names the file; a refused write ends the process (see `exit_if_refused_write`).
+        checkpoint::save_learner(&state_path, &learner, &evaluator, &counters)?;
         publish(&learner, if finished { WeightsHeader::FINISHED } else { 0 })?;
         last_update = Instant::now();
         if verify_zero_copy {

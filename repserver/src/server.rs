@@ -331,8 +331,7 @@ impl Server {
         let psi_report = psi.as_ref().map(|p| p.report);
         if let Some(p) = psi {
             let path = self.run.psi();
-            save_psi(&path, &p.net, &p.params, version)
-                .with_context(|| format!("checkpoint {}", path.display()))?;
+            save_psi(&path, &p.net, &p.params, version)?;
             self.psi.serve(p.params, version)?;
         }
         self.record(&done, psi_report)?;
@@ -356,8 +355,7 @@ impl Server {
             return Ok(());
         }
         let phi = self.run.phi();
-        save_phi(&phi, &f.net, &params, h.version)
-            .with_context(|| format!("checkpoint {}", phi.display()))?;
+        save_phi(&phi, &f.net, &params, h.version)?;
         ipc::publish_weights(&self.phi_pub, &params, h.version, 0)?;
         let previous = self.version;
         self.version = h.version;
@@ -374,11 +372,10 @@ impl Server {
     /// Writes φ, the server's whole state and the dataset, each atomically.
     fn checkpoint(&self, model: &PhiModel, done: &Done) -> Result<()> {
         let (phi, state, data) = (self.run.phi(), self.run.repserver_state(), self.run.dataset());
-        save_phi(&phi, &model.net, &model.params, model.version)
-            .with_context(|| format!("checkpoint {}", phi.display()))?;
+        save_phi(&phi, &model.net, &model.params, model.version)?;
         save_state(&state, done.repr.as_ref(), model.version, &done.rng)
             .with_context(|| format!("checkpoint {}", state.display()))?;
-        dataset::save(&self.data, &data).with_context(|| format!("checkpoint {}", data.display()))?;
+        dataset::save(&self.data, &data)?;
         Ok(())
     }
 

@@ -168,3 +168,31 @@ fn policy_checkpoint_round_trips_and_damage_is_refused() {
     assert!(err.contains("need"), "{err}");
     assert!(load_policy(&dir.path().join("missing.safetensors")).is_err());
 }
+
+#[test]
+fn a_checkpoint_the_disk_refuses_is_an_error_naming_it_and_the_previous_one_still_loads() {
+    use arcrl_shared::nn::checkpoint::{refused_write_in, CheckpointError};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("policy.safetensors");
+    let policy = Policy::gaussian(4, 2, &[8]);
+    let mut rng = Rng::new(3);
+    let old = policy.init(&mut rng);
+    save_policy(&path, &policy, &old, 1).unwrap();
+    // A full disk: the temporary file the write goes through is /dev/full, where every write
+    // fails with ENOSPC (a read-only directory cannot be made for root, which ignores modes).
+    std::os::unix::fs::symlink("/dev/full", path.with_extension("safetensors.tmp")).unwrap();
+    let new = policy.init(&mut rng);
+    let err = save_policy(&path, &policy, &new, 2).unwrap_err();
+    let text = err.to_string();
+    assert!(text.contains("policy.safetensors") && text.contains("cannot write"), "{text}");
+    assert!(
+        matches!(&err, CheckpointError::Write { source, .. } if source.raw_os_error() == Some(28)),
+        "{err:?}"
+    );
+    assert!(err.is_refused_write() && refused_write_in(&err));
+    let (_, params, version) = load_policy(&path).unwrap();
+    assert_eq!((params, version), (old, 1), "the previous checkpoint is intact");
+    // A damaged file on reading is not a refused write: a restart may well get past it.
+    std::fs::write(&path, b"junk").unwrap();
+    assert!(!refused_write_in(&load_policy(&path).unwrap_err()));
+}

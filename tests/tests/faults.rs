@@ -334,3 +334,48 @@ fn a_rogue_publishers_malformed_rollouts_are_each_rejected_and_counted_and_the_r
     assert!(last > first + 0.2, "learning went on: {first} → {last}");
     run.assert_no_leftovers();
 }
+
+#[test]
+fn a_checkpoint_the_disk_refuses_stops_the_run_saying_how_to_resume_and_it_resumes() {
+    let run = TestRun::new("full");
+    let mut sets = NAV.to_vec();
+    sets.push("iterations=100000");
+    let mut child = run.up("nav2d-wall", &sets, &[]);
+    run.wait_for_iteration(3);
+    // The disk fills up: the learner's next checkpoint goes through a temporary file that is
+    // /dev/full (every write fails with ENOSPC). Root ignores file modes, so a read-only
+    // directory cannot stand in. symlink() fails while a write is under way (the temporary file
+    // exists); the next attempt lands between two writes.
+    let tmp = run.path().join("checkpoints/learner.safetensors.tmp");
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while std::os::unix::fs::symlink("/dev/full", &tmp).is_err() {
+        assert!(Instant::now() < deadline, "could not place /dev/full at {}", tmp.display());
+    }
+    let status = child.wait().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(!status.success(), "{err}");
+    let done = learner_iterations(&run.records()).len() as u64;
+    for want in [
+        "the learner could not write its checkpoint",
+        "learner.safetensors",
+        "No space left on device",
+        &format!("stopped after iteration {done}"),
+        &format!("arcrl up --resume {}", run.path().display()),
+    ] {
+        assert!(err.contains(want), "expected `{want}` in:\n{err}");
+    }
+    let recs = run.records();
+    assert!(recs.iter().any(|r| r.is("up", "cannot_checkpoint") && r.str("name") == Some("learner")));
+    assert!(!recs.iter().any(|r| r.kind == "restart"), "restarted into the same failure");
+    run.assert_no_leftovers();
+
+    // Space is back: the run resumes from the checkpoint written before the failure, with no gap.
+    std::fs::remove_file(&tmp).unwrap();
+    let more = format!("iterations={}", done + 3);
+    let out =
+        arcrl().args(["up", "--quiet", "--resume"]).arg(run.path()).args(["--set", &more]).output().unwrap();
+    assert!(out.status.success(), "resume failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert_iterations_continuous(&run.records(), done + 3);
+    eprintln!("full disk: stopped after iteration {done} without a restart; resumed to {}", done + 3);
+}

@@ -9,9 +9,12 @@ use std::path::{Path, PathBuf};
 /// Why a checkpoint could not be written or read.
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
-    /// File-system failure.
+    /// File-system failure while reading.
     #[error("checkpoint {path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
+    /// File-system failure while writing; the previous checkpoint at `path` is left as it was.
+    #[error("checkpoint {path}: cannot write it: {source}")]
+    Write { path: PathBuf, source: std::io::Error },
     /// Not a readable safetensors file (truncated, corrupted, not safetensors).
     #[error("checkpoint {path}: not a valid safetensors file (truncated or corrupted?): {reason}")]
     Format { path: PathBuf, reason: String },
@@ -47,7 +50,7 @@ pub fn save(
         .collect();
     let data = safetensors::serialize(views, Some(metadata))
         .map_err(|e| CheckpointError::Format { path: path.into(), reason: e.to_string() })?;
-    let io = |source| CheckpointError::Io { path: path.into(), source };
+    let io = |source| CheckpointError::Write { path: path.into(), source };
     let tmp = path.with_extension("safetensors.tmp");
     {
         use std::io::Write;
@@ -56,6 +59,51 @@ pub fn save(
         f.sync_all().map_err(io)?;
     }
     std::fs::rename(&tmp, path).map_err(io)
+}
+
+/// Exit status of a process that stops because the file system refuses its checkpoint (full,
+/// over quota, read-only, not writable): restarting it would only fail the same way, so `arcrl up`
+/// stops the run instead and says how to resume it (`EX_IOERR` of sysexits.h).
+pub const EXIT_CANNOT_CHECKPOINT: i32 = 74;
+
+impl CheckpointError {
+    /// Whether this is a write the file system refuses for lack of space or permission, which a
+    /// restart cannot cure (as opposed to, say, an interrupted or transient I/O error).
+    pub fn is_refused_write(&self) -> bool {
+        use std::io::ErrorKind::*;
+        matches!(self, Self::Write { source, .. }
+            if matches!(source.kind(), StorageFull | QuotaExceeded | ReadOnlyFilesystem | PermissionDenied))
+    }
+}
+
+/// Whether `err` or any error in its chain of sources is a [refused checkpoint
+/// write](CheckpointError::is_refused_write).
+pub fn refused_write_in(err: &(dyn std::error::Error + 'static)) -> bool {
+    let mut next = Some(err);
+    while let Some(e) = next {
+        if e.downcast_ref::<CheckpointError>().is_some_and(CheckpointError::is_refused_write) {
+            return true;
+        }
+        next = e.source();
+    }
+    false
+}
+
+/// `result` unchanged, unless it failed by a [refused checkpoint write](refused_write_in): then
+/// the error is printed on one line (its whole chain, for the supervisor to quote) and the
+/// process exits with
+/// [`EXIT_CANNOT_CHECKPOINT`]. For the `main` of a supervised process (learner, representation server).
+pub fn exit_if_refused_write<E>(result: Result<(), E>) -> Result<(), E>
+where
+    E: std::fmt::Display + AsRef<dyn std::error::Error + 'static>,
+{
+    if let Err(e) = &result {
+        if refused_write_in(e.as_ref()) {
+            eprintln!("Error: {e:#}");
+            std::process::exit(EXIT_CANNOT_CHECKPOINT);
+        }
+    }
+    result
 }
 
 /// Reads a checkpoint written by [`save`].
