@@ -279,6 +279,7 @@ fn bench_up_run(preset: &str, actors: usize, overrides: &[String], dir: &std::pa
         actors: Some(actors),
         phi_from: None,
         overrides: overrides.to_vec(),
+        listen: None,
         run_dir: Some(dir.to_path_buf()),
         verify_zero_copy: false,
         quiet: true,

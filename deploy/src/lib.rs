@@ -6,11 +6,13 @@ use arcrl_shared::nn::checkpoint::exit_if_refused_write;
 use clap::{Parser, Subcommand};
 
 pub mod bench;
+pub mod bridge;
 pub mod downstream;
 pub mod draw;
 pub mod embed;
 pub mod experiment;
 pub mod figures;
+pub mod join;
 pub mod monitor;
 pub mod mpc;
 pub mod plot;
@@ -47,6 +49,10 @@ enum Command {
     Learner(arcrl_learner::pipeline::LearnerArgs),
     /// The representation server (what `arcrl up` starts with `repr.enabled`; also `arcrl-repserver`).
     Repserver(arcrl_repserver::server::RepserverArgs),
+    /// Add this host's actors to a run on another host whose `arcrl up` listens with `--listen <ENDPOINT>` (over Zenoh; supervised here).
+    Join(join::JoinArgs),
+    /// Carry a run's services between this host's shared memory and Zenoh (what `arcrl up --listen` and `arcrl join` start).
+    Bridge(bridge::BridgeArgs),
     /// Make a finished GCP run a source for downstream runs: fit the baseline representations on its dataset, and with --out write a self-contained pretrained source.
     Source(source::SourceArgs),
     /// Embed states (CSV on stdin, one state a line) with a run's newest φ checkpoint; CSV on stdout.
@@ -77,6 +83,8 @@ pub fn main() -> Result<()> {
         Command::Actor(args) => arcrl_actor::run(args),
         Command::Learner(args) => exit_if_refused_write(arcrl_learner::pipeline::run(args)),
         Command::Repserver(args) => exit_if_refused_write(arcrl_repserver::server::run(args)),
+        Command::Join(args) => join::run(args),
+        Command::Bridge(args) => bridge::run(args),
         Command::Embed(args) => embed::run(args),
         Command::Source(args) => source::run(args),
         Command::Figures(args) => figures::run(args),

@@ -38,6 +38,11 @@ pub struct UpArgs {
     /// Override a config value, e.g. `--set iterations=50`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
+    /// Let other hosts add actors with `arcrl join <ENDPOINT>`: a bridge (`arcrl bridge`) listens
+    /// on this Zenoh endpoint, `tcp/<ip>:<port>`, loopback only unless
+    /// `--set pipeline.listen_beyond_loopback=true`. Same as `--set pipeline.listen=<ENDPOINT>`.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Option<String>,
     /// Run directory (default `runs/<preset>-<unix time>`): config.toml, metrics.jsonl, checkpoints/, logs/.
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
@@ -57,6 +62,9 @@ pub fn resolve(args: &UpArgs) -> Result<TrainConfig> {
     let mut overrides = args.overrides.clone();
     if let Some(n) = args.actors {
         overrides.push(format!("pipeline.actors={n}"));
+    }
+    if let Some(endpoint) = &args.listen {
+        overrides.push(format!("pipeline.listen={}", toml::Value::String(endpoint.clone())));
     }
     if let Some(src) = &args.phi_from {
         if args.resume.is_some() {
@@ -253,6 +261,10 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
     if let Some(r) = &mut repserver {
         r.spawn(&mut sup)?;
     }
+    let mut bridge = (!cfg.pipeline.listen.is_empty()).then(|| Proc::new("bridge", role("bridge")));
+    if let Some(b) = &mut bridge {
+        b.spawn(&mut sup)?;
+    }
     // After the learner's last iteration the representation server runs its final refit.
     let mut learner_done: Option<Instant> = None;
     if !quiet {
@@ -314,6 +326,11 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
                 }
             }
         }
+        if let Some(b) = bridge.as_mut().filter(|_| learner_done.is_none()) {
+            if b.check(MAX_REPSERVER_RESTARTS, &mut sup)? == Health::GaveUp {
+                break Err(anyhow::anyhow!("the bridge keeps dying; see {}", log_of("bridge")));
+            }
+        }
         let mut gave_up = None;
         for p in &mut procs {
             if p.check(MAX_ACTOR_RESTARTS, &mut sup)? == Health::GaveUp {
@@ -345,6 +362,7 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
     let mut all: Vec<&mut Proc> = procs.iter_mut().collect();
     all.push(&mut learner);
     all.extend(repserver.as_mut());
+    all.extend(bridge.as_mut());
     stop_all(&mut all)?;
     let how = match &outcome {
         Ok(()) => "finished".to_string(),

@@ -22,6 +22,10 @@ use serde_json::{json, Value};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+/// How long the learner waits short of a batch before it republishes its version, so that the
+/// actors still alive make up for one that died (locally or on a host that left).
+pub const STARVED_REPUBLISH: Duration = Duration::from_secs(1);
+
 /// Arguments of `arcrl learner` / `arcrl-learner`.
 #[derive(Args, Debug, Clone)]
 pub struct LearnerArgs {
@@ -112,6 +116,7 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
 
     let start = Instant::now() - Duration::from_secs_f64(counters.elapsed_s.max(0.0));
     let mut last_update = Instant::now();
+    let mut last_publish = Instant::now();
     while learner.version < total {
         metrics.beat();
         inbox.receive(learner.version, &mut metrics)?;
@@ -127,6 +132,12 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
             // An actor that connected after the last publish gets the newest weights (history 1)
             // only when the publisher updates its connections: do so while waiting, or it waits forever.
             weights.update_connections().map_err(|e| anyhow::anyhow!("policy update_connections: {e:?}"))?;
+            // Starved (an actor or a whole host of them is gone): republishing the version asks
+            // the remaining actors for `batches_per_version` more batches of it.
+            if last_publish.elapsed() > STARVED_REPUBLISH && !phi_missing {
+                publish(&learner, 0)?;
+                last_publish = Instant::now();
+            }
             if inbox.wait(Duration::from_millis(100))? == Wake::Terminate {
                 break;
             }
@@ -179,6 +190,7 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
         checkpoint::save_learner(&state_path, &learner, &evaluator, &counters)?;
         publish(&learner, if finished { WeightsHeader::FINISHED } else { 0 })?;
         last_update = Instant::now();
+        last_publish = last_update;
         if verify_zero_copy {
             f.insert("used".into(), Value::Array(used));
         }

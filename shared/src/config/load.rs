@@ -106,6 +106,7 @@ fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
     let env =
         make_env(&cfg.env, &cfg.env_config).map_err(|e| ConfigError(format!("`env`/`env_config`: {e}")))?;
     cfg.repr.validate().map_err(ConfigError)?;
+    cfg.pipeline.listen_address().map_err(ConfigError)?;
     let spec = env.spec();
     let needs_goals = cfg.repr.enabled || cfg.shaping.alpha != 0.0;
     if needs_goals && cfg.repr.method == crate::repr::Method::Arc && spec.goal_dim != spec.state_dim {

@@ -59,6 +59,9 @@ pub struct TrainConfig {
     /// Value-baseline settings.
     #[serde(default)]
     pub value: ValueConfig,
+    /// Weight initialisation of the policy and the value function.
+    #[serde(default)]
+    pub init: NetInit,
     /// Multi-process settings (`arcrl up`).
     #[serde(default)]
     pub pipeline: PipelineConfig,
@@ -229,6 +232,35 @@ pub struct PipelineConfig {
     pub checkpoint_every: usize,
     /// iceoryx2 file prefix of the run's services; empty = made unique per run by `arcrl up`.
     pub prefix: String,
+    /// Zenoh endpoint (`tcp/<ip>:<port>`) on which the run's bridge (`arcrl bridge`) lets other
+    /// hosts join with `arcrl join <endpoint>`; empty = no bridge, this host only.
+    pub listen: String,
+    /// Allow [`PipelineConfig::listen`] on an address other than loopback. Off by default: a
+    /// run is reachable from other machines only when asked for explicitly.
+    pub listen_beyond_loopback: bool,
+}
+
+impl PipelineConfig {
+    /// The socket address of [`PipelineConfig::listen`] (None when empty), refused unless it is
+    /// `tcp/<ip>:<port>` on loopback or [`PipelineConfig::listen_beyond_loopback`] allows more.
+    pub fn listen_address(&self) -> Result<Option<std::net::SocketAddr>, String> {
+        if self.listen.is_empty() {
+            return Ok(None);
+        }
+        let addr = self
+            .listen
+            .strip_prefix("tcp/")
+            .and_then(|a| a.parse::<std::net::SocketAddr>().ok())
+            .ok_or_else(|| format!("`pipeline.listen` = `{}` is not `tcp/<ip>:<port>`", self.listen))?;
+        if !addr.ip().is_loopback() && !self.listen_beyond_loopback {
+            return Err(format!(
+                "`pipeline.listen` = `{}` is reachable from other machines; set \
+                 `pipeline.listen_beyond_loopback=true` to allow it",
+                self.listen
+            ));
+        }
+        Ok(Some(addr))
+    }
 }
 
 impl Default for PipelineConfig {
@@ -240,6 +272,8 @@ impl Default for PipelineConfig {
             batches_per_version: 2,
             checkpoint_every: 10,
             prefix: String::new(),
+            listen: String::new(),
+            listen_beyond_loopback: false,
         }
     }
 }
@@ -292,6 +326,19 @@ fn default_eval_episodes() -> usize {
 }
 fn default_eval_blocked_episodes() -> usize {
     100
+}
+
+/// How the policy's and the value function's weights start.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NetInit {
+    /// Glorot-uniform, the policy's output layer scaled by 0.01 (what the GCP presets were
+    /// measured with).
+    #[default]
+    Glorot,
+    /// Orthogonal with gain √2 on hidden layers, 0.01 on the policy's output and 1 on the
+    /// value's (stable-baselines3's, for the side-by-side comparison on Pendulum).
+    Orthogonal,
 }
 
 /// TRPO hyperparameters.

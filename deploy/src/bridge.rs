@@ -1,0 +1,423 @@
+//! `arcrl bridge`: carries one run's services between the iceoryx2 shared memory of a host and
+//! Zenoh, so that actors on other hosts (`arcrl join`) feed the run's learner.
+//!
+//! Two roles, one per host:
+//! - the **hub**, beside the learner (`arcrl up` starts it when `pipeline.listen` is set), listens
+//!   on the endpoint; it publishes every local policy version on `arcrl/<run>/policy`, answers
+//!   `arcrl/<run>/policy/latest` (a late joiner gets the newest version at once) and
+//!   `arcrl/<run>/join` (the run's config and a block of actor ids), and publishes each batch
+//!   that arrives on `arcrl/<run>/rollouts` into the local rollout service, where the learner and
+//!   the representation server take it like any local actor's;
+//! - a **spoke**, beside remote actors (`arcrl join` starts it), connects to the endpoint; it
+//!   publishes the policy into its host's weights service and forwards its actors' batches.
+//!
+//! Rollouts travel with blocking congestion control, so a slow link slows the actors (bounded
+//! back-pressure, as locally) instead of dropping batches. Each batch keeps its actor's header
+//! and checksum, which the learner verifies: the checksum is end to end. Zenoh's multicast
+//! scouting is off and a hub listens on loopback unless `pipeline.listen_beyond_loopback`.
+
+use anyhow::{anyhow, bail, Context, Result};
+use arcrl_shared::config::{ProcessArgs, TrainConfig};
+use arcrl_shared::env::make_env;
+use arcrl_shared::ipc::{self, Limits, RolloutHeader, Transport, WeightsHeader};
+use arcrl_shared::metrics::{fields, MetricsWriter};
+use arcrl_shared::rollout::RolloutLayout;
+use clap::Args;
+use serde_json::json;
+use std::time::{Duration, Instant};
+use zenoh::qos::CongestionControl;
+use zenoh::Wait;
+
+/// Arguments of `arcrl bridge`.
+#[derive(Args, Debug, Clone)]
+pub struct BridgeArgs {
+    /// Config and run directory of this host's part of the run.
+    #[command(flatten)]
+    pub run: ProcessArgs,
+    /// Be a spoke: connect to the hub at this endpoint (`tcp/<ip>:<port>`) and carry run `--run`.
+    /// Without it, be the hub listening on the config's `pipeline.listen`.
+    #[arg(long, value_name = "ENDPOINT", requires = "run_name")]
+    pub connect: Option<String>,
+    /// Name of the run on the Zenoh side (a spoke learns it from `arcrl join`).
+    #[arg(long = "run", value_name = "NAME")]
+    pub run_name: Option<String>,
+}
+
+/// Bytes of a [`RolloutHeader`] on the wire.
+pub const ROLLOUT_HEADER_BYTES: usize = 56;
+/// Bytes of a [`WeightsHeader`] on the wire.
+pub const WEIGHTS_HEADER_BYTES: usize = 24;
+
+/// A batch as bytes: its header's fields, little-endian in declaration order, then the payload.
+pub fn encode_rollout(h: &RolloutHeader, payload: &[f32]) -> Vec<u8> {
+    let mut b = Vec::with_capacity(ROLLOUT_HEADER_BYTES + 4 * payload.len());
+    for v in [h.schema, h.actor_id] {
+        b.extend(v.to_le_bytes());
+    }
+    b.extend(h.seq.to_le_bytes());
+    b.extend(h.policy_version.to_le_bytes());
+    for v in [h.n_traj, h.n_steps, h.state_dim, h.goal_dim, h.act_dim, h.incarnation] {
+        b.extend(v.to_le_bytes());
+    }
+    b.extend(h.checksum.to_le_bytes());
+    b.extend(payload.iter().flat_map(|x| x.to_le_bytes()));
+    b
+}
+
+/// Reads 4 or 8 little-endian bytes at a cursor.
+struct Cursor<'a>(&'a [u8]);
+
+impl Cursor<'_> {
+    fn u32(&mut self) -> u32 {
+        let (v, rest) = self.0.split_at(4);
+        self.0 = rest;
+        u32::from_le_bytes(v.try_into().expect("4 bytes"))
+    }
+    fn u64(&mut self) -> u64 {
+        let (v, rest) = self.0.split_at(8);
+        self.0 = rest;
+        u64::from_le_bytes(v.try_into().expect("8 bytes"))
+    }
+}
+
+fn floats(bytes: &[u8]) -> Result<Vec<f32>, String> {
+    if !bytes.len().is_multiple_of(4) {
+        return Err(format!("a payload of {} bytes is not whole f32 values", bytes.len()));
+    }
+    Ok(bytes.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect())
+}
+
+/// The inverse of [`encode_rollout`]; refuses a message too short for its header or not whole floats.
+pub fn decode_rollout(bytes: &[u8]) -> Result<(RolloutHeader, Vec<f32>), String> {
+    if bytes.len() < ROLLOUT_HEADER_BYTES {
+        return Err(format!("a rollout message of {} bytes is shorter than its header", bytes.len()));
+    }
+    let mut c = Cursor(bytes);
+    let h = RolloutHeader {
+        schema: c.u32(),
+        actor_id: c.u32(),
+        seq: c.u64(),
+        policy_version: c.u64(),
+        n_traj: c.u32(),
+        n_steps: c.u32(),
+        state_dim: c.u32(),
+        goal_dim: c.u32(),
+        act_dim: c.u32(),
+        incarnation: c.u32(),
+        checksum: c.u64(),
+    };
+    Ok((h, floats(c.0)?))
+}
+
+/// Weights as bytes: header fields little-endian, then the parameters.
+pub fn encode_weights(h: &WeightsHeader, params: &[f32]) -> Vec<u8> {
+    let mut b = Vec::with_capacity(WEIGHTS_HEADER_BYTES + 4 * params.len());
+    b.extend(h.schema.to_le_bytes());
+    b.extend(h.flags.to_le_bytes());
+    b.extend(h.version.to_le_bytes());
+    b.extend(h.n_params.to_le_bytes());
+    b.extend(params.iter().flat_map(|x| x.to_le_bytes()));
+    b
+}
+
+/// The inverse of [`encode_weights`], refusing a parameter count other than `expected`.
+pub fn decode_weights(bytes: &[u8], expected: usize) -> Result<(WeightsHeader, Vec<f32>), String> {
+    if bytes.len() < WEIGHTS_HEADER_BYTES {
+        return Err(format!("a weights message of {} bytes is shorter than its header", bytes.len()));
+    }
+    let mut c = Cursor(bytes);
+    let h = WeightsHeader { schema: c.u32(), flags: c.u32(), version: c.u64(), n_params: c.u64() };
+    let params = floats(c.0)?;
+    if params.len() != expected || h.n_params != expected as u64 {
+        return Err(format!("weights with {} parameters; this run's policy has {expected}", params.len()));
+    }
+    Ok((h, params))
+}
+
+/// A Zenoh session of a run: peer mode, no multicast scouting, and either listening on
+/// `listen` or connecting to `connect` (retrying while the other side is away).
+pub fn open_session(listen: Option<&str>, connect: Option<&str>) -> Result<zenoh::Session> {
+    let mut c = zenoh::Config::default();
+    let set = |c: &mut zenoh::Config, k: &str, v: String| {
+        c.insert_json5(k, &v).map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))
+    };
+    set(&mut c, "mode", "\"peer\"".into())?;
+    set(&mut c, "scouting/multicast/enabled", "false".into())?;
+    set(&mut c, "listen/endpoints", serde_json::to_string(&listen.into_iter().collect::<Vec<_>>())?)?;
+    set(&mut c, "connect/endpoints", serde_json::to_string(&connect.into_iter().collect::<Vec<_>>())?)?;
+    if connect.is_some() {
+        // Keep trying to reach a hub that is away, instead of failing once.
+        set(&mut c, "connect/timeout_ms", "-1".into())?;
+        set(&mut c, "connect/exit_on_failure", "false".into())?;
+    }
+    zenoh::open(c).wait().map_err(|e| anyhow!("zenoh session ({listen:?} / {connect:?}): {e}"))
+}
+
+/// The run's name on the Zenoh side: its iceoryx2 prefix (unique per run).
+pub fn run_name(cfg: &TrainConfig) -> String {
+    cfg.pipeline.prefix.clone()
+}
+
+/// What a hub answers on `arcrl/<run>/join`.
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+pub struct JoinReply {
+    /// The run's name on the Zenoh side.
+    pub run: String,
+    /// The run's resolved config (TOML).
+    pub config: String,
+    /// The first of the actor ids given to the joining host.
+    pub first_actor_id: u32,
+}
+
+/// Counters of what a bridge carried, written as `bridge` records.
+#[derive(Default)]
+struct Carried {
+    rollouts: u64,
+    weights: u64,
+    refused: u64,
+    /// Hub: policy versions between each forwarded batch's and the newest one, summed and at most.
+    lag_sum: u64,
+    lag_max: u64,
+}
+
+/// Runs `arcrl bridge` until the run finishes or a termination signal arrives.
+pub fn run(args: BridgeArgs) -> Result<()> {
+    let cfg = args.run.load("bridge")?;
+    let spec = make_env(&cfg.env, &cfg.env_config)?.spec().clone();
+    let n_params = cfg.policy(&spec).num_params();
+    let layout = RolloutLayout::for_spec(&spec, cfg.envs_per_actor());
+    let t = Transport::new(&cfg.pipeline.prefix, "bridge", Limits { actors: cfg.pipeline.actors })?;
+    let mut metrics = MetricsWriter::open(&args.run.run_dir, "bridge")?;
+    metrics.go_live(&t)?;
+    match &args.connect {
+        None => hub(&cfg, &t, &mut metrics, n_params, &layout),
+        Some(endpoint) => {
+            let name = args.run_name.as_deref().expect("clap requires --run with --connect");
+            spoke(endpoint, name, &t, &mut metrics, n_params, &layout)
+        }
+    }
+}
+
+fn hub(
+    cfg: &TrainConfig,
+    t: &Transport,
+    metrics: &mut MetricsWriter,
+    n_params: usize,
+    layout: &RolloutLayout,
+) -> Result<()> {
+    if cfg.pipeline.listen_address().map_err(|e| anyhow!(e))?.is_none() {
+        bail!("the hub bridge needs `pipeline.listen` (the endpoint joining hosts connect to)");
+    }
+    let name = run_name(cfg);
+    let session = open_session(Some(&cfg.pipeline.listen), None)?;
+    let z = |e: zenoh::Error| anyhow!("zenoh: {e}");
+    let policy_out = session
+        .declare_publisher(format!("arcrl/{name}/policy"))
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(z)?;
+    let latest_q = session.declare_queryable(format!("arcrl/{name}/policy/latest")).wait().map_err(z)?;
+    let join_q = session.declare_queryable(format!("arcrl/{name}/join")).wait().map_err(z)?;
+    let rollouts_in = session
+        .declare_subscriber(format!("arcrl/{name}/rollouts"))
+        .with(zenoh::handlers::FifoChannel::new(4))
+        .wait()
+        .map_err(z)?;
+    let weights = t.weights_subscriber("arcrl/policy")?;
+    let publisher = t.rollout_publisher(layout.len())?;
+    let ready = t.notifier("arcrl/rollouts/ready")?;
+    let config_toml = toml::to_string(cfg)?;
+    let mut next_actor_id = cfg.pipeline.actors as u32;
+    let mut latest: Option<Vec<u8>> = None;
+    let mut newest_version = 0u64;
+    let mut carried = Carried::default();
+    let mut finished_at: Option<Instant> = None;
+    let mut last_report = Instant::now();
+    loop {
+        metrics.beat();
+        if t.terminating() || finished_at.is_some_and(|f| f.elapsed() > Duration::from_secs(2)) {
+            break;
+        }
+        if let Some((h, params)) = ipc::receive_weights(&weights, n_params)? {
+            let bytes = encode_weights(&h, &params);
+            policy_out.put(bytes.clone()).wait().map_err(z)?;
+            latest = Some(bytes);
+            newest_version = h.version;
+            carried.weights += 1;
+            if h.flags & WeightsHeader::FINISHED != 0 {
+                finished_at = Some(Instant::now());
+            }
+        }
+        while let Some(q) = latest_q.try_recv().map_err(z)? {
+            match &latest {
+                Some(b) => q.reply(q.key_expr().clone(), b.clone()).wait().map_err(z)?,
+                None => q.reply_err("no policy published yet").wait().map_err(z)?,
+            }
+        }
+        while let Some(q) = join_q.try_recv().map_err(z)? {
+            let asked = q.payload().map(|p| p.to_bytes().to_vec()).unwrap_or_default();
+            let n = asked.try_into().map(u32::from_le_bytes).unwrap_or(0);
+            if n == 0 || n > 4096 {
+                q.reply_err(format!("a join must ask for 1 to 4096 actors, not {n}")).wait().map_err(z)?;
+                continue;
+            }
+            let reply =
+                JoinReply { run: name.clone(), config: config_toml.clone(), first_actor_id: next_actor_id };
+            next_actor_id += n;
+            metrics.write(
+                "join",
+                next_actor_id as u64,
+                fields(json!({"first_actor_id": reply.first_actor_id, "actors": n})),
+            )?;
+            q.reply(q.key_expr().clone(), serde_json::to_vec(&reply)?).wait().map_err(z)?;
+        }
+        // Forward what arrived; wait briefly for more so the loop does not spin.
+        if let Some(sample) = rollouts_in.recv_timeout(Duration::from_millis(5)).map_err(z)? {
+            let bytes = sample.payload().to_bytes();
+            match decode_rollout(&bytes) {
+                Ok((h, payload)) if payload.len() <= 2 * layout.len() => {
+                    let loan = publisher
+                        .loan_slice_uninit(payload.len())
+                        .map_err(|e| anyhow!("rollout loan: {e:?}"))?;
+                    let mut s = loan.write_from_slice(&payload);
+                    *s.user_header_mut() = h;
+                    s.send().map_err(|e| anyhow!("rollout send: {e:?}"))?;
+                    ready.notify().map_err(|e| anyhow!("rollout notify: {e:?}"))?;
+                    carried.rollouts += 1;
+                    let lag = newest_version.saturating_sub(h.policy_version);
+                    carried.lag_sum += lag;
+                    carried.lag_max = carried.lag_max.max(lag);
+                }
+                Ok((_, payload)) => {
+                    carried.refused += 1;
+                    eprintln!(
+                        "bridge: refused a rollout of {} floats (batches have {})",
+                        payload.len(),
+                        layout.len()
+                    );
+                }
+                Err(why) => {
+                    carried.refused += 1;
+                    eprintln!("bridge: refused a rollout message: {why}");
+                }
+            }
+        }
+        if last_report.elapsed() > Duration::from_secs(5) {
+            report(metrics, &carried)?;
+            last_report = Instant::now();
+        }
+    }
+    report(metrics, &carried)
+}
+
+fn report(metrics: &mut MetricsWriter, c: &Carried) -> Result<()> {
+    metrics.write(
+        "bridge",
+        c.rollouts,
+        fields(json!({
+            "rollouts": c.rollouts, "weights": c.weights, "refused": c.refused,
+            "lag_mean": c.lag_sum as f64 / c.rollouts.max(1) as f64, "lag_max": c.lag_max,
+        })),
+    )?;
+    Ok(())
+}
+
+fn spoke(
+    endpoint: &str,
+    name: &str,
+    t: &Transport,
+    metrics: &mut MetricsWriter,
+    n_params: usize,
+    layout: &RolloutLayout,
+) -> Result<()> {
+    let session = open_session(None, Some(endpoint))?;
+    let z = |e: zenoh::Error| anyhow!("zenoh: {e}");
+    let policy_in = session.declare_subscriber(format!("arcrl/{name}/policy")).wait().map_err(z)?;
+    let rollouts_out = session
+        .declare_publisher(format!("arcrl/{name}/rollouts"))
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(z)?;
+    let weights = t.weights_publisher("arcrl/policy", n_params)?;
+    let policy_ready = t.notifier("arcrl/policy/ready")?;
+    let rollouts = t.rollout_subscriber()?;
+    let mut carried = Carried::default();
+    let mut newest = 0u64;
+    let mut publish = |bytes: &[u8], carried: &mut Carried| -> Result<bool> {
+        let (h, params) = decode_weights(bytes, n_params).map_err(|e| anyhow!("policy from the hub: {e}"))?;
+        if h.version < newest && h.flags & WeightsHeader::FINISHED == 0 {
+            return Ok(false);
+        }
+        newest = h.version;
+        ipc::publish_weights(&weights, &params, h.version, h.flags)?;
+        policy_ready.notify().map_err(|e| anyhow!("policy notify: {e:?}"))?;
+        carried.weights += 1;
+        Ok(h.flags & WeightsHeader::FINISHED != 0)
+    };
+    // A late joiner starts from the newest version instead of waiting for the next one.
+    let mut finished = false;
+    if let Ok(replies) =
+        session.get(format!("arcrl/{name}/policy/latest")).timeout(Duration::from_secs(5)).wait()
+    {
+        while let Ok(reply) = replies.recv() {
+            if let Ok(sample) = reply.result() {
+                finished |= publish(&sample.payload().to_bytes(), &mut carried)?;
+            }
+        }
+    }
+    let mut finished_at = finished.then(Instant::now);
+    let mut last_report = Instant::now();
+    loop {
+        metrics.beat();
+        if t.terminating() || finished_at.is_some_and(|f| f.elapsed() > Duration::from_secs(2)) {
+            break;
+        }
+        while let Some(sample) = policy_in.try_recv().map_err(z)? {
+            if publish(&sample.payload().to_bytes(), &mut carried)? && finished_at.is_none() {
+                finished_at = Some(Instant::now());
+            }
+        }
+        let mut idle = true;
+        while let Some(s) = rollouts.receive().map_err(|e| anyhow!("rollout receive: {e:?}"))? {
+            if s.payload().len() > 2 * layout.len() {
+                carried.refused += 1;
+                continue;
+            }
+            rollouts_out.put(encode_rollout(s.user_header(), s.payload())).wait().map_err(z)?;
+            carried.rollouts += 1;
+            idle = false;
+        }
+        if idle {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        if last_report.elapsed() > Duration::from_secs(5) {
+            report(metrics, &carried)?;
+            last_report = Instant::now();
+        }
+    }
+    report(metrics, &carried).context("bridge report")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rollouts_and_weights_survive_the_wire_and_bad_messages_are_refused() {
+        let layout = RolloutLayout { n_traj: 2, n_steps: 3, state_dim: 2, goal_dim: 2, act_dim: 2 };
+        let payload: Vec<f32> = (0..layout.len()).map(|i| i as f32 * 0.5 - 3.0).collect();
+        let mut h = RolloutHeader::new(7, 42, 9, &layout);
+        h.incarnation = 3;
+        h.checksum = arcrl_shared::rollout::checksum(&payload);
+        let bytes = encode_rollout(&h, &payload);
+        assert_eq!(bytes.len(), ROLLOUT_HEADER_BYTES + 4 * payload.len());
+        assert_eq!(decode_rollout(&bytes).unwrap(), (h, payload.clone()));
+        assert!(decode_rollout(&bytes[..10]).unwrap_err().contains("shorter than its header"));
+        assert!(decode_rollout(&bytes[..bytes.len() - 1]).unwrap_err().contains("whole f32"));
+
+        let w = WeightsHeader { schema: 1, flags: WeightsHeader::FINISHED, version: 5, n_params: 4 };
+        let bytes = encode_weights(&w, &[1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(decode_weights(&bytes, 4).unwrap(), (w, vec![1.0, 2.0, 3.0, 4.0]));
+        assert!(decode_weights(&bytes, 5).unwrap_err().contains("has 5"));
+    }
+}
