@@ -97,10 +97,22 @@ fn final_success(recs: &[Record]) -> f64 {
     evals[evals.len() - 3..].iter().sum::<f64>() / 3.0
 }
 
-#[test]
-fn actors_killed_at_random_are_restarted_and_training_goes_on() {
+/// What [`kill_actors_at_random`] saw.
+struct KillReport {
+    kills: usize,
+    calm: f64,
+    disturbed: f64,
+}
+
+/// An undisturbed run, then the same run with `kills` SIGKILLs of random actors spread evenly over
+/// its `iterations` (seeded schedule). Asserts that every kill shows as a restart, that iterations
+/// are logged once each, that every batch used hashes to what its actor wrote in full, that the
+/// learner never stalls for more than `max_stall` between two iterations, and that the final
+/// success is within 0.15 of the undisturbed run's.
+fn kill_actors_at_random(tag: &str, iterations: u64, kills: usize, max_stall: Duration) -> KillReport {
+    let its = format!("iterations={iterations}");
     let sets = [
-        "iterations=100",
+        &its,
         "eval_every=10",
         "eval_episodes=100",
         "repr.enabled=false",
@@ -114,29 +126,30 @@ fn actors_killed_at_random_are_restarted_and_training_goes_on() {
         "trpo.min_log_std=-inf",
         "env_config.blocked_goal_fraction=0",
     ];
-    let calm_run = TestRun::new("ac");
+    let calm_run = TestRun::new(&format!("{tag}c"));
     calm_run.up_to_end("nav2d-wall", &sets, &[]);
     let calm = final_success(&calm_run.records());
 
-    let run = TestRun::new("ak");
+    let run = TestRun::new(&format!("{tag}k"));
     let child = run.up("nav2d-wall", &sets, &["--verify-zero-copy"]);
-    // A fixed schedule of kills (iteration, actor), drawn once from a seeded generator.
+    // Kill i lands at iteration (i + ½)·iterations/kills, on an actor and after a delay drawn
+    // from a seeded generator.
     let mut rng = arcrl_shared::rng::Rng::new(2024);
-    let mut kills = 0;
-    for at in [10, 25, 40, 55, 70] {
-        run.wait_for_iteration(at);
+    let mut landed = 0;
+    for i in 0..kills {
+        run.wait_for_iteration(((2 * i + 1) as u64 * iterations / (2 * kills as u64)).max(1) as usize);
         let victim = format!("actor-{}", rng.below(4));
         if run.pid_of(&victim).is_some_and(sigkill) {
-            kills += 1;
+            landed += 1;
         }
         std::thread::sleep(Duration::from_millis(rng.below(300) as u64));
     }
     finish(child);
     let recs = run.records();
     let restarts = recs.iter().filter(|r| r.kind == "restart" && r.str("name").unwrap().starts_with("actor"));
-    assert!(kills >= 4, "only {kills} kills landed");
-    assert_eq!(restarts.count(), kills, "every kill shows as a restart in the metrics");
-    assert_iterations_continuous(&recs, 100);
+    assert!(landed * 5 >= kills * 4, "only {landed} of {kills} kills landed");
+    assert_eq!(restarts.count(), landed, "every kill shows as a restart in the metrics");
+    assert_iterations_continuous(&recs, iterations);
     // Nothing half-written by a dying actor was used: every batch the learner took hashes to what
     // its actor recorded after writing it completely.
     let mut sent = HashMap::new();
@@ -144,18 +157,49 @@ fn actors_killed_at_random_are_restarted_and_training_goes_on() {
         let key = (r.u64("actor_id"), r.u64("incarnation"), r.u64("seq"));
         sent.insert(key, r.get("checksum").clone());
     }
+    let mut used = 0u64;
     for it in learner_iterations(&recs) {
         for u in it.get("used").as_array().expect("used batches recorded") {
             let key = (u["actor_id"].as_u64(), u["incarnation"].as_u64(), u["seq"].as_u64());
             assert_eq!(sent.get(&key), Some(&u["checksum_used"]), "batch {key:?} as used: {u}");
+            used += 1;
         }
     }
+    let its = learner_iterations(&recs);
+    let stall = its.windows(2).map(|w| w[1].time - w[0].time).fold(0.0, f64::max);
+    let last = its.last().unwrap();
+    let (rejected, discarded) = (last.u64("rejected").unwrap(), last.u64("discarded").unwrap());
     let disturbed = final_success(&recs);
-    eprintln!("final success: {calm:.3} undisturbed, {disturbed:.3} with {kills} actor kills");
-    // Undisturbed runs of these settings with seeds 11–14 gave 0.90, 0.88, 0.87, 0.81: a spread
-    // of about ±0.05, so a loss of more than 0.15 is not noise.
+    eprintln!(
+        "{landed} actor kills over {iterations} iterations: {} batches written, {used} used (each \
+         matching its actor's checksum), {rejected} rejected, {discarded} discarded as stale, {} never \
+         taken (in flight at a kill or at the end); longest gap between iterations {stall:.2} s; \
+         final success {calm:.3} undisturbed, {disturbed:.3} with kills",
+        sent.len(),
+        sent.len() as i64 - used as i64 - discarded as i64
+    );
+    assert_eq!(rejected, 0, "an actor's own batch was refused");
+    assert!(stall < max_stall.as_secs_f64(), "the learner stalled for {stall:.2} s");
+    // Undisturbed runs of these settings with seeds 11–14 gave 0.90, 0.88, 0.87, 0.81 at 100
+    // iterations: a spread of about ±0.05, so a loss of more than 0.15 is not noise.
     assert!(disturbed >= calm - 0.15, "success {disturbed:.2} with kills vs {calm:.2} without");
     run.assert_no_leftovers();
+    KillReport { kills: landed, calm, disturbed }
+}
+
+#[test]
+fn actors_killed_at_random_are_restarted_and_training_goes_on() {
+    let r = kill_actors_at_random("a", 100, 5, Duration::from_secs(10));
+    assert!(r.kills >= 4 && r.disturbed > 0.0 && r.calm > 0.0);
+}
+
+/// The soak: 100 actor kills over a run of about 10 minutes on 2 cores (and as long again for the
+/// undisturbed run). On demand: `cargo test --release -p arcrl-tests --test faults soak -- --ignored --nocapture`.
+#[test]
+#[ignore = "20 minutes; run on demand"]
+fn soak_a_hundred_actor_kills_lose_no_batch_and_do_not_stall_the_learner() {
+    let r = kill_actors_at_random("s", 2000, 100, Duration::from_secs(10));
+    assert!(r.kills >= 80);
 }
 
 #[test]
