@@ -19,8 +19,8 @@
 use anyhow::{anyhow, bail, Context, Result};
 use arcrl_shared::config::{ProcessArgs, TrainConfig};
 use arcrl_shared::env::make_env;
-use arcrl_shared::ipc::{self, Limits, RolloutHeader, Transport, WeightsHeader};
-use arcrl_shared::metrics::{fields, MetricsWriter};
+use arcrl_shared::ipc::{self, Limits, MetricsHeader, RolloutHeader, Transport, WeightsHeader};
+use arcrl_shared::metrics::{fields, MetricsWriter, Record};
 use arcrl_shared::rollout::RolloutLayout;
 use clap::Args;
 use serde_json::json;
@@ -41,6 +41,9 @@ pub struct BridgeArgs {
     /// Name of the run on the Zenoh side (a spoke learns it from `arcrl join`).
     #[arg(long = "run", value_name = "NAME")]
     pub run_name: Option<String>,
+    /// A spoke's name in the run's records: its processes appear there as `<name>/<process>`.
+    #[arg(long, default_value = "remote")]
+    pub host_name: String,
 }
 
 /// Bytes of a [`RolloutHeader`] on the wire.
@@ -193,7 +196,7 @@ pub fn run(args: BridgeArgs) -> Result<()> {
         None => hub(&cfg, &t, &mut metrics, n_params, &layout),
         Some(endpoint) => {
             let name = args.run_name.as_deref().expect("clap requires --run with --connect");
-            spoke(endpoint, name, &t, &mut metrics, n_params, &layout)
+            spoke(endpoint, name, &args.host_name, &t, &mut metrics, n_params, &layout)
         }
     }
 }
@@ -221,6 +224,11 @@ fn hub(
     let rollouts_in = session
         .declare_subscriber(format!("arcrl/{name}/rollouts"))
         .with(zenoh::handlers::FifoChannel::new(4))
+        .wait()
+        .map_err(z)?;
+    let remote_metrics = session
+        .declare_subscriber(format!("arcrl/{name}/metrics/*"))
+        .with(zenoh::handlers::FifoChannel::new(256))
         .wait()
         .map_err(z)?;
     let weights = t.weights_subscriber("arcrl/policy")?;
@@ -271,6 +279,9 @@ fn hub(
             )?;
             q.reply(q.key_expr().clone(), serde_json::to_vec(&reply)?).wait().map_err(z)?;
         }
+        while let Some(m) = remote_metrics.try_recv().map_err(z)? {
+            relay_metrics(metrics, m.key_expr().as_str(), &m.payload().to_bytes())?;
+        }
         // Forward what arrived; wait briefly for more so the loop does not spin.
         if let Some(sample) = rollouts_in.recv_timeout(Duration::from_millis(5)).map_err(z)? {
             let bytes = sample.payload().to_bytes();
@@ -310,6 +321,28 @@ fn hub(
     report(metrics, &carried)
 }
 
+/// A remote host's metrics message (kind, then a record's JSON or a heartbeat's process name),
+/// into this host's run as `<host>/<process>`: records appended to `metrics.jsonl`, both sent live.
+fn relay_metrics(metrics: &mut MetricsWriter, key: &str, bytes: &[u8]) -> Result<()> {
+    let host = key.rsplit('/').next().unwrap_or("remote");
+    if bytes.len() < 4 {
+        return Ok(());
+    }
+    let (kind, payload) = bytes.split_at(4);
+    let text = String::from_utf8_lossy(payload);
+    match u32::from_le_bytes(kind.try_into().expect("4 bytes")) {
+        MetricsHeader::HEARTBEAT => metrics.relay_heartbeat(&format!("{host}/{text}")),
+        MetricsHeader::RECORD => {
+            if let Some(mut rec) = Record::parse(&text) {
+                rec.process = format!("{host}/{}", rec.process);
+                metrics.relay(&rec)?;
+            }
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
 fn report(metrics: &mut MetricsWriter, c: &Carried) -> Result<()> {
     metrics.write(
         "bridge",
@@ -325,6 +358,7 @@ fn report(metrics: &mut MetricsWriter, c: &Carried) -> Result<()> {
 fn spoke(
     endpoint: &str,
     name: &str,
+    host: &str,
     t: &Transport,
     metrics: &mut MetricsWriter,
     n_params: usize,
@@ -340,6 +374,13 @@ fn spoke(
         .map_err(z)?;
     let weights = t.weights_publisher("arcrl/policy", n_params)?;
     let policy_ready = t.notifier("arcrl/policy/ready")?;
+    // This host's records and heartbeats, for the run's metrics.jsonl and monitor.
+    let metrics_in = t.metrics_subscriber()?;
+    let metrics_out = session
+        .declare_publisher(format!("arcrl/{name}/metrics/{host}"))
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(z)?;
     let rollouts = t.rollout_subscriber()?;
     let mut carried = Carried::default();
     let mut newest = 0u64;
@@ -376,6 +417,11 @@ fn spoke(
             if publish(&sample.payload().to_bytes(), &mut carried)? && finished_at.is_none() {
                 finished_at = Some(Instant::now());
             }
+        }
+        while let Some(m) = metrics_in.receive().map_err(|e| anyhow!("metrics receive: {e:?}"))? {
+            let mut b = m.user_header().kind.to_le_bytes().to_vec();
+            b.extend_from_slice(m.payload());
+            metrics_out.put(b).wait().map_err(z)?;
         }
         let mut idle = true;
         while let Some(s) = rollouts.receive().map_err(|e| anyhow!("rollout receive: {e:?}"))? {

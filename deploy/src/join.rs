@@ -125,9 +125,16 @@ pub fn run(args: JoinArgs) -> Result<()> {
             run_dir.display().to_string(),
         ]
     };
+    // How this host's processes appear in the run's records: `<hostname>-<first actor id>/…`.
+    let hostname = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+    let hostname: String =
+        hostname.trim().chars().filter(|c| c.is_ascii_alphanumeric() || "-_.".contains(*c)).collect();
+    let host_name =
+        format!("{}-{}", if hostname.is_empty() { "host" } else { &hostname }, reply.first_actor_id);
     let mut bridge = Proc::new("bridge", {
         let mut a = role("bridge");
         a.extend(["--connect".into(), args.endpoint.clone(), "--run".into(), reply.run.clone()]);
+        a.extend(["--host-name".into(), host_name.clone()]);
         a
     });
     bridge.spawn(&mut sup)?;

@@ -428,6 +428,9 @@ fn draw(frame: &mut Frame, view: &RunView, dir: &Path, live: bool, now: f64) {
         .block(Block::bordered().title(" iterations (newest first) ")),
         iters,
     );
+    // Wide enough for a remote host's `<host>/actor-N` names.
+    let name_width =
+        view.processes.keys().map(|n| n.chars().count()).max().unwrap_or(0).clamp(10, 28) as u16 + 1;
     let prows: Vec<Row> = view
         .processes
         .iter()
@@ -448,7 +451,7 @@ fn draw(frame: &mut Frame, view: &RunView, dir: &Path, live: bool, now: f64) {
         Table::new(
             prows,
             [
-                Constraint::Length(10),
+                Constraint::Length(name_width),
                 Constraint::Length(20),
                 Constraint::Length(8),
                 Constraint::Length(5),

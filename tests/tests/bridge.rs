@@ -80,6 +80,12 @@ fn a_run_across_two_hosts_learns_like_one_and_uses_the_remote_actors_batches_int
     finish(joined);
     let (recs, remote_recs) = (hub.records(), read_records(&RunDir::new(remote.path()).metrics()));
     let used = remote_batches_used(&recs, &remote_recs);
+    // The remote actor's records reached the run's own metrics.jsonl, as `<host>/actor-1`.
+    let batches = |rs: &[Record], remote_name: bool| {
+        rs.iter().filter(|r| r.kind == "batch" && r.process.contains('/') == remote_name).count()
+    };
+    assert!(batches(&recs, true) > 0, "no remote batch record in the run's metrics.jsonl");
+    assert_eq!(batches(&recs, true), batches(&remote_recs, false), "remote records relayed, none lost");
     let bridged = final_success(&recs);
 
     // The same run on one host with the same number of actors.
@@ -119,6 +125,12 @@ fn losing_the_remote_host_or_its_bridge_leaves_the_learner_training_and_the_host
         }
     };
     wait_for("remote batches", &|| remote_used(&first) >= 5);
+    // The dashboard of the run shows the remote actor alive.
+    let frame = hub.monitor_snapshot();
+    assert!(
+        frame.lines().any(|l| l.contains("/actor-1") && l.contains("alive")),
+        "remote actor not alive:\n{frame}"
+    );
 
     // The remote bridge dies: `arcrl join` restarts it and the remote batches flow again.
     let recs = read_records(&RunDir::new(first.path()).metrics());

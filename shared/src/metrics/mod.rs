@@ -102,4 +102,24 @@ impl MetricsWriter {
         }
         Ok(())
     }
+
+    /// Appends a record another process made (a remote host's, carried by the bridge) as it is,
+    /// and sends it live; and, for a `heartbeat` of such a process, only sends it live.
+    pub fn relay(&mut self, rec: &Record) -> std::io::Result<()> {
+        let line = serde_json::to_vec(rec)?;
+        self.out.write_all(&line)?;
+        self.out.write_all(b"\n")?;
+        self.out.flush()?;
+        if let Some(l) = &mut self.live {
+            let _ = send_metrics(&l.publisher, MetricsHeader::RECORD, &line);
+        }
+        Ok(())
+    }
+
+    /// Sends a heartbeat on behalf of the process `name` (a remote host's, carried by the bridge).
+    pub fn relay_heartbeat(&mut self, name: &str) {
+        if let Some(l) = &mut self.live {
+            let _ = send_metrics(&l.publisher, MetricsHeader::HEARTBEAT, name.as_bytes());
+        }
+    }
 }
