@@ -7,7 +7,7 @@
 use crate::gae::{gae, normalize};
 use crate::trpo::{PolicyBatch, Trpo, TrpoStats};
 use crate::value::ValueFunction;
-use arcrl_shared::config::TrainConfig;
+use arcrl_shared::config::{NetInit, TrainConfig};
 use arcrl_shared::env::nav2d::BLOCKED_DETOUR;
 use arcrl_shared::env::{make_env, EnvBatch, EnvConfig, EnvSpec};
 use arcrl_shared::nn::{Mlp, MlpWork, Parts, Policy};
@@ -125,8 +125,14 @@ impl Learner {
         let spec = make_env(&cfg.env, &cfg.env_config)?.spec().clone();
         let mut rng = Rng::stream(cfg.seed, u64::MAX);
         let policy = cfg.policy(&spec);
-        let params = policy.init(&mut rng);
-        let value = ValueFunction::new(policy.input_dim(), &cfg.value, &mut rng);
+        let params = match cfg.init {
+            NetInit::Glorot => policy.init(&mut rng),
+            NetInit::Orthogonal => policy.init_orthogonal(&mut rng),
+        };
+        let mut value = ValueFunction::new(policy.input_dim(), &cfg.value, &mut rng);
+        if cfg.init == NetInit::Orthogonal {
+            value.params = value.mlp.init_orthogonal(&mut rng, 1.0);
+        }
         let vime = cfg.vime.enabled.then(|| {
             Vime::new(&cfg.vime, spec.state_dim, spec.action_dim, Rng::stream(cfg.seed, VIME_STREAM))
         });

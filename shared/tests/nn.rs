@@ -196,3 +196,31 @@ fn a_checkpoint_the_disk_refuses_is_an_error_naming_it_and_the_previous_one_stil
     std::fs::write(&path, b"junk").unwrap();
     assert!(!refused_write_in(&load_policy(&path).unwrap_err()));
 }
+
+#[test]
+fn orthogonal_init_gives_orthonormal_columns_or_rows_times_the_gain() {
+    let mlp = Mlp::new(&[3, 8, 2], Activation::Tanh);
+    let p = mlp.init_orthogonal(&mut Rng::new(5), 0.5);
+    assert_eq!(p.len(), mlp.num_params());
+    // Layer 0 is 3 × 8 (rows orthonormal, gain √2), then 8 biases; layer 1 is 8 × 2 (columns
+    // orthonormal, gain 0.5), then 2 biases.
+    let (w0, rest) = p.split_at(24);
+    let (b0, rest) = rest.split_at(8);
+    let (w1, b1) = rest.split_at(16);
+    let dot = |x: &dyn Fn(usize) -> f32, y: &dyn Fn(usize) -> f32, n: usize| {
+        (0..n).map(|k| x(k) * y(k)).sum::<f32>()
+    };
+    for a in 0..3 {
+        for c in 0..3 {
+            let d = dot(&|k| w0[a * 8 + k], &|k| w0[c * 8 + k], 8);
+            assert!((d - if a == c { 2.0 } else { 0.0 }).abs() < 1e-4, "rows {a},{c}: {d}");
+        }
+    }
+    for a in 0..2 {
+        for c in 0..2 {
+            let d = dot(&|k| w1[k * 2 + a], &|k| w1[k * 2 + c], 8);
+            assert!((d - if a == c { 0.25 } else { 0.0 }).abs() < 1e-5, "columns {a},{c}: {d}");
+        }
+    }
+    assert!(b0.iter().chain(b1).all(|&b| b == 0.0));
+}

@@ -166,6 +166,39 @@ impl Mlp {
         p
     }
 
+    /// Orthogonal weights, zero biases (Saxe et al. 2014, as stable-baselines3 initialises):
+    /// each layer's `i × o` matrix has orthonormal columns (i ≥ o) or rows, times √2 on hidden
+    /// layers and `out_gain` on the output layer.
+    pub fn init_orthogonal(&self, rng: &mut Rng, out_gain: f32) -> Vec<f32> {
+        let mut p = vec![0.0; self.num_params()];
+        for l in 0..self.layers() {
+            let (i, o) = (self.sizes[l], self.sizes[l + 1]);
+            let gain = if l + 1 == self.layers() { out_gain } else { std::f32::consts::SQRT_2 };
+            // min(i, o) orthonormal vectors of length max(i, o), by modified Gram–Schmidt in f64.
+            let (k, n) = (i.min(o), i.max(o));
+            let mut v: Vec<Vec<f64>> = Vec::with_capacity(k);
+            while v.len() < k {
+                let mut x: Vec<f64> = (0..n).map(|_| rng.normal() as f64).collect();
+                for u in &v {
+                    let d: f64 = x.iter().zip(u).map(|(a, b)| a * b).sum();
+                    x.iter_mut().zip(u).for_each(|(a, b)| *a -= d * b);
+                }
+                let norm = x.iter().map(|a| a * a).sum::<f64>().sqrt();
+                if norm > 1e-6 {
+                    v.push(x.into_iter().map(|a| a / norm).collect());
+                }
+            }
+            let off = self.offset(l);
+            for a in 0..i {
+                for b in 0..o {
+                    let w = if i >= o { v[b][a] } else { v[a][b] };
+                    p[off + a * o + b] = gain * w as f32;
+                }
+            }
+        }
+        p
+    }
+
     fn prepare(&self, work: &mut MlpWork, rows: usize) {
         let size = chunk_rows(rows);
         work.chunk_rows = size;

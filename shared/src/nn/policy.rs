@@ -97,6 +97,13 @@ impl Policy {
         p
     }
 
+    /// [`Policy::init`] with orthogonal weights ([`Mlp::init_orthogonal`], output gain 0.01).
+    pub fn init_orthogonal(&self, rng: &mut Rng) -> Vec<f32> {
+        let mut p = self.mean.init_orthogonal(rng, 0.01);
+        p.extend(std::iter::repeat_n(0.0, self.head_params()));
+        p
+    }
+
     /// Splits the flat vector into (network params, head params): log σ for a Gaussian, empty
     /// for a categorical.
     pub fn split<'a>(&self, params: &'a [f32]) -> (&'a [f32], &'a [f32]) {
