@@ -5,7 +5,9 @@
 
 use crate::bridge::{open_session, JoinReply};
 use crate::shm::{self, unique_prefix};
-use crate::supervisor::{stop_all, Health, Proc, Supervisor, MAX_ACTOR_RESTARTS, MAX_REPSERVER_RESTARTS};
+use crate::supervisor::{
+    role_args, stop_all, Health, Proc, Supervisor, MAX_ACTOR_RESTARTS, MAX_REPSERVER_RESTARTS,
+};
 use anyhow::{anyhow, bail, Context, Result};
 use arcrl_shared::config::{PolicyInput, TrainConfig};
 use arcrl_shared::ipc::{Limits, Transport};
@@ -116,15 +118,7 @@ pub fn run(args: JoinArgs) -> Result<()> {
         0,
         fields(json!({"endpoint": args.endpoint, "run": reply.run, "first_actor_id": reply.first_actor_id, "actors": args.actors})),
     )?;
-    let role = |role: &str| {
-        vec![
-            role.to_string(),
-            "--config".into(),
-            dir.config().display().to_string(),
-            "--run-dir".into(),
-            run_dir.display().to_string(),
-        ]
-    };
+    let role = |role: &str| role_args(role, &dir);
     // How this host's processes appear in the run's records: `<hostname>-<first actor id>/…`.
     let hostname = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
     let hostname: String =

@@ -66,6 +66,18 @@ impl Supervisor {
     }
 }
 
+/// `<role> --config <run>/config.toml --run-dir <run>`: the arguments of a process of the run
+/// in `dir`, as a supervisor starts it.
+pub fn role_args(role: &str, dir: &RunDir) -> Vec<String> {
+    vec![
+        role.to_string(),
+        "--config".into(),
+        dir.config().display().to_string(),
+        "--run-dir".into(),
+        dir.root().display().to_string(),
+    ]
+}
+
 impl Proc {
     /// A process `name` running `arcrl <args>` (not started yet).
     pub fn new(name: impl Into<String>, args: Vec<String>) -> Self {

@@ -4,7 +4,8 @@
 
 use crate::shm::{self, unique_prefix};
 use crate::supervisor::{
-    stop_all, Health, Proc, Supervisor, MAX_ACTOR_RESTARTS, MAX_LEARNER_RESTARTS, MAX_REPSERVER_RESTARTS,
+    role_args, stop_all, Health, Proc, Supervisor, MAX_ACTOR_RESTARTS, MAX_LEARNER_RESTARTS,
+    MAX_REPSERVER_RESTARTS,
 };
 use anyhow::{Context, Result};
 use arcrl_shared::config::{self, TrainConfig};
@@ -232,15 +233,7 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
     );
     sup.log.go_live(&transport)?;
     let tty = sup.tty;
-    let role = |role: &str| {
-        vec![
-            role.to_string(),
-            "--config".into(),
-            dir.config().display().to_string(),
-            "--run-dir".into(),
-            run_dir.display().to_string(),
-        ]
-    };
+    let role = |role: &str| role_args(role, &dir);
     let mut learner_args = role("learner");
     if verify_zero_copy {
         learner_args.push("--verify-zero-copy".into());
