@@ -11,20 +11,32 @@
 //! - a **spoke**, beside remote actors (`arcrl join` starts it), connects to the endpoint; it
 //!   publishes the policy into its host's weights service and forwards its actors' batches.
 //!
+//! φ and its decoder ψ travel like the policy (`arcrl/<run>/phi`, `arcrl/<run>/psi`, each with a
+//! `/latest` query). A spoke republishes them into its host's `arcrl/phi/weights` and
+//! `arcrl/psi/weights` and answers that host's `arcrl/phi` and `arcrl/psi` requests from a local
+//! replica of the newest version, so no per-state request crosses the network.
+//!
 //! Rollouts travel with blocking congestion control, so a slow link slows the actors (bounded
 //! back-pressure, as locally) instead of dropping batches. Each batch keeps its actor's header
 //! and checksum, which the learner verifies: the checksum is end to end. Zenoh's multicast
 //! scouting is off and a hub listens on loopback unless `pipeline.listen_beyond_loopback`.
 
 use anyhow::{anyhow, bail, Context, Result};
+use arcrl_repserver::service::{PhiModel, PhiService};
 use arcrl_shared::config::{ProcessArgs, TrainConfig};
-use arcrl_shared::env::make_env;
-use arcrl_shared::ipc::{self, Limits, MetricsHeader, RolloutHeader, Transport, WeightsHeader};
+use arcrl_shared::env::{make_env, EnvSpec};
+use arcrl_shared::ipc::{
+    self, Limits, Mapping, MetricsHeader, RolloutHeader, Transport, WeightsHeader, WeightsPublisher,
+    WeightsSubscriber,
+};
 use arcrl_shared::metrics::{fields, MetricsWriter, Record};
+use arcrl_shared::nn::Mlp;
+use arcrl_shared::repr::{phi_network, psi_network};
 use arcrl_shared::rollout::RolloutLayout;
 use clap::Args;
 use serde_json::json;
 use std::time::{Duration, Instant};
+use zenoh::handlers::FifoChannelHandler;
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
@@ -176,36 +188,257 @@ pub struct JoinReply {
 #[derive(Default)]
 struct Carried {
     rollouts: u64,
+    /// Policy versions.
     weights: u64,
+    /// φ and ψ versions.
+    phi: u64,
+    psi: u64,
     refused: u64,
     /// Hub: policy versions between each forwarded batch's and the newest one, summed and at most.
     lag_sum: u64,
     lag_max: u64,
 }
 
+/// The weights a run's hub carries to its spokes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Stream {
+    Policy,
+    Mapped(Mapping),
+}
+
+impl Stream {
+    const ALL: [Stream; 3] = [Stream::Policy, Stream::Mapped(Mapping::Phi), Stream::Mapped(Mapping::Psi)];
+
+    /// The host's own history-1 service of these weights.
+    fn service(self) -> &'static str {
+        match self {
+            Stream::Policy => "arcrl/policy",
+            Stream::Mapped(m) => m.weights(),
+        }
+    }
+
+    /// Its Zenoh key under the run, `arcrl/<run>/<key>`.
+    fn key(self, run: &str) -> String {
+        let tail = match self {
+            Stream::Policy => "policy",
+            Stream::Mapped(Mapping::Phi) => "phi",
+            Stream::Mapped(Mapping::Psi) => "psi",
+        };
+        format!("arcrl/{run}/{tail}")
+    }
+
+    /// The network of a φ or ψ stream.
+    fn network(self, cfg: &TrainConfig, spec: &EnvSpec) -> Option<Mlp> {
+        match self {
+            Stream::Policy => None,
+            Stream::Mapped(Mapping::Phi) => Some(phi_network(spec.state_dim, &cfg.repr)),
+            Stream::Mapped(Mapping::Psi) => Some(psi_network(spec.state_dim, &cfg.repr)),
+        }
+    }
+
+    /// Parameters of one version.
+    fn n_params(self, cfg: &TrainConfig, spec: &EnvSpec) -> usize {
+        self.network(cfg, spec).map_or_else(|| cfg.policy(spec).num_params(), |n| n.num_params())
+    }
+
+    fn count(self, c: &mut Carried) {
+        match self {
+            Stream::Policy => c.weights += 1,
+            Stream::Mapped(Mapping::Phi) => c.phi += 1,
+            Stream::Mapped(Mapping::Psi) => c.psi += 1,
+        }
+    }
+}
+
+/// Hub side of a [`Stream`]: each new local version goes out on the stream's key, and the newest
+/// answers `<key>/latest` for late joiners.
+struct WeightsOut {
+    stream: Stream,
+    local: WeightsSubscriber,
+    n_params: usize,
+    out: zenoh::pubsub::Publisher<'static>,
+    latest_q: zenoh::query::Queryable<FifoChannelHandler<zenoh::query::Query>>,
+    latest: Option<Vec<u8>>,
+}
+
+impl WeightsOut {
+    fn open(
+        session: &zenoh::Session,
+        t: &Transport,
+        run: &str,
+        stream: Stream,
+        n_params: usize,
+    ) -> Result<Self> {
+        let key = stream.key(run);
+        Ok(Self {
+            stream,
+            local: t.weights_subscriber(stream.service())?,
+            n_params,
+            out: session
+                .declare_publisher(key.clone())
+                .congestion_control(CongestionControl::Block)
+                .wait()
+                .map_err(zerr)?,
+            latest_q: session.declare_queryable(format!("{key}/latest")).wait().map_err(zerr)?,
+            latest: None,
+        })
+    }
+
+    /// Sends the newest local version, if one arrived since the last call, and returns its header.
+    fn forward(&mut self, carried: &mut Carried) -> Result<Option<WeightsHeader>> {
+        let Some((h, params)) = ipc::receive_weights(&self.local, self.n_params)? else {
+            return Ok(None);
+        };
+        let bytes = encode_weights(&h, &params);
+        self.out.put(bytes.clone()).wait().map_err(zerr)?;
+        self.latest = Some(bytes);
+        self.stream.count(carried);
+        Ok(Some(h))
+    }
+
+    /// Answers the `<key>/latest` queries that are waiting.
+    fn answer(&self) -> Result<()> {
+        while let Some(q) = self.latest_q.try_recv().map_err(zerr)? {
+            match &self.latest {
+                Some(b) => q.reply(q.key_expr().clone(), b.clone()).wait().map_err(zerr)?,
+                None => q.reply_err("no version published yet").wait().map_err(zerr)?,
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Spoke side of a [`Stream`]: versions from the hub, newest first, republished into this host's
+/// service of the same name; for φ and ψ also served to this host's requests by a local replica.
+struct WeightsIn {
+    stream: Stream,
+    from: zenoh::pubsub::Subscriber<FifoChannelHandler<zenoh::sample::Sample>>,
+    local: WeightsPublisher,
+    n_params: usize,
+    /// φ or ψ: the network the replica evaluates.
+    net: Option<Mlp>,
+    newest: Option<u64>,
+    replica: Option<PhiService>,
+}
+
+impl WeightsIn {
+    fn open(
+        session: &zenoh::Session,
+        t: &Transport,
+        run: &str,
+        stream: Stream,
+        cfg: &TrainConfig,
+        spec: &EnvSpec,
+    ) -> Result<Self> {
+        let n_params = stream.n_params(cfg, spec);
+        Ok(Self {
+            stream,
+            from: session.declare_subscriber(stream.key(run)).wait().map_err(zerr)?,
+            local: t.weights_publisher(stream.service(), n_params)?,
+            n_params,
+            net: stream.network(cfg, spec),
+            newest: None,
+            replica: None,
+        })
+    }
+
+    /// Asks the hub for its newest version (a late joiner starts from it).
+    fn fetch_latest(
+        &mut self,
+        session: &zenoh::Session,
+        run: &str,
+        ctx: &Local,
+        c: &mut Carried,
+    ) -> Result<bool> {
+        let mut finished = false;
+        let key = format!("{}/latest", self.stream.key(run));
+        if let Ok(replies) = session.get(key).timeout(Duration::from_secs(5)).wait() {
+            while let Ok(reply) = replies.recv() {
+                if let Ok(sample) = reply.result() {
+                    finished |= self.take(&sample.payload().to_bytes(), ctx, c)?;
+                }
+            }
+        }
+        Ok(finished)
+    }
+
+    /// Takes what arrived; true once the run's final policy did.
+    fn receive(&mut self, ctx: &Local, c: &mut Carried) -> Result<bool> {
+        let mut finished = false;
+        while let Some(sample) = self.from.try_recv().map_err(zerr)? {
+            finished |= self.take(&sample.payload().to_bytes(), ctx, c)?;
+        }
+        Ok(finished)
+    }
+
+    fn take(&mut self, bytes: &[u8], ctx: &Local, c: &mut Carried) -> Result<bool> {
+        let (h, params) = decode_weights(bytes, self.n_params)
+            .map_err(|e| anyhow!("{:?} weights from the hub: {e}", self.stream))?;
+        let finished = h.flags & WeightsHeader::FINISHED != 0;
+        if self.newest.is_some_and(|n| h.version < n) && !finished {
+            return Ok(false);
+        }
+        self.newest = Some(h.version);
+        ipc::publish_weights(&self.local, &params, h.version, h.flags)?;
+        if let (Stream::Mapped(mapping), Some(net)) = (self.stream, &self.net) {
+            let model = PhiModel { version: h.version, net: net.clone(), params };
+            match &self.replica {
+                Some(service) => service.publish(model),
+                None => {
+                    let input_dim = net.sizes[0];
+                    self.replica = Some(PhiService::start(
+                        &ctx.prefix,
+                        ctx.limits,
+                        mapping,
+                        input_dim,
+                        ctx.max_request_states,
+                        model,
+                    )?);
+                }
+            }
+        } else {
+            (ctx.policy_ready)()?;
+        }
+        self.stream.count(c);
+        Ok(finished)
+    }
+}
+
+/// What a spoke's streams need of its host.
+struct Local {
+    prefix: String,
+    limits: Limits,
+    max_request_states: usize,
+    /// Wakes this host's actors waiting for a policy.
+    policy_ready: Box<dyn Fn() -> Result<()>>,
+}
+
+fn zerr(e: zenoh::Error) -> anyhow::Error {
+    anyhow!("zenoh: {e}")
+}
+
 /// Runs `arcrl bridge` until the run finishes or a termination signal arrives.
 pub fn run(args: BridgeArgs) -> Result<()> {
     let cfg = args.run.load("bridge")?;
     let spec = make_env(&cfg.env, &cfg.env_config)?.spec().clone();
-    let n_params = cfg.policy(&spec).num_params();
     let layout = RolloutLayout::for_spec(&spec, cfg.envs_per_actor());
     let t = Transport::new(&cfg.pipeline.prefix, "bridge", Limits { actors: cfg.pipeline.actors })?;
     let mut metrics = MetricsWriter::open(&args.run.run_dir, "bridge")?;
     metrics.go_live(&t)?;
     match &args.connect {
-        None => hub(&cfg, &t, &mut metrics, n_params, &layout),
+        None => hub(&cfg, &spec, &t, &mut metrics, &layout),
         Some(endpoint) => {
             let name = args.run_name.as_deref().expect("clap requires --run with --connect");
-            spoke(endpoint, name, &args.host_name, &t, &mut metrics, n_params, &layout)
+            spoke(endpoint, name, &args.host_name, &cfg, &spec, &t, &mut metrics, &layout)
         }
     }
 }
 
 fn hub(
     cfg: &TrainConfig,
+    spec: &EnvSpec,
     t: &Transport,
     metrics: &mut MetricsWriter,
-    n_params: usize,
     layout: &RolloutLayout,
 ) -> Result<()> {
     if cfg.pipeline.listen_address().map_err(|e| anyhow!(e))?.is_none() {
@@ -213,30 +446,25 @@ fn hub(
     }
     let name = run_name(cfg);
     let session = open_session(Some(&cfg.pipeline.listen), None)?;
-    let z = |e: zenoh::Error| anyhow!("zenoh: {e}");
-    let policy_out = session
-        .declare_publisher(format!("arcrl/{name}/policy"))
-        .congestion_control(CongestionControl::Block)
-        .wait()
-        .map_err(z)?;
-    let latest_q = session.declare_queryable(format!("arcrl/{name}/policy/latest")).wait().map_err(z)?;
-    let join_q = session.declare_queryable(format!("arcrl/{name}/join")).wait().map_err(z)?;
+    let mut streams = Stream::ALL
+        .iter()
+        .map(|&s| WeightsOut::open(&session, t, &name, s, s.n_params(cfg, spec)))
+        .collect::<Result<Vec<_>>>()?;
+    let join_q = session.declare_queryable(format!("arcrl/{name}/join")).wait().map_err(zerr)?;
     let rollouts_in = session
         .declare_subscriber(format!("arcrl/{name}/rollouts"))
         .with(zenoh::handlers::FifoChannel::new(4))
         .wait()
-        .map_err(z)?;
+        .map_err(zerr)?;
     let remote_metrics = session
         .declare_subscriber(format!("arcrl/{name}/metrics/*"))
         .with(zenoh::handlers::FifoChannel::new(256))
         .wait()
-        .map_err(z)?;
-    let weights = t.weights_subscriber("arcrl/policy")?;
+        .map_err(zerr)?;
     let publisher = t.rollout_publisher(layout.len())?;
     let ready = t.notifier("arcrl/rollouts/ready")?;
     let config_toml = toml::to_string(cfg)?;
     let mut next_actor_id = cfg.pipeline.actors as u32;
-    let mut latest: Option<Vec<u8>> = None;
     let mut newest_version = 0u64;
     let mut carried = Carried::default();
     let mut finished_at: Option<Instant> = None;
@@ -246,27 +474,22 @@ fn hub(
         if t.terminating() || finished_at.is_some_and(|f| f.elapsed() > Duration::from_secs(2)) {
             break;
         }
-        if let Some((h, params)) = ipc::receive_weights(&weights, n_params)? {
-            let bytes = encode_weights(&h, &params);
-            policy_out.put(bytes.clone()).wait().map_err(z)?;
-            latest = Some(bytes);
-            newest_version = h.version;
-            carried.weights += 1;
-            if h.flags & WeightsHeader::FINISHED != 0 {
-                finished_at = Some(Instant::now());
+        for stream in &mut streams {
+            if let Some(h) = stream.forward(&mut carried)? {
+                if stream.stream == Stream::Policy {
+                    newest_version = h.version;
+                    if h.flags & WeightsHeader::FINISHED != 0 {
+                        finished_at = Some(Instant::now());
+                    }
+                }
             }
+            stream.answer()?;
         }
-        while let Some(q) = latest_q.try_recv().map_err(z)? {
-            match &latest {
-                Some(b) => q.reply(q.key_expr().clone(), b.clone()).wait().map_err(z)?,
-                None => q.reply_err("no policy published yet").wait().map_err(z)?,
-            }
-        }
-        while let Some(q) = join_q.try_recv().map_err(z)? {
+        while let Some(q) = join_q.try_recv().map_err(zerr)? {
             let asked = q.payload().map(|p| p.to_bytes().to_vec()).unwrap_or_default();
             let n = asked.try_into().map(u32::from_le_bytes).unwrap_or(0);
             if n == 0 || n > 4096 {
-                q.reply_err(format!("a join must ask for 1 to 4096 actors, not {n}")).wait().map_err(z)?;
+                q.reply_err(format!("a join must ask for 1 to 4096 actors, not {n}")).wait().map_err(zerr)?;
                 continue;
             }
             let reply =
@@ -277,13 +500,13 @@ fn hub(
                 next_actor_id as u64,
                 fields(json!({"first_actor_id": reply.first_actor_id, "actors": n})),
             )?;
-            q.reply(q.key_expr().clone(), serde_json::to_vec(&reply)?).wait().map_err(z)?;
+            q.reply(q.key_expr().clone(), serde_json::to_vec(&reply)?).wait().map_err(zerr)?;
         }
-        while let Some(m) = remote_metrics.try_recv().map_err(z)? {
+        while let Some(m) = remote_metrics.try_recv().map_err(zerr)? {
             relay_metrics(metrics, m.key_expr().as_str(), &m.payload().to_bytes())?;
         }
         // Forward what arrived; wait briefly for more so the loop does not spin.
-        if let Some(sample) = rollouts_in.recv_timeout(Duration::from_millis(5)).map_err(z)? {
+        if let Some(sample) = rollouts_in.recv_timeout(Duration::from_millis(5)).map_err(zerr)? {
             let bytes = sample.payload().to_bytes();
             match decode_rollout(&bytes) {
                 Ok((h, payload)) if payload.len() <= 2 * layout.len() => {
@@ -348,63 +571,56 @@ fn report(metrics: &mut MetricsWriter, c: &Carried) -> Result<()> {
         "bridge",
         c.rollouts,
         fields(json!({
-            "rollouts": c.rollouts, "weights": c.weights, "refused": c.refused,
+            "rollouts": c.rollouts, "weights": c.weights, "phi": c.phi, "psi": c.psi, "refused": c.refused,
             "lag_mean": c.lag_sum as f64 / c.rollouts.max(1) as f64, "lag_max": c.lag_max,
         })),
     )?;
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
 fn spoke(
     endpoint: &str,
     name: &str,
     host: &str,
+    cfg: &TrainConfig,
+    spec: &EnvSpec,
     t: &Transport,
     metrics: &mut MetricsWriter,
-    n_params: usize,
     layout: &RolloutLayout,
 ) -> Result<()> {
     let session = open_session(None, Some(endpoint))?;
-    let z = |e: zenoh::Error| anyhow!("zenoh: {e}");
-    let policy_in = session.declare_subscriber(format!("arcrl/{name}/policy")).wait().map_err(z)?;
     let rollouts_out = session
         .declare_publisher(format!("arcrl/{name}/rollouts"))
         .congestion_control(CongestionControl::Block)
         .wait()
-        .map_err(z)?;
-    let weights = t.weights_publisher("arcrl/policy", n_params)?;
+        .map_err(zerr)?;
+    let mut streams = Stream::ALL
+        .iter()
+        .map(|&s| WeightsIn::open(&session, t, name, s, cfg, spec))
+        .collect::<Result<Vec<_>>>()?;
     let policy_ready = t.notifier("arcrl/policy/ready")?;
+    let local = Local {
+        prefix: cfg.pipeline.prefix.clone(),
+        limits: Limits { actors: cfg.pipeline.actors },
+        max_request_states: cfg.repr.max_request_states,
+        policy_ready: Box::new(move || {
+            policy_ready.notify().map(drop).map_err(|e| anyhow!("policy notify: {e:?}"))
+        }),
+    };
     // This host's records and heartbeats, for the run's metrics.jsonl and monitor.
     let metrics_in = t.metrics_subscriber()?;
     let metrics_out = session
         .declare_publisher(format!("arcrl/{name}/metrics/{host}"))
         .congestion_control(CongestionControl::Block)
         .wait()
-        .map_err(z)?;
+        .map_err(zerr)?;
     let rollouts = t.rollout_subscriber()?;
     let mut carried = Carried::default();
-    let mut newest = 0u64;
-    let mut publish = |bytes: &[u8], carried: &mut Carried| -> Result<bool> {
-        let (h, params) = decode_weights(bytes, n_params).map_err(|e| anyhow!("policy from the hub: {e}"))?;
-        if h.version < newest && h.flags & WeightsHeader::FINISHED == 0 {
-            return Ok(false);
-        }
-        newest = h.version;
-        ipc::publish_weights(&weights, &params, h.version, h.flags)?;
-        policy_ready.notify().map_err(|e| anyhow!("policy notify: {e:?}"))?;
-        carried.weights += 1;
-        Ok(h.flags & WeightsHeader::FINISHED != 0)
-    };
-    // A late joiner starts from the newest version instead of waiting for the next one.
+    // A late joiner starts from the newest versions instead of waiting for the next ones.
     let mut finished = false;
-    if let Ok(replies) =
-        session.get(format!("arcrl/{name}/policy/latest")).timeout(Duration::from_secs(5)).wait()
-    {
-        while let Ok(reply) = replies.recv() {
-            if let Ok(sample) = reply.result() {
-                finished |= publish(&sample.payload().to_bytes(), &mut carried)?;
-            }
-        }
+    for stream in &mut streams {
+        finished |= stream.fetch_latest(&session, name, &local, &mut carried)?;
     }
     let mut finished_at = finished.then(Instant::now);
     let mut last_report = Instant::now();
@@ -413,15 +629,15 @@ fn spoke(
         if t.terminating() || finished_at.is_some_and(|f| f.elapsed() > Duration::from_secs(2)) {
             break;
         }
-        while let Some(sample) = policy_in.try_recv().map_err(z)? {
-            if publish(&sample.payload().to_bytes(), &mut carried)? && finished_at.is_none() {
+        for stream in &mut streams {
+            if stream.receive(&local, &mut carried)? && finished_at.is_none() {
                 finished_at = Some(Instant::now());
             }
         }
         while let Some(m) = metrics_in.receive().map_err(|e| anyhow!("metrics receive: {e:?}"))? {
             let mut b = m.user_header().kind.to_le_bytes().to_vec();
             b.extend_from_slice(m.payload());
-            metrics_out.put(b).wait().map_err(z)?;
+            metrics_out.put(b).wait().map_err(zerr)?;
         }
         let mut idle = true;
         while let Some(s) = rollouts.receive().map_err(|e| anyhow!("rollout receive: {e:?}"))? {
@@ -429,7 +645,7 @@ fn spoke(
                 carried.refused += 1;
                 continue;
             }
-            rollouts_out.put(encode_rollout(s.user_header(), s.payload())).wait().map_err(z)?;
+            rollouts_out.put(encode_rollout(s.user_header(), s.payload())).wait().map_err(zerr)?;
             carried.rollouts += 1;
             idle = false;
         }

@@ -9,7 +9,7 @@ use crate::supervisor::{
     role_args, stop_all, Health, Proc, Supervisor, MAX_ACTOR_RESTARTS, MAX_REPSERVER_RESTARTS,
 };
 use anyhow::{anyhow, bail, Context, Result};
-use arcrl_shared::config::{PolicyInput, TrainConfig};
+use arcrl_shared::config::TrainConfig;
 use arcrl_shared::ipc::{Limits, Transport};
 use arcrl_shared::metrics::{fields, MetricsWriter};
 use arcrl_shared::run_dir::RunDir;
@@ -85,9 +85,6 @@ pub fn run(args: JoinArgs) -> Result<()> {
     }
     let reply = ask(&args.endpoint, args.actors, Duration::from_secs(args.timeout_s))?;
     let hub: TrainConfig = toml::from_str(&reply.config).context("the run's config from the hub")?;
-    if hub.policy_input == PolicyInput::Phi {
-        bail!("the run's policy sees φ(s); the bridge does not yet carry φ to other hosts");
-    }
     let mut cfg = hub.clone();
     // This host's own services: its prefix, its actor count; batches shaped as the hub's.
     cfg.pipeline.prefix = args.prefix.clone().unwrap_or_else(unique_prefix);

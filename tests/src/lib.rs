@@ -135,3 +135,60 @@ pub fn exists(pid: i32) -> bool {
     // SAFETY: signal 0 only checks that the pid exists.
     unsafe { libc::kill(pid, 0) == 0 }
 }
+
+/// A malformed rollout a rogue publisher sends, and the words of the learner's refusal.
+pub struct RogueRollout {
+    /// The message's header.
+    pub header: arcrl_shared::ipc::RolloutHeader,
+    /// Its payload.
+    pub payload: Vec<f32>,
+    /// What the learner's `rejected` record's reason must contain.
+    pub refusal: &'static str,
+}
+
+/// One of each malformed rollout the learner must refuse, for a run of `spec` whose actors send
+/// `envs_per_actor` trajectories: wrong schema, a header that disagrees with the payload, another
+/// environment's dimensions, more trajectories than an actor sends, a checksum mismatch, NaN and
+/// infinite values (with matching checksums), a policy version from the future.
+pub fn rogue_rollouts(spec: &arcrl_shared::env::EnvSpec, envs_per_actor: usize) -> Vec<RogueRollout> {
+    use arcrl_shared::ipc::RolloutHeader;
+    use arcrl_shared::rollout::{checksum, RolloutLayout};
+    let good = RolloutLayout::for_spec(spec, 5);
+    let other_env = RolloutLayout { state_dim: spec.state_dim + 1, ..good };
+    let oversized = RolloutLayout::for_spec(spec, envs_per_actor + 1);
+    let make = |layout: RolloutLayout,
+                payload_len: usize,
+                refusal: &'static str,
+                edit: &dyn Fn(&mut RolloutHeader, &mut [f32])| {
+        let mut payload: Vec<f32> = (0..payload_len).map(|i| (i % 7) as f32 * 0.1).collect();
+        let mut header = RolloutHeader::new(99, 0, 0, &layout);
+        header.checksum = checksum(&payload);
+        edit(&mut header, &mut payload);
+        RogueRollout { header, payload, refusal }
+    };
+    let with_value = |v: f32| {
+        move |h: &mut RolloutHeader, p: &mut [f32]| {
+            p[3] = v;
+            h.checksum = checksum(p);
+        }
+    };
+    vec![
+        make(good, good.len(), "schema", &|h, _| h.schema += 1),
+        make(good, good.len() - 1, "header implies", &|_, _| {}),
+        make(other_env, other_env.len(), "does not match environment", &|_, _| {}),
+        make(oversized, oversized.len(), "actors send at most", &|_, _| {}),
+        make(good, good.len(), "checksum", &|_, p| p[0] += 1.0),
+        make(good, good.len(), "is NaN", &with_value(f32::NAN)),
+        make(good, good.len(), "is inf", &with_value(f32::INFINITY)),
+        make(good, good.len(), "from the future", &|h, _| h.policy_version = u64::MAX),
+    ]
+}
+
+/// Waits until the run has `n` learner `rejected` records.
+pub fn wait_for_rejections(run: &TestRun, n: usize) {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while run.records().iter().filter(|r| r.is("learner", "rejected")).count() < n {
+        assert!(Instant::now() < deadline, "message {n} was never refused");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}

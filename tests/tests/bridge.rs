@@ -1,12 +1,14 @@
 //! One run across two "hosts": two process trees with different iceoryx2 prefixes (so they share
 //! no memory), connected only by Zenoh over loopback TCP (`arcrl up --listen` and `arcrl join`).
 
+use arcrl_deploy::bridge::{encode_rollout, open_session, ROLLOUT_HEADER_BYTES};
 use arcrl_shared::metrics::{read_records, Record};
 use arcrl_shared::run_dir::RunDir;
-use arcrl_tests::{arcrl, finish, learner_iterations, sigkill, TestRun};
+use arcrl_tests::{arcrl, finish, learner_iterations, rogue_rollouts, sigkill, wait_for_rejections, TestRun};
 use std::collections::HashMap;
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
+use zenoh::Wait;
 
 /// A loopback endpoint with a port that was free a moment ago.
 fn free_endpoint() -> String {
@@ -16,12 +18,16 @@ fn free_endpoint() -> String {
 
 /// `arcrl join <endpoint> --actors 1` into `remote`'s directory, on `remote`'s prefix.
 fn join(endpoint: &str, remote: &TestRun) -> Child {
-    arcrl()
-        .args(["join", endpoint, "--actors", "1", "--quiet", "--prefix", &remote.prefix, "--run-dir"])
+    join_command(endpoint, remote).args(["--prefix", &remote.prefix]).spawn().expect("starting arcrl join")
+}
+
+/// `arcrl join <endpoint> --actors 1` into `remote`'s directory, not yet started.
+fn join_command(endpoint: &str, remote: &TestRun) -> std::process::Command {
+    let mut c = arcrl();
+    c.args(["join", endpoint, "--actors", "1", "--quiet", "--run-dir"])
         .arg(remote.path())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("starting arcrl join")
+        .stderr(Stdio::piped());
+    c
 }
 
 /// Mean of the last three evaluations.
@@ -52,6 +58,43 @@ fn remote_batches_used(hub: &[Record], remote: &[Record]) -> usize {
     used
 }
 
+/// A Zenoh peer that is not a bridge of the run publishes malformed messages on the run's rollout
+/// key: three the hub cannot decode or that exceed any batch, then each of [`rogue_rollouts`] one
+/// at a time (the hub passes them on; the learner must refuse them). Returns both counts.
+fn send_rogue_rollouts(endpoint: &str, hub: &TestRun) -> (usize, usize) {
+    let cfg = arcrl_shared::config::load("nav2d-wall", &SETS.map(String::from)).unwrap();
+    let spec = arcrl_shared::env::make_env(&cfg.env, &cfg.env_config).unwrap().spec().clone();
+    let session = open_session(None, Some(endpoint)).unwrap();
+    let key = format!("arcrl/{}/rollouts", hub.prefix);
+    let rogue = session.declare_publisher(key).wait().unwrap();
+    let rogues = rogue_rollouts(&spec, cfg.envs_per_actor());
+    let first = &rogues[0];
+    let whole = encode_rollout(&first.header, &first.payload);
+    let batch = arcrl_shared::rollout::RolloutLayout::for_spec(&spec, cfg.envs_per_actor()).len();
+    let undecodable = [
+        whole[..ROLLOUT_HEADER_BYTES - 1].to_vec(),
+        whole[..ROLLOUT_HEADER_BYTES + 3].to_vec(),
+        encode_rollout(&first.header, &vec![0.0; 2 * batch + 1]),
+    ];
+    for bytes in &undecodable {
+        rogue.put(bytes.clone()).wait().unwrap();
+    }
+    for (i, r) in rogues.iter().enumerate() {
+        rogue.put(encode_rollout(&r.header, &r.payload)).wait().unwrap();
+        wait_for_rejections(hub, i + 1);
+    }
+    let reasons: Vec<String> = hub
+        .records()
+        .iter()
+        .filter(|r| r.is("learner", "rejected"))
+        .filter_map(|r| r.str("reason").map(String::from))
+        .collect();
+    for (reason, r) in reasons.iter().zip(&rogues) {
+        assert!(reason.contains(r.refusal), "expected a refusal for `{}`, got `{reason}`", r.refusal);
+    }
+    (undecodable.len(), rogues.len())
+}
+
 /// One local actor of half an iteration's trajectories, one batch per policy version: every
 /// iteration needs a batch from the other host too.
 /// The GCP objective and seed whose final success the actor-kill fault test calibrated (spread
@@ -76,9 +119,22 @@ fn a_run_across_two_hosts_learns_like_one_and_uses_the_remote_actors_batches_int
     let remote = TestRun::new("remote");
     let up = hub.up("nav2d-wall", &SETS, &["--verify-zero-copy", "--listen", &endpoint]);
     let joined = join(&endpoint, &remote);
+    hub.wait_for_iteration(2);
+    let (hub_refused, learner_refused) = send_rogue_rollouts(&endpoint, &hub);
     finish(up);
     finish(joined);
     let (recs, remote_recs) = (hub.records(), read_records(&RunDir::new(remote.path()).metrics()));
+    // Every rogue message was refused: the hub's bridge counted those it could not decode or
+    // that exceed any batch, the learner recorded each of the others with its reason.
+    let hub_bridge = recs.iter().rfind(|r| r.is("bridge", "bridge")).expect("the hub's bridge record");
+    assert_eq!(hub_bridge.u64("refused"), Some(hub_refused as u64), "{hub_bridge:?}");
+    let rejected = recs.iter().filter(|r| r.is("learner", "rejected")).count();
+    assert_eq!(rejected, learner_refused, "learner refusals");
+    eprintln!(
+        "rogue Zenoh publisher: {} messages tried, {hub_refused} refused by the hub, {learner_refused} by the \
+         learner, 0 accepted",
+        hub_refused + learner_refused
+    );
     let used = remote_batches_used(&recs, &remote_recs);
     // The remote actor's records reached the run's own metrics.jsonl, as `<host>/actor-1`.
     let batches = |rs: &[Record], remote_name: bool| {
@@ -113,8 +169,10 @@ fn losing_the_remote_host_or_its_bridge_leaves_the_learner_training_and_the_host
     let mut sets = SETS.to_vec();
     sets.push("iterations=200");
     let up = hub.up("nav2d-wall", &sets, &["--verify-zero-copy", "--listen", &endpoint]);
+    // This host's prefix is `arcrl join`'s own (`arcrl<pid>x…`), as on a real host: the files
+    // a killed tree leaves are then recognisably those of a dead run.
     let first = TestRun::new("r1");
-    let mut joined = join(&endpoint, &first);
+    let mut joined = join_command(&endpoint, &first).spawn().expect("starting arcrl join");
     let remote_used =
         |r: &TestRun| remote_batches_used(&hub.records(), &read_records(&RunDir::new(r.path()).metrics()));
     let wait_for = |what: &str, ok: &dyn Fn() -> bool| {
@@ -159,10 +217,105 @@ fn losing_the_remote_host_or_its_bridge_leaves_the_learner_training_and_the_host
     assert!(used_after >= 5, "only {used_after} batches from the rejoined host");
     hub.assert_no_leftovers();
     second.assert_no_leftovers();
-    // The killed `arcrl join` did not live to remove its node-counter segment (as a killed
-    // `arcrl up`; the next run of this user removes those of `arcrl<pid>x…` prefixes).
-    for f in first.leftover_files() {
-        assert!(f.to_string_lossy().ends_with("global_mgmt"), "left behind: {}", f.display());
-        let _ = std::fs::remove_file(f);
+    // The killed `arcrl join` did not live to remove its files; the next `arcrl join` (or
+    // `arcrl up`) of this user removed them, as those of a dead run.
+    let first_prefix =
+        arcrl_shared::config::load(&RunDir::new(first.path()).config().display().to_string(), &[])
+            .unwrap()
+            .pipeline
+            .prefix;
+    assert!(first_prefix.starts_with("arcrl"), "{first_prefix}");
+    let left = arcrl_deploy::shm::leftover_files(&first_prefix);
+    assert!(left.is_empty(), "the killed host's files are still there: {left:?}");
+}
+
+/// Queries `client` until it answers, for up to a minute.
+fn query_until_served(
+    client: &mut arcrl_shared::phi::PhiClient,
+    rows: &[f32],
+) -> arcrl_shared::phi::Embeddings {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        match client.query(rows, Duration::from_millis(500)) {
+            Ok(e) => return e,
+            Err(e) => assert!(Instant::now() < deadline, "no answer: {e}"),
+        }
     }
+}
+
+#[test]
+fn a_joined_host_serves_phi_and_psi_from_its_own_replica_of_the_runs_newest_version() {
+    use arcrl_shared::ipc::{Limits, PhiStatus, Transport};
+    use arcrl_shared::phi::{PhiClient, PhiError};
+    use arcrl_shared::repr::ReprConfig;
+    let endpoint = free_endpoint();
+    let hub = TestRun::new("hub3");
+    let remote = TestRun::new("r3");
+    let sets = [
+        "iterations=40",
+        "eval_every=0",
+        "seed=1",
+        "pipeline.actors=1",
+        "repr.refit_min_new_trajectories=200",
+        "repr.steps_per_refit=200",
+        "repr.refit_max_steps=0",
+    ];
+    let up = hub.up("nav2d-wall", &sets, &["--listen", &endpoint]);
+    let joined = join(&endpoint, &remote);
+    let repr = ReprConfig::default();
+    let (t_hub, t_remote) = (
+        Transport::new(&hub.prefix, "test-client", Limits { actors: 1 }).unwrap(),
+        Transport::new(&remote.prefix, "test-client", Limits { actors: 1 }).unwrap(),
+    );
+    let states = [0.1, -0.2, 0.5, 0.5, -0.7, 0.3];
+    let latents = [0.0, 0.0, 0.5, -0.5];
+    for (what, rows, hub_client, remote_client) in [
+        (
+            "φ",
+            &states[..],
+            PhiClient::new(&t_hub, 2, &repr).unwrap(),
+            PhiClient::new(&t_remote, 2, &repr).unwrap(),
+        ),
+        (
+            "ψ",
+            &latents[..],
+            PhiClient::decoder(&t_hub, 2, &repr).unwrap(),
+            PhiClient::decoder(&t_remote, 2, &repr).unwrap(),
+        ),
+    ] {
+        let (mut hub_client, mut remote_client) = (hub_client, remote_client);
+        // The same refitted version answers the same on both hosts, bit for bit.
+        let deadline = Instant::now() + Duration::from_secs(120);
+        let version = loop {
+            let here = query_until_served(&mut hub_client, rows);
+            let there = query_until_served(&mut remote_client, rows);
+            if here.version == there.version && here.version > 0 {
+                assert_eq!(here, there, "{what} on the joined host against the learner's host");
+                break here.version;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "{what}: versions {} and {} never met",
+                here.version,
+                there.version
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        // The replica refuses bad requests as the server does, and goes on serving.
+        match remote_client.query_raw(3, &[0.0; 6], Duration::from_secs(5)) {
+            Err(PhiError::Refused { status: PhiStatus::WrongDimension, .. }) => {}
+            other => panic!("{what} replica answered a request of dimension 3 with {other:?}"),
+        }
+        assert!(remote_client.query(rows, Duration::from_secs(5)).is_ok());
+        eprintln!("{what}: version {version} served alike on both hosts");
+    }
+    finish(up);
+    finish(joined);
+    // The joined host received φ and ψ versions over the bridge.
+    let recs = read_records(&RunDir::new(remote.path()).metrics());
+    let spoke = recs.iter().rfind(|r| r.is("bridge", "bridge")).expect("the spoke's bridge record");
+    assert!(spoke.u64("phi").unwrap() >= 1 && spoke.u64("psi").unwrap() >= 1, "{spoke:?}");
+    drop((t_hub, t_remote));
+    hub.assert_no_leftovers();
+    remote.assert_no_leftovers();
 }

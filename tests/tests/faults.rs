@@ -2,7 +2,9 @@
 //! stopped and resumed, and the shared memory of a run readable by its user only.
 
 use arcrl_shared::metrics::Record;
-use arcrl_tests::{arcrl, exists, finish, learner_iterations, sigkill, TestRun};
+use arcrl_tests::{
+    arcrl, exists, finish, learner_iterations, rogue_rollouts, sigkill, wait_for_rejections, TestRun,
+};
 use std::collections::HashMap;
 use std::os::unix::fs::PermissionsExt;
 use std::time::{Duration, Instant};
@@ -293,8 +295,7 @@ fn ctrl_c_stops_the_run_saying_where_and_how_to_resume() {
 
 #[test]
 fn a_rogue_publishers_malformed_rollouts_are_each_rejected_and_counted_and_the_run_learns_on() {
-    use arcrl_shared::ipc::{Limits, RolloutHeader, Transport};
-    use arcrl_shared::rollout::{checksum, RolloutLayout};
+    use arcrl_shared::ipc::{Limits, Transport};
     let run = TestRun::new("rogue");
     let mut sets = NAV.to_vec();
     sets.push("iterations=40");
@@ -307,63 +308,26 @@ fn a_rogue_publishers_malformed_rollouts_are_each_rejected_and_counted_and_the_r
     let t = Transport::new(&run.prefix, "rogue", Limits { actors: cfg.pipeline.actors }).unwrap();
     let publisher = t.rollout_publisher(1 << 16).unwrap();
     let ready = t.notifier("arcrl/rollouts/ready").unwrap();
-    let good = RolloutLayout::for_spec(&spec, 5);
-    let rejected = || run.records().iter().filter(|r| r.is("learner", "rejected")).count();
-    let sent = std::cell::Cell::new(0);
+    let rogues = rogue_rollouts(&spec, cfg.envs_per_actor());
     // One at a time: the rollout buffer holds 4 batches, and what waits longer than the
     // back-pressure timeout while the learner updates is dropped by the transport, not refused.
-    let send = |layout: RolloutLayout, payload_len: usize, edit: &dyn Fn(&mut RolloutHeader, &mut [f32])| {
-        let mut payload: Vec<f32> = (0..payload_len).map(|i| (i % 7) as f32 * 0.1).collect();
-        let mut h = RolloutHeader::new(99, 0, 0, &layout);
-        h.checksum = checksum(&payload);
-        edit(&mut h, &mut payload);
-        let sample = publisher.loan_slice_uninit(payload.len()).unwrap();
-        let mut sample = sample.write_from_fn(|i| payload[i]);
-        *sample.user_header_mut() = h;
+    for (i, rogue) in rogues.iter().enumerate() {
+        let sample = publisher.loan_slice_uninit(rogue.payload.len()).unwrap();
+        let mut sample = sample.write_from_slice(&rogue.payload);
+        *sample.user_header_mut() = rogue.header;
         sample.send().unwrap();
         ready.notify().unwrap();
-        sent.set(sent.get() + 1);
-        let deadline = Instant::now() + Duration::from_secs(60);
-        while rejected() < sent.get() {
-            assert!(Instant::now() < deadline, "message {} was never refused", sent.get());
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    };
-    let other_env = RolloutLayout { state_dim: spec.state_dim + 1, ..good };
-    let oversized = RolloutLayout::for_spec(&spec, cfg.envs_per_actor() + 1);
-    let with_value = |v: f32| {
-        move |h: &mut RolloutHeader, p: &mut [f32]| {
-            p[3] = v;
-            h.checksum = checksum(p);
-        }
-    };
-    send(good, good.len(), &|h, _| h.schema += 1);
-    send(good, good.len() - 1, &|_, _| {});
-    send(other_env, other_env.len(), &|_, _| {});
-    send(oversized, oversized.len(), &|_, _| {});
-    send(good, good.len(), &|_, p| p[0] += 1.0);
-    send(good, good.len(), &with_value(f32::NAN));
-    send(good, good.len(), &with_value(f32::INFINITY));
-    send(good, good.len(), &|h, _| h.policy_version = u64::MAX);
-    let tried = sent.get();
+        wait_for_rejections(&run, i + 1);
+    }
+    let tried = rogues.len();
     drop((publisher, ready, t)); // the rogue leaves before the run ends and cleans up
     finish(child);
 
     let recs = run.records();
     let reasons: Vec<&str> =
         recs.iter().filter(|r| r.is("learner", "rejected")).filter_map(|r| r.str("reason")).collect();
-    let expected = [
-        "schema",
-        "header implies",
-        "does not match environment",
-        "actors send at most",
-        "checksum",
-        "is NaN",
-        "is inf",
-        "from the future",
-    ];
-    for (reason, want) in reasons.iter().zip(expected) {
-        assert!(reason.contains(want), "expected a refusal for `{want}`, got `{reason}`");
+    for (reason, rogue) in reasons.iter().zip(&rogues) {
+        assert!(reason.contains(rogue.refusal), "expected a refusal for `{}`, got `{reason}`", rogue.refusal);
     }
     assert_eq!(reasons.len(), tried, "{reasons:#?}");
     let its = learner_iterations(&recs);
