@@ -35,6 +35,7 @@ use arcrl_shared::repr::{phi_network, psi_network};
 use arcrl_shared::rollout::RolloutLayout;
 use clap::Args;
 use serde_json::json;
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::qos::CongestionControl;
@@ -56,6 +57,9 @@ pub struct BridgeArgs {
     /// A spoke's name in the run's records: its processes appear there as `<name>/<process>`.
     #[arg(long, default_value = "remote")]
     pub host_name: String,
+    /// A spoke's TLS and user/password (a hub's come from the config's `pipeline`).
+    #[command(flatten)]
+    pub security: JoinSecurity,
 }
 
 /// Bytes of a [`RolloutHeader`] on the wire.
@@ -149,13 +153,120 @@ pub fn decode_weights(bytes: &[u8], expected: usize) -> Result<(WeightsHeader, V
     Ok((h, params))
 }
 
-/// A Zenoh session of a run: peer mode, no multicast scouting, and either listening on
-/// `listen` or connecting to `connect` (retrying while the other side is away).
-pub fn open_session(listen: Option<&str>, connect: Option<&str>) -> Result<zenoh::Session> {
+/// How a run's Zenoh link is secured; all empty = plain TCP, no authentication.
+#[derive(Debug, Clone, Default)]
+pub struct LinkSecurity {
+    /// Hub of a `tls/` endpoint: PEM files of its certificate and private key.
+    pub certificate: Option<PathBuf>,
+    /// See [`LinkSecurity::certificate`].
+    pub private_key: Option<PathBuf>,
+    /// Spoke of a `tls/` endpoint: PEM file of the CA that signed the hub's certificate.
+    pub root_ca: Option<PathBuf>,
+    /// Hub: a file of `user:password` lines, who may join.
+    pub dictionary: Option<PathBuf>,
+    /// Spoke: the user and password it joins as.
+    pub credentials: Option<(String, String)>,
+}
+
+impl LinkSecurity {
+    /// A hub's, from the run's `pipeline` config.
+    pub fn of_hub(p: &arcrl_shared::config::PipelineConfig) -> Self {
+        let path = |s: &str| (!s.is_empty()).then(|| PathBuf::from(s));
+        Self {
+            certificate: path(&p.tls_certificate),
+            private_key: path(&p.tls_private_key),
+            dictionary: path(&p.auth_dictionary),
+            ..Self::default()
+        }
+    }
+
+    fn apply(&self, c: &mut zenoh::Config) -> Result<()> {
+        let files = [
+            ("transport/link/tls/listen_certificate", &self.certificate),
+            ("transport/link/tls/listen_private_key", &self.private_key),
+            ("transport/link/tls/root_ca_certificate", &self.root_ca),
+            ("transport/auth/usrpwd/dictionary_file", &self.dictionary),
+        ];
+        for (key, file) in files {
+            if let Some(f) = file {
+                if !f.is_file() {
+                    bail!("{} (for zenoh's {key}) is not a readable file", f.display());
+                }
+                set(c, key, serde_json::to_string(&f.display().to_string())?)?;
+            }
+        }
+        if let Some((user, password)) = &self.credentials {
+            set(c, "transport/auth/usrpwd/user", serde_json::to_string(user)?)?;
+            set(c, "transport/auth/usrpwd/password", serde_json::to_string(password)?)?;
+        }
+        Ok(())
+    }
+}
+
+/// How `arcrl join` (and the spoke bridge it starts) authenticates to a secured hub.
+#[derive(Args, Debug, Clone, Default)]
+pub struct JoinSecurity {
+    /// For a `tls/` endpoint: PEM file of the certificate authority that signed the hub's
+    /// certificate (`pipeline.tls_certificate`); the hub's certificate must name its address.
+    #[arg(long, value_name = "PEM")]
+    pub tls_root_ca: Option<PathBuf>,
+    /// Join as this user of the hub's `pipeline.auth_dictionary`.
+    #[arg(long, requires = "password_file")]
+    pub user: Option<String>,
+    /// File whose first line is the password of `--user` (a file, so that `ps` does not show it).
+    #[arg(long, value_name = "FILE", requires = "user")]
+    pub password_file: Option<PathBuf>,
+}
+
+impl JoinSecurity {
+    /// The link security these flags ask for, the password read from its file.
+    pub fn link(&self, endpoint: &str) -> Result<LinkSecurity> {
+        if endpoint.starts_with("tls/") != self.tls_root_ca.is_some() {
+            bail!("--tls-root-ca goes with a `tls/` endpoint and only with one (endpoint `{endpoint}`)");
+        }
+        let credentials = match (&self.user, &self.password_file) {
+            (Some(user), Some(file)) => {
+                let text = std::fs::read_to_string(file)
+                    .with_context(|| format!("reading the password file {}", file.display()))?;
+                let password = text.lines().next().unwrap_or("").trim().to_string();
+                if password.is_empty() {
+                    bail!("the password file {} is empty", file.display());
+                }
+                Some((user.clone(), password))
+            }
+            _ => None,
+        };
+        Ok(LinkSecurity { root_ca: self.tls_root_ca.clone(), credentials, ..LinkSecurity::default() })
+    }
+
+    /// The same flags, to pass on to a spoke bridge.
+    pub fn args(&self) -> Vec<String> {
+        let mut a = Vec::new();
+        let mut flag = |name: &str, v: String| a.extend([name.to_string(), v]);
+        if let Some(ca) = &self.tls_root_ca {
+            flag("--tls-root-ca", ca.display().to_string());
+        }
+        if let (Some(user), Some(file)) = (&self.user, &self.password_file) {
+            flag("--user", user.clone());
+            flag("--password-file", file.display().to_string());
+        }
+        a
+    }
+}
+
+fn set(c: &mut zenoh::Config, k: &str, v: String) -> Result<()> {
+    c.insert_json5(k, &v).map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))
+}
+
+/// A Zenoh session of a run: peer mode, no multicast scouting, secured as `security` says, and
+/// either listening on `listen` or connecting to `connect` (retrying while the other side is away).
+pub fn open_session(
+    listen: Option<&str>,
+    connect: Option<&str>,
+    security: &LinkSecurity,
+) -> Result<zenoh::Session> {
     let mut c = zenoh::Config::default();
-    let set = |c: &mut zenoh::Config, k: &str, v: String| {
-        c.insert_json5(k, &v).map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))
-    };
+    security.apply(&mut c)?;
     set(&mut c, "mode", "\"peer\"".into())?;
     set(&mut c, "scouting/multicast/enabled", "false".into())?;
     set(&mut c, "listen/endpoints", serde_json::to_string(&listen.into_iter().collect::<Vec<_>>())?)?;
@@ -429,7 +540,9 @@ pub fn run(args: BridgeArgs) -> Result<()> {
         None => hub(&cfg, &spec, &t, &mut metrics, &layout),
         Some(endpoint) => {
             let name = args.run_name.as_deref().expect("clap requires --run with --connect");
-            spoke(endpoint, name, &args.host_name, &cfg, &spec, &t, &mut metrics, &layout)
+            let security = args.security.link(endpoint)?;
+            let session = open_session(None, Some(endpoint), &security)?;
+            spoke(&session, name, &args.host_name, &cfg, &spec, &t, &mut metrics, &layout)
         }
     }
 }
@@ -445,7 +558,7 @@ fn hub(
         bail!("the hub bridge needs `pipeline.listen` (the endpoint joining hosts connect to)");
     }
     let name = run_name(cfg);
-    let session = open_session(Some(&cfg.pipeline.listen), None)?;
+    let session = open_session(Some(&cfg.pipeline.listen), None, &LinkSecurity::of_hub(&cfg.pipeline))?;
     let mut streams = Stream::ALL
         .iter()
         .map(|&s| WeightsOut::open(&session, t, &name, s, s.n_params(cfg, spec)))
@@ -463,7 +576,13 @@ fn hub(
         .map_err(zerr)?;
     let publisher = t.rollout_publisher(layout.len())?;
     let ready = t.notifier("arcrl/rollouts/ready")?;
-    let config_toml = toml::to_string(cfg)?;
+    // Joiners get the run's config without this host's security files (their paths are not
+    // theirs to know, nor of use to them).
+    let mut shared = cfg.clone();
+    shared.pipeline.tls_certificate.clear();
+    shared.pipeline.tls_private_key.clear();
+    shared.pipeline.auth_dictionary.clear();
+    let config_toml = toml::to_string(&shared)?;
     let mut next_actor_id = cfg.pipeline.actors as u32;
     let mut newest_version = 0u64;
     let mut carried = Carried::default();
@@ -580,7 +699,7 @@ fn report(metrics: &mut MetricsWriter, c: &Carried) -> Result<()> {
 
 #[allow(clippy::too_many_arguments)]
 fn spoke(
-    endpoint: &str,
+    session: &zenoh::Session,
     name: &str,
     host: &str,
     cfg: &TrainConfig,
@@ -589,7 +708,6 @@ fn spoke(
     metrics: &mut MetricsWriter,
     layout: &RolloutLayout,
 ) -> Result<()> {
-    let session = open_session(None, Some(endpoint))?;
     let rollouts_out = session
         .declare_publisher(format!("arcrl/{name}/rollouts"))
         .congestion_control(CongestionControl::Block)
@@ -597,7 +715,7 @@ fn spoke(
         .map_err(zerr)?;
     let mut streams = Stream::ALL
         .iter()
-        .map(|&s| WeightsIn::open(&session, t, name, s, cfg, spec))
+        .map(|&s| WeightsIn::open(session, t, name, s, cfg, spec))
         .collect::<Result<Vec<_>>>()?;
     let policy_ready = t.notifier("arcrl/policy/ready")?;
     let local = Local {
@@ -616,11 +734,12 @@ fn spoke(
         .wait()
         .map_err(zerr)?;
     let rollouts = t.rollout_subscriber()?;
+    let waiter = ipc::Waiter::new(t.listener("arcrl/rollouts/ready")?)?;
     let mut carried = Carried::default();
     // A late joiner starts from the newest versions instead of waiting for the next ones.
     let mut finished = false;
     for stream in &mut streams {
-        finished |= stream.fetch_latest(&session, name, &local, &mut carried)?;
+        finished |= stream.fetch_latest(session, name, &local, &mut carried)?;
     }
     let mut finished_at = finished.then(Instant::now);
     let mut last_report = Instant::now();
@@ -650,7 +769,10 @@ fn spoke(
             idle = false;
         }
         if idle {
-            std::thread::sleep(Duration::from_millis(2));
+            // Until an actor's batch (its notification) or the next look at the other streams.
+            if waiter.wait(Duration::from_millis(2))? == ipc::Wake::Terminate {
+                break;
+            }
         }
         if last_report.elapsed() > Duration::from_secs(5) {
             report(metrics, &carried)?;

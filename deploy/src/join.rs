@@ -3,7 +3,7 @@
 //! actor ids, then starts and supervises a spoke bridge and N actors on this host's own iceoryx2
 //! prefix (see [`crate::bridge`]); it ends when the run's learner finishes.
 
-use crate::bridge::{open_session, JoinReply};
+use crate::bridge::{open_session, JoinReply, JoinSecurity, LinkSecurity};
 use crate::shm::{self, unique_prefix};
 use crate::supervisor::{
     role_args, stop_all, Health, Proc, Supervisor, MAX_ACTOR_RESTARTS, MAX_REPSERVER_RESTARTS,
@@ -42,11 +42,14 @@ pub struct JoinArgs {
     /// Print nothing but errors.
     #[arg(long)]
     pub quiet: bool,
+    /// TLS and user/password of a secured run.
+    #[command(flatten)]
+    pub security: JoinSecurity,
 }
 
 /// Asks the hub at `endpoint` for the run, retrying until `timeout`.
-fn ask(endpoint: &str, actors: usize, timeout: Duration) -> Result<JoinReply> {
-    let session = open_session(None, Some(endpoint))?;
+fn ask(endpoint: &str, security: &LinkSecurity, actors: usize, timeout: Duration) -> Result<JoinReply> {
+    let session = open_session(None, Some(endpoint), security)?;
     let deadline = Instant::now() + timeout;
     let mut refusal = None;
     while Instant::now() < deadline {
@@ -70,20 +73,26 @@ fn ask(endpoint: &str, actors: usize, timeout: Duration) -> Result<JoinReply> {
         }
         std::thread::sleep(Duration::from_millis(200));
     }
+    let secured = if endpoint.starts_with("tls/") || security.credentials.is_some() {
+        ", and does it accept this host's CA and user/password?"
+    } else {
+        "?"
+    };
     bail!(
-        "no arcrl run answered at {endpoint} within {timeout:?} (is `arcrl up --listen {endpoint}` running?)"
+        "no arcrl run answered at {endpoint} within {timeout:?} (is `arcrl up --listen {endpoint}` running{secured})"
     )
 }
 
 /// Runs `arcrl join` until the run's learner finishes, the hub is gone for good, or Ctrl-C.
 pub fn run(args: JoinArgs) -> Result<()> {
-    if !args.endpoint.starts_with("tcp/") {
-        bail!("the endpoint `{}` is not `tcp/<ip>:<port>`", args.endpoint);
+    if !args.endpoint.starts_with("tcp/") && !args.endpoint.starts_with("tls/") {
+        bail!("the endpoint `{}` is not `tcp/<ip>:<port>` or `tls/<ip>:<port>`", args.endpoint);
     }
+    let security = args.security.link(&args.endpoint)?;
     if args.actors == 0 {
         bail!("--actors must be at least 1");
     }
-    let reply = ask(&args.endpoint, args.actors, Duration::from_secs(args.timeout_s))?;
+    let reply = ask(&args.endpoint, &security, args.actors, Duration::from_secs(args.timeout_s))?;
     let hub: TrainConfig = toml::from_str(&reply.config).context("the run's config from the hub")?;
     let mut cfg = hub.clone();
     // This host's own services: its prefix, its actor count; batches shaped as the hub's.
@@ -126,6 +135,7 @@ pub fn run(args: JoinArgs) -> Result<()> {
         let mut a = role("bridge");
         a.extend(["--connect".into(), args.endpoint.clone(), "--run".into(), reply.run.clone()]);
         a.extend(["--host-name".into(), host_name.clone()]);
+        a.extend(args.security.args());
         a
     });
     bridge.spawn(&mut sup)?;

@@ -64,7 +64,7 @@ fn remote_batches_used(hub: &[Record], remote: &[Record]) -> usize {
 fn send_rogue_rollouts(endpoint: &str, hub: &TestRun) -> (usize, usize) {
     let cfg = arcrl_shared::config::load("nav2d-wall", &SETS.map(String::from)).unwrap();
     let spec = arcrl_shared::env::make_env(&cfg.env, &cfg.env_config).unwrap().spec().clone();
-    let session = open_session(None, Some(endpoint)).unwrap();
+    let session = open_session(None, Some(endpoint), &Default::default()).unwrap();
     let key = format!("arcrl/{}/rollouts", hub.prefix);
     let rogue = session.declare_publisher(key).wait().unwrap();
     let rogues = rogue_rollouts(&spec, cfg.envs_per_actor());
@@ -244,14 +244,26 @@ fn query_until_served(
 }
 
 #[test]
-fn a_joined_host_serves_phi_and_psi_from_its_own_replica_of_the_runs_newest_version() {
+fn a_host_joined_over_tls_with_a_password_serves_phi_and_psi_from_its_own_replica() {
     use arcrl_shared::ipc::{Limits, PhiStatus, Transport};
     use arcrl_shared::phi::{PhiClient, PhiError};
     use arcrl_shared::repr::ReprConfig;
-    let endpoint = free_endpoint();
+    // Over TLS, with a password: the hub's certificate, key and user list are the run's config;
+    // the joining host brings the CA and its password file.
+    let endpoint = free_endpoint().replace("tcp/", "tls/");
     let hub = TestRun::new("hub3");
     let remote = TestRun::new("r3");
-    let sets = [
+    let secrets = tempfile::tempdir().unwrap();
+    let (ca, cert, key) = tls_files(secrets.path(), "hub3");
+    let (users, password) = (secrets.path().join("users"), secrets.path().join("password"));
+    std::fs::write(&users, "actors:3x4mpl3\n").unwrap();
+    std::fs::write(&password, "3x4mpl3\n").unwrap();
+    let files = [
+        format!("pipeline.tls_certificate=\"{cert}\""),
+        format!("pipeline.tls_private_key=\"{key}\""),
+        format!("pipeline.auth_dictionary=\"{}\"", users.display()),
+    ];
+    let mut sets = vec![
         "iterations=40",
         "eval_every=0",
         "seed=1",
@@ -260,8 +272,13 @@ fn a_joined_host_serves_phi_and_psi_from_its_own_replica_of_the_runs_newest_vers
         "repr.steps_per_refit=200",
         "repr.refit_max_steps=0",
     ];
+    sets.extend(files.iter().map(String::as_str));
     let up = hub.up("nav2d-wall", &sets, &["--listen", &endpoint]);
-    let joined = join(&endpoint, &remote);
+    let joined = join_command(&endpoint, &remote)
+        .args(["--prefix", &remote.prefix, "--tls-root-ca", &ca, "--user", "actors", "--password-file"])
+        .arg(&password)
+        .spawn()
+        .expect("starting arcrl join");
     let repr = ReprConfig::default();
     let (t_hub, t_remote) = (
         Transport::new(&hub.prefix, "test-client", Limits { actors: 1 }).unwrap(),
@@ -318,4 +335,109 @@ fn a_joined_host_serves_phi_and_psi_from_its_own_replica_of_the_runs_newest_vers
     drop((t_hub, t_remote));
     hub.assert_no_leftovers();
     remote.assert_no_leftovers();
+}
+
+/// A certificate authority and a hub certificate for 127.0.0.1 signed by it, made with the
+/// `openssl` command into `dir`: (CA, certificate, private key).
+fn tls_files(dir: &std::path::Path, name: &str) -> (String, String, String) {
+    let p = |f: &str| dir.join(format!("{name}-{f}")).display().to_string();
+    let (ca_key, ca, key, csr, cert, ext) =
+        (p("ca.key"), p("ca.pem"), p("hub.key"), p("hub.csr"), p("hub.pem"), p("ext"));
+    std::fs::write(&ext, "subjectAltName=IP:127.0.0.1\n").unwrap();
+    let ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"];
+    let steps: [Vec<&str>; 3] = [
+        [
+            &["req", "-x509"][..],
+            &ec,
+            &["-keyout", &ca_key, "-out", &ca, "-days", "2", "-subj", "/CN=arcrl test CA"],
+        ]
+        .concat(),
+        [&["req"][..], &ec, &["-keyout", &key, "-out", &csr, "-subj", "/CN=127.0.0.1"]].concat(),
+        vec![
+            "x509",
+            "-req",
+            "-in",
+            &csr,
+            "-CA",
+            &ca,
+            "-CAkey",
+            &ca_key,
+            "-CAcreateserial",
+            "-out",
+            &cert,
+            "-days",
+            "2",
+            "-extfile",
+            &ext,
+        ],
+    ];
+    for args in steps {
+        let out = std::process::Command::new("openssl").args(&args).output().expect("the openssl command");
+        assert!(out.status.success(), "openssl {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    (ca, cert, key)
+}
+
+#[test]
+fn a_secured_hub_admits_only_hosts_with_its_ca_and_a_listed_password() {
+    use arcrl_deploy::bridge::LinkSecurity;
+    use std::path::PathBuf;
+    let dir = tempfile::tempdir().unwrap();
+    let (ca, cert, key) = tls_files(dir.path(), "a");
+    let (other_ca, _, _) = tls_files(dir.path(), "b");
+    let users = dir.path().join("users");
+    std::fs::write(&users, "alice:s3cret\nbob:hunter2\n").unwrap();
+    let endpoint = free_endpoint().replace("tcp/", "tls/");
+    let hub = open_session(
+        Some(&endpoint),
+        None,
+        &LinkSecurity {
+            certificate: Some(cert.into()),
+            private_key: Some(key.into()),
+            dictionary: Some(users),
+            ..LinkSecurity::default()
+        },
+    )
+    .unwrap();
+    let welcome = hub.declare_queryable("arcrl/secured/join").wait().unwrap();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let answering = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                if let Ok(Some(q)) = welcome.recv_timeout(Duration::from_millis(50)) {
+                    q.reply(q.key_expr().clone(), b"welcome".to_vec()).wait().unwrap();
+                }
+            }
+        })
+    };
+    // Whether a host secured so gets an answer from the hub within `within`.
+    let admitted = |root_ca: &str, user: &str, password: &str, within: Duration| {
+        let security = LinkSecurity {
+            root_ca: Some(PathBuf::from(root_ca)),
+            credentials: (!user.is_empty()).then(|| (user.to_string(), password.to_string())),
+            ..LinkSecurity::default()
+        };
+        let session = open_session(None, Some(&endpoint), &security).unwrap();
+        let deadline = Instant::now() + within;
+        while Instant::now() < deadline {
+            let replies =
+                session.get("arcrl/secured/join").timeout(Duration::from_millis(500)).wait().unwrap();
+            if replies.recv().is_ok_and(|r| r.result().is_ok()) {
+                return true;
+            }
+        }
+        false
+    };
+    assert!(
+        admitted(&ca, "alice", "s3cret", Duration::from_secs(20)),
+        "a listed user with the CA was refused"
+    );
+    let refused = Duration::from_secs(4);
+    assert!(!admitted(&ca, "alice", "wrong", refused), "a wrong password was admitted");
+    assert!(!admitted(&ca, "", "", refused), "a host without a password was admitted");
+    assert!(!admitted(&other_ca, "bob", "hunter2", refused), "a host that trusts another CA connected");
+    assert!(admitted(&ca, "bob", "hunter2", Duration::from_secs(20)), "the second listed user was refused");
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    answering.join().unwrap();
 }

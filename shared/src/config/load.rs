@@ -341,6 +341,30 @@ mod tests {
     }
 
     #[test]
+    fn a_bridge_endpoint_is_loopback_tcp_or_tls_with_its_files_unless_asked_otherwise() {
+        let ok = |sets: &[&str]| {
+            let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+            load("nav2d-wall", &sets).unwrap().pipeline.listen_address().unwrap()
+        };
+        assert_eq!(ok(&["pipeline.listen=\"tcp/127.0.0.1:7447\""]).unwrap().port(), 7447);
+        let tls = ["pipeline.listen=\"tls/127.0.0.1:7448\"", "pipeline.tls_certificate=\"c.pem\""];
+        assert!(ok(&[tls[0], tls[1], "pipeline.tls_private_key=\"k.pem\""]).is_some());
+        let e = err("nav2d-wall", &tls);
+        assert!(e.contains("needs `pipeline.tls_certificate` and `pipeline.tls_private_key`"), "{e}");
+        let e = err("nav2d-wall", &["pipeline.listen=\"tcp/127.0.0.1:7447\"", tls[1]]);
+        assert!(e.contains("plain TCP"), "{e}");
+        let e = err("nav2d-wall", &["pipeline.auth_dictionary=\"users.txt\""]);
+        assert!(e.contains("which is not set"), "{e}");
+        let e = err("nav2d-wall", &["pipeline.listen=\"udp/127.0.0.1:7447\""]);
+        assert!(e.contains("is not `tcp/<ip>:<port>` or `tls/<ip>:<port>`"), "{e}");
+        let e = err("nav2d-wall", &["pipeline.listen=\"tcp/0.0.0.0:7447\""]);
+        assert!(e.contains("reachable from other machines"), "{e}");
+        assert!(
+            ok(&["pipeline.listen=\"tcp/0.0.0.0:7447\"", "pipeline.listen_beyond_loopback=true"]).is_some()
+        );
+    }
+
+    #[test]
     fn a_refit_niceness_outside_the_kernels_range_is_refused() {
         for bad in ["-1", "20"] {
             let e = err("nav2d-wall", &[&format!("repr.refit_nice={bad}")]);

@@ -232,26 +232,57 @@ pub struct PipelineConfig {
     pub checkpoint_every: usize,
     /// iceoryx2 file prefix of the run's services; empty = made unique per run by `arcrl up`.
     pub prefix: String,
-    /// Zenoh endpoint (`tcp/<ip>:<port>`) on which the run's bridge (`arcrl bridge`) lets other
-    /// hosts join with `arcrl join <endpoint>`; empty = no bridge, this host only.
+    /// Zenoh endpoint (`tcp/<ip>:<port>`, or `tls/<ip>:<port>` with the TLS files below) on
+    /// which the run's bridge (`arcrl bridge`) lets other hosts join with `arcrl join <endpoint>`;
+    /// empty = no bridge, this host only.
     pub listen: String,
     /// Allow [`PipelineConfig::listen`] on an address other than loopback. Off by default: a
     /// run is reachable from other machines only when asked for explicitly.
     pub listen_beyond_loopback: bool,
+    /// PEM file of the hub's TLS certificate, for a `tls/` [`PipelineConfig::listen`]. Joining
+    /// hosts verify it with `arcrl join --tls-root-ca <CA that signed it>`, including that it
+    /// names the endpoint's address (subject alternative name).
+    pub tls_certificate: String,
+    /// PEM file of the private key of [`PipelineConfig::tls_certificate`].
+    pub tls_private_key: String,
+    /// Zenoh user/password authentication: a file of `user:password` lines. When set, the hub
+    /// admits only hosts that join as one of them (`arcrl join --user U --password-file F`).
+    pub auth_dictionary: String,
 }
 
 impl PipelineConfig {
     /// The socket address of [`PipelineConfig::listen`] (None when empty), refused unless it is
-    /// `tcp/<ip>:<port>` on loopback or [`PipelineConfig::listen_beyond_loopback`] allows more.
+    /// `tcp/<ip>:<port>` or `tls/<ip>:<port>` (with both TLS files) on loopback or
+    /// [`PipelineConfig::listen_beyond_loopback`] allows more.
     pub fn listen_address(&self) -> Result<Option<std::net::SocketAddr>, String> {
+        let tls_files = !self.tls_certificate.is_empty() || !self.tls_private_key.is_empty();
         if self.listen.is_empty() {
+            if tls_files || !self.auth_dictionary.is_empty() {
+                return Err("`pipeline.tls_*` and `pipeline.auth_dictionary` secure `pipeline.listen`, \
+                            which is not set"
+                    .into());
+            }
             return Ok(None);
         }
-        let addr = self
-            .listen
-            .strip_prefix("tcp/")
-            .and_then(|a| a.parse::<std::net::SocketAddr>().ok())
-            .ok_or_else(|| format!("`pipeline.listen` = `{}` is not `tcp/<ip>:<port>`", self.listen))?;
+        let (scheme, address) = self.listen.split_once('/').unwrap_or(("", ""));
+        let addr = address.parse::<std::net::SocketAddr>().ok().filter(|_| ["tcp", "tls"].contains(&scheme));
+        let addr = addr.ok_or_else(|| {
+            format!("`pipeline.listen` = `{}` is not `tcp/<ip>:<port>` or `tls/<ip>:<port>`", self.listen)
+        })?;
+        let both_files = !self.tls_certificate.is_empty() && !self.tls_private_key.is_empty();
+        if scheme == "tls" && !both_files {
+            return Err(format!(
+                "`pipeline.listen` = `{}` needs `pipeline.tls_certificate` and `pipeline.tls_private_key`",
+                self.listen
+            ));
+        }
+        if scheme == "tcp" && tls_files {
+            return Err(format!(
+                "`pipeline.tls_certificate` / `tls_private_key` are set but `pipeline.listen` = `{}` is \
+                 plain TCP; use `tls/<ip>:<port>`",
+                self.listen
+            ));
+        }
         if !addr.ip().is_loopback() && !self.listen_beyond_loopback {
             return Err(format!(
                 "`pipeline.listen` = `{}` is reachable from other machines; set \
@@ -274,6 +305,9 @@ impl Default for PipelineConfig {
             prefix: String::new(),
             listen: String::new(),
             listen_beyond_loopback: false,
+            tls_certificate: String::new(),
+            tls_private_key: String::new(),
+            auth_dictionary: String::new(),
         }
     }
 }
