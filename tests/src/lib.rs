@@ -79,11 +79,11 @@ impl TestRun {
         }
     }
 
-    /// The pid of `name`'s newest incarnation, from `arcrl up`'s spawn records.
+    /// The pid of `name`'s newest incarnation, from `arcrl up`'s (or `arcrl join`'s) spawn records.
     pub fn pid_of(&self, name: &str) -> Option<i32> {
         self.records()
             .iter()
-            .rfind(|r| r.is("up", "spawn") && r.str("name") == Some(name))
+            .rfind(|r| (r.is("up", "spawn") || r.is("join", "spawn")) && r.str("name") == Some(name))
             .and_then(|r| r.get("pid").as_i64())
             .map(|p| p as i32)
     }
@@ -190,5 +190,18 @@ pub fn wait_for_rejections(run: &TestRun, n: usize) {
     while run.records().iter().filter(|r| r.is("learner", "rejected")).count() < n {
         assert!(Instant::now() < deadline, "message {n} was never refused");
         std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Each iteration 1..=n logged exactly once, with counters that never go back.
+pub fn assert_iterations_continuous(recs: &[Record], n: u64) {
+    let its = learner_iterations(recs);
+    let steps: Vec<u64> = its.iter().map(|r| r.step).collect();
+    assert_eq!(steps, (1..=n).collect::<Vec<_>>(), "iterations logged once each, in order");
+    for w in its.windows(2) {
+        for k in ["env_steps", "elapsed_s"] {
+            let (a, b) = (w[0].f64(k).unwrap(), w[1].f64(k).unwrap());
+            assert!(b > a, "{k} went from {a} to {b} at iteration {}", w[1].step);
+        }
     }
 }

@@ -4,7 +4,10 @@
 use arcrl_deploy::bridge::{encode_rollout, open_session, ROLLOUT_HEADER_BYTES};
 use arcrl_shared::metrics::{read_records, Record};
 use arcrl_shared::run_dir::RunDir;
-use arcrl_tests::{arcrl, finish, learner_iterations, rogue_rollouts, sigkill, wait_for_rejections, TestRun};
+use arcrl_tests::{
+    arcrl, assert_iterations_continuous, finish, learner_iterations, rogue_rollouts, sigkill,
+    wait_for_rejections, TestRun,
+};
 use std::collections::HashMap;
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
@@ -23,10 +26,14 @@ fn join(endpoint: &str, remote: &TestRun) -> Child {
 
 /// `arcrl join <endpoint> --actors 1` into `remote`'s directory, not yet started.
 fn join_command(endpoint: &str, remote: &TestRun) -> std::process::Command {
+    join_actors(endpoint, remote, 1)
+}
+
+/// `arcrl join <endpoint> --actors <actors>` into `remote`'s directory, not yet started.
+fn join_actors(endpoint: &str, remote: &TestRun, actors: usize) -> std::process::Command {
     let mut c = arcrl();
-    c.args(["join", endpoint, "--actors", "1", "--quiet", "--run-dir"])
-        .arg(remote.path())
-        .stderr(Stdio::piped());
+    c.args(["join", endpoint, "--actors", &actors.to_string(), "--quiet", "--run-dir"]);
+    c.arg(remote.path()).stderr(Stdio::piped());
     c
 }
 
@@ -440,4 +447,115 @@ fn a_secured_hub_admits_only_hosts_with_its_ca_and_a_listed_password() {
     assert!(admitted(&ca, "bob", "hunter2", Duration::from_secs(20)), "the second listed user was refused");
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     answering.join().unwrap();
+}
+
+/// One run of four actors, two beside the learner and two on a host joined over Zenoh, with
+/// `kills` SIGKILLs spread evenly over its iterations (seeded schedule): each of a random actor of
+/// either host, or one time in ten of the joined host's bridge. Asserts what the single-host soak
+/// does: every kill shows as a restart, iterations are logged once each, every batch used hashes
+/// to what its actor wrote, no stall beyond 10 s. Returns (kills landed, final success).
+fn bridged_run_with_kills(tag: &str, iterations: u64, kills: usize) -> (usize, f64) {
+    let endpoint = free_endpoint();
+    let hub = TestRun::new(&format!("{tag}h"));
+    let remote = TestRun::new(&format!("{tag}r"));
+    let its = format!("iterations={iterations}");
+    let sets = [
+        &its,
+        "eval_every=10",
+        "eval_episodes=100",
+        "repr.enabled=false",
+        "seed=11",
+        "pipeline.actors=2",
+        "pipeline.envs_per_actor=25",
+        "pipeline.max_policy_lag=1",
+        "pipeline.batches_per_version=1",
+        "trpo.min_log_std=-inf",
+        "env_config.blocked_goal_fraction=0",
+    ];
+    let up = hub.up("nav2d-wall", &sets, &["--verify-zero-copy", "--listen", &endpoint]);
+    let joined = join_actors(&endpoint, &remote, 2)
+        .args(["--prefix", &remote.prefix])
+        .spawn()
+        .expect("starting arcrl join");
+    let mut rng = arcrl_shared::rng::Rng::new(2025);
+    let (mut landed, mut bridge_kills) = (0, 0);
+    for i in 0..kills {
+        hub.wait_for_iteration(((2 * i + 1) as u64 * iterations / (2 * kills as u64)).max(1) as usize);
+        let (host, victim) = match rng.below(10) {
+            0 => (&remote, "bridge".to_string()),
+            _ => match rng.below(4) {
+                a @ (0 | 1) => (&hub, format!("actor-{a}")),
+                a => (&remote, format!("actor-{a}")),
+            },
+        };
+        if host.pid_of(&victim).is_some_and(sigkill) {
+            landed += 1;
+            bridge_kills += usize::from(victim == "bridge");
+        }
+        std::thread::sleep(Duration::from_millis(rng.below(300) as u64));
+    }
+    finish(up);
+    finish(joined);
+    let (recs, remote_recs) = (hub.records(), read_records(&RunDir::new(remote.path()).metrics()));
+    let restarts =
+        |rs: &[Record], supervisor: &str| rs.iter().filter(|r| r.is(supervisor, "restart")).count();
+    assert!(landed * 5 >= kills * 4, "only {landed} of {kills} kills landed");
+    assert_eq!(
+        restarts(&recs, "up") + restarts(&remote_recs, "join"),
+        landed,
+        "every kill shows as a restart"
+    );
+    assert_iterations_continuous(&recs, iterations);
+    // Every batch used hashes to what its actor recorded after writing it: the learner's host's
+    // actors in the run's records, the joined host's in that host's own complete copy.
+    let mut sent = HashMap::new();
+    let local = recs.iter().filter(|r| r.kind == "batch" && !r.process.contains('/'));
+    for r in local.chain(remote_recs.iter().filter(|r| r.kind == "batch")) {
+        sent.insert((r.u64("actor_id"), r.u64("incarnation"), r.u64("seq")), r.get("checksum").clone());
+    }
+    let (mut used, mut used_remote) = (0, 0);
+    for it in learner_iterations(&recs) {
+        for u in it.get("used").as_array().expect("used batches recorded") {
+            let key = (u["actor_id"].as_u64(), u["incarnation"].as_u64(), u["seq"].as_u64());
+            assert_eq!(sent.get(&key), Some(&u["checksum_used"]), "batch {key:?} as used: {u}");
+            used += 1;
+            used_remote += usize::from(key.0 >= Some(2));
+        }
+    }
+    let its = learner_iterations(&recs);
+    let stall = its.windows(2).map(|w| w[1].time - w[0].time).fold(0.0, f64::max);
+    let last = its.last().unwrap();
+    let (rejected, discarded) = (last.u64("rejected").unwrap(), last.u64("discarded").unwrap());
+    let success = final_success(&recs);
+    eprintln!(
+        "bridged, {landed} kills ({bridge_kills} of the joined host's bridge) over {iterations} iterations: {} \
+         batches written, {used} used ({used_remote} from the joined host; each matching its actor's checksum), \
+         {rejected} rejected, {discarded} discarded as stale, {} never taken; longest gap between iterations \
+         {stall:.2} s; final success {success:.3}",
+        sent.len(),
+        sent.len() as i64 - used as i64 - discarded as i64
+    );
+    assert_eq!(rejected, 0, "an actor's own batch was refused");
+    assert!(stall < 10.0, "the learner stalled for {stall:.2} s");
+    hub.assert_no_leftovers();
+    remote.assert_no_leftovers();
+    (landed, success)
+}
+
+#[test]
+fn actors_and_the_bridge_killed_at_random_across_two_hosts_lose_no_batch() {
+    let (landed, success) = bridged_run_with_kills("q", 100, 6);
+    assert!(landed >= 5 && success > 0.0);
+}
+
+/// The bridged soak: 100 kills over ~2000 iterations, against the same bridged run undisturbed.
+/// On demand: `cargo test --release -p arcrl-tests --test bridge soak -- --ignored --nocapture`.
+#[test]
+#[ignore = "about 25 minutes; run on demand"]
+fn soak_a_hundred_kills_across_two_hosts_lose_no_batch_and_do_not_stall_the_learner() {
+    let (landed, disturbed) = bridged_run_with_kills("sk", 2000, 100);
+    let (_, calm) = bridged_run_with_kills("sc", 2000, 0);
+    eprintln!("bridged soak: final success {calm:.3} undisturbed, {disturbed:.3} with {landed} kills");
+    assert!(landed >= 80);
+    assert!(disturbed >= calm - 0.15, "success {disturbed:.2} with kills vs {calm:.2} without");
 }

@@ -3,24 +3,12 @@
 
 use arcrl_shared::metrics::Record;
 use arcrl_tests::{
-    arcrl, exists, finish, learner_iterations, rogue_rollouts, sigkill, wait_for_rejections, TestRun,
+    arcrl, assert_iterations_continuous, exists, finish, learner_iterations, rogue_rollouts, sigkill,
+    wait_for_rejections, TestRun,
 };
 use std::collections::HashMap;
 use std::os::unix::fs::PermissionsExt;
 use std::time::{Duration, Instant};
-
-/// Each iteration 1..=n logged exactly once, with counters that never go back.
-fn assert_iterations_continuous(recs: &[Record], n: u64) {
-    let its = learner_iterations(recs);
-    let steps: Vec<u64> = its.iter().map(|r| r.step).collect();
-    assert_eq!(steps, (1..=n).collect::<Vec<_>>(), "iterations logged once each, in order");
-    for w in its.windows(2) {
-        for k in ["env_steps", "elapsed_s"] {
-            let (a, b) = (w[0].f64(k).unwrap(), w[1].f64(k).unwrap());
-            assert!(b > a, "{k} went from {a} to {b} at iteration {}", w[1].step);
-        }
-    }
-}
 
 const NAV: [&str; 5] = [
     "eval_every=10",
