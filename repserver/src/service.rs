@@ -18,8 +18,9 @@ use std::time::{Duration, Instant};
 /// How long the service spins after its last request before it blocks on the request event:
 /// a client that sends its next request within this time gets its answer without a wake-up.
 pub const ACTIVE_SPIN: Duration = Duration::from_millis(5);
-/// Requests at least this large are embedded on the rayon pool rather than the serving thread.
-const PARALLEL_STATES: usize = 8192;
+/// Requests at least this large are split evenly over the rayon pool's threads rather than
+/// embedded on the serving thread alone; below it the fork-join costs more than the other cores give.
+const PARALLEL_STATES: usize = 2048;
 
 /// The φ the service answers with.
 pub struct PhiModel {
@@ -251,8 +252,9 @@ fn answer(
         ..PhiResponse::default()
     };
     let out = r.payload_mut();
-    if n >= PARALLEL_STATES {
-        let rows = PARALLEL_STATES / 2;
+    let threads = rayon::current_num_threads();
+    if n >= PARALLEL_STATES && threads > 1 {
+        let rows = n.div_ceil(threads);
         x.par_chunks(rows * state_dim)
             .zip(out.par_chunks_mut(rows * k))
             .for_each_init(InferScratch::default, |s, (xc, oc)| model.net.infer(&model.params, xc, oc, s));

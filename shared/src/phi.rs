@@ -217,8 +217,12 @@ impl PhiClient {
                 self.wake.notify().map_err(|e| port(&e))?;
                 woke = true;
             }
-            if waited < Duration::from_millis(1) {
+            if waited < SPIN_BEFORE_WAKE {
                 std::hint::spin_loop();
+            } else if waited < Duration::from_millis(1) {
+                // Poll without holding the core: a large request is embedded on every core,
+                // and a spinning client would take one of them from the server.
+                std::thread::yield_now();
             } else {
                 std::thread::sleep(Duration::from_micros(50));
             }
