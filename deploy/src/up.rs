@@ -40,7 +40,9 @@ pub struct UpArgs {
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
     /// Let other hosts add actors with `arcrl join <ENDPOINT>`: a bridge (`arcrl bridge`) listens
-    /// on this Zenoh endpoint, `tcp/<ip>:<port>`, loopback only unless
+    /// on this Zenoh endpoint, `tcp/<ip>:<port>` or `tls/<ip>:<port>` (with
+    /// `pipeline.tls_certificate` and `pipeline.tls_private_key`; `pipeline.auth_dictionary` adds
+    /// user/password authentication), loopback only unless
     /// `--set pipeline.listen_beyond_loopback=true`. Same as `--set pipeline.listen=<ENDPOINT>`.
     #[arg(long, value_name = "ENDPOINT")]
     pub listen: Option<String>,
