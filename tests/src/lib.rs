@@ -5,6 +5,7 @@
 
 use arcrl_shared::metrics::{read_records, Record};
 use arcrl_shared::run_dir::RunDir;
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -204,4 +205,68 @@ pub fn assert_iterations_continuous(recs: &[Record], n: u64) {
             assert!(b > a, "{k} went from {a} to {b} at iteration {}", w[1].step);
         }
     }
+}
+
+/// The settings of the actor-kill tests, for a run of `iterations`, with the GCP objective their
+/// noise was calibrated with (the paper's: no σ floor, uniform goals). With the preset's floor
+/// and curriculum, two undisturbed runs of this seed gave 0.93 and 0.65 at iteration 100: too
+/// noisy to tell harm from chance. Each test adds its actors and batch sizes.
+pub fn kill_test_settings(iterations: u64) -> Vec<String> {
+    let mut sets = vec![format!("iterations={iterations}")];
+    sets.extend(
+        [
+            "eval_every=10",
+            "eval_episodes=100",
+            "repr.enabled=false",
+            "seed=11",
+            "pipeline.max_policy_lag=1",
+            "trpo.min_log_std=-inf",
+            "env_config.blocked_goal_fraction=0",
+        ]
+        .map(String::from),
+    );
+    sets
+}
+
+/// Mean of the last three evaluations.
+pub fn final_success(recs: &[Record]) -> f64 {
+    let evals: Vec<f64> =
+        learner_iterations(recs).iter().filter_map(|r| r.f64("eval_success_rate")).collect();
+    assert!(evals.len() >= 3, "{} evaluations", evals.len());
+    evals[evals.len() - 3..].iter().sum::<f64>() / 3.0
+}
+
+/// A batch's identity: actor id, incarnation, sequence number.
+pub type BatchKey = (Option<u64>, Option<u64>, Option<u64>);
+
+/// The checksum each actor recorded after writing each batch, from `batch` records.
+pub fn batches_written<'a>(
+    recs: impl IntoIterator<Item = &'a Record>,
+) -> HashMap<BatchKey, serde_json::Value> {
+    recs.into_iter()
+        .filter(|r| r.kind == "batch")
+        .map(|r| ((r.u64("actor_id"), r.u64("incarnation"), r.u64("seq")), r.get("checksum").clone()))
+        .collect()
+}
+
+/// Asserts that every batch the learner used hashes to what its actor recorded in `written`
+/// (nothing half-written by a dying actor was used); returns the keys of the batches used.
+pub fn assert_used_batches_intact(
+    recs: &[Record],
+    written: &HashMap<BatchKey, serde_json::Value>,
+) -> Vec<BatchKey> {
+    let mut used = Vec::new();
+    for it in learner_iterations(recs) {
+        for u in it.get("used").as_array().expect("used batches recorded") {
+            let key = (u["actor_id"].as_u64(), u["incarnation"].as_u64(), u["seq"].as_u64());
+            assert_eq!(written.get(&key), Some(&u["checksum_used"]), "batch {key:?} as used: {u}");
+            used.push(key);
+        }
+    }
+    used
+}
+
+/// The longest wall time between two consecutive learner iterations, in seconds.
+pub fn longest_gap(recs: &[Record]) -> f64 {
+    learner_iterations(recs).windows(2).map(|w| w[1].time - w[0].time).fold(0.0, f64::max)
 }

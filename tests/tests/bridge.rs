@@ -5,10 +5,10 @@ use arcrl_deploy::bridge::{encode_rollout, open_session, ROLLOUT_HEADER_BYTES};
 use arcrl_shared::metrics::{read_records, Record};
 use arcrl_shared::run_dir::RunDir;
 use arcrl_tests::{
-    arcrl, assert_iterations_continuous, finish, learner_iterations, rogue_rollouts, sigkill,
-    wait_for_rejections, TestRun,
+    arcrl, assert_iterations_continuous, assert_used_batches_intact, batches_written, final_success, finish,
+    kill_test_settings, learner_iterations, longest_gap, rogue_rollouts, sigkill, wait_for_rejections,
+    TestRun,
 };
-use std::collections::HashMap;
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
@@ -37,20 +37,10 @@ fn join_actors(endpoint: &str, remote: &TestRun, actors: usize) -> std::process:
     c
 }
 
-/// Mean of the last three evaluations.
-fn final_success(recs: &[Record]) -> f64 {
-    let evals: Vec<f64> =
-        learner_iterations(recs).iter().filter_map(|r| r.f64("eval_success_rate")).collect();
-    evals[evals.len() - 3..].iter().sum::<f64>() / 3.0
-}
-
 /// Checks every batch the learner used from an actor of `remote` against the checksum that
 /// actor recorded after writing it; returns how many there were.
 fn remote_batches_used(hub: &[Record], remote: &[Record]) -> usize {
-    let mut written = HashMap::new();
-    for r in remote.iter().filter(|r| r.kind == "batch") {
-        written.insert((r.u64("actor_id"), r.u64("incarnation"), r.u64("seq")), r.get("checksum").clone());
-    }
+    let written = batches_written(remote);
     let ids: Vec<Option<u64>> = written.keys().map(|k| k.0).collect();
     let mut used = 0;
     for it in learner_iterations(hub) {
@@ -458,20 +448,12 @@ fn bridged_run_with_kills(tag: &str, iterations: u64, kills: usize) -> (usize, f
     let endpoint = free_endpoint();
     let hub = TestRun::new(&format!("{tag}h"));
     let remote = TestRun::new(&format!("{tag}r"));
-    let its = format!("iterations={iterations}");
-    let sets = [
-        &its,
-        "eval_every=10",
-        "eval_episodes=100",
-        "repr.enabled=false",
-        "seed=11",
-        "pipeline.actors=2",
-        "pipeline.envs_per_actor=25",
-        "pipeline.max_policy_lag=1",
-        "pipeline.batches_per_version=1",
-        "trpo.min_log_std=-inf",
-        "env_config.blocked_goal_fraction=0",
-    ];
+    let mut sets = kill_test_settings(iterations);
+    sets.extend(
+        ["pipeline.actors=2", "pipeline.envs_per_actor=25", "pipeline.batches_per_version=1"]
+            .map(String::from),
+    );
+    let sets: Vec<&str> = sets.iter().map(String::as_str).collect();
     let up = hub.up("nav2d-wall", &sets, &["--verify-zero-copy", "--listen", &endpoint]);
     let joined = join_actors(&endpoint, &remote, 2)
         .args(["--prefix", &remote.prefix])
@@ -508,22 +490,12 @@ fn bridged_run_with_kills(tag: &str, iterations: u64, kills: usize) -> (usize, f
     assert_iterations_continuous(&recs, iterations);
     // Every batch used hashes to what its actor recorded after writing it: the learner's host's
     // actors in the run's records, the joined host's in that host's own complete copy.
-    let mut sent = HashMap::new();
-    let local = recs.iter().filter(|r| r.kind == "batch" && !r.process.contains('/'));
-    for r in local.chain(remote_recs.iter().filter(|r| r.kind == "batch")) {
-        sent.insert((r.u64("actor_id"), r.u64("incarnation"), r.u64("seq")), r.get("checksum").clone());
-    }
-    let (mut used, mut used_remote) = (0, 0);
-    for it in learner_iterations(&recs) {
-        for u in it.get("used").as_array().expect("used batches recorded") {
-            let key = (u["actor_id"].as_u64(), u["incarnation"].as_u64(), u["seq"].as_u64());
-            assert_eq!(sent.get(&key), Some(&u["checksum_used"]), "batch {key:?} as used: {u}");
-            used += 1;
-            used_remote += usize::from(key.0 >= Some(2));
-        }
-    }
+    let local = recs.iter().filter(|r| !r.process.contains('/'));
+    let sent = batches_written(local.chain(&remote_recs));
+    let used_keys = assert_used_batches_intact(&recs, &sent);
+    let (used, used_remote) = (used_keys.len(), used_keys.iter().filter(|k| k.0 >= Some(2)).count());
     let its = learner_iterations(&recs);
-    let stall = its.windows(2).map(|w| w[1].time - w[0].time).fold(0.0, f64::max);
+    let stall = longest_gap(&recs);
     let last = its.last().unwrap();
     let (rejected, discarded) = (last.u64("rejected").unwrap(), last.u64("discarded").unwrap());
     let success = final_success(&recs);

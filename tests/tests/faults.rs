@@ -3,10 +3,10 @@
 
 use arcrl_shared::metrics::Record;
 use arcrl_tests::{
-    arcrl, assert_iterations_continuous, exists, finish, learner_iterations, rogue_rollouts, sigkill,
+    arcrl, assert_iterations_continuous, assert_used_batches_intact, batches_written, exists, final_success,
+    finish, kill_test_settings, learner_iterations, longest_gap, rogue_rollouts, sigkill,
     wait_for_rejections, TestRun,
 };
-use std::collections::HashMap;
 use std::os::unix::fs::PermissionsExt;
 use std::time::{Duration, Instant};
 
@@ -79,14 +79,6 @@ fn learner_killed_resumes_losing_at_most_one_iteration_and_a_stopped_run_resumes
     assert!(!out.status.success() && err.contains("iterations=<more>"), "{err}");
 }
 
-/// Final skill of a nav2d-wall run: the mean of its last three evaluations.
-fn final_success(recs: &[Record]) -> f64 {
-    let evals: Vec<f64> =
-        learner_iterations(recs).iter().filter_map(|r| r.f64("eval_success_rate")).collect();
-    assert!(evals.len() >= 3, "{} evaluations", evals.len());
-    evals[evals.len() - 3..].iter().sum::<f64>() / 3.0
-}
-
 /// What [`kill_actors_at_random`] saw.
 struct KillReport {
     kills: usize,
@@ -100,22 +92,9 @@ struct KillReport {
 /// learner never stalls for more than `max_stall` between two iterations, and that the final
 /// success is within 0.15 of the undisturbed run's.
 fn kill_actors_at_random(tag: &str, iterations: u64, kills: usize, max_stall: Duration) -> KillReport {
-    let its = format!("iterations={iterations}");
-    let sets = [
-        &its,
-        "eval_every=10",
-        "eval_episodes=100",
-        "repr.enabled=false",
-        "seed=11",
-        "pipeline.actors=4",
-        "pipeline.max_policy_lag=1",
-        "pipeline.batches_per_version=2",
-        // The GCP objective the noise below was calibrated with (the paper's: no σ floor, uniform
-        // goals). With the preset's floor and curriculum, two undisturbed runs of this seed gave
-        // 0.93 and 0.65 at iteration 100: too noisy to tell harm from chance.
-        "trpo.min_log_std=-inf",
-        "env_config.blocked_goal_fraction=0",
-    ];
+    let mut sets = kill_test_settings(iterations);
+    sets.extend(["pipeline.actors=4", "pipeline.batches_per_version=2"].map(String::from));
+    let sets: Vec<&str> = sets.iter().map(String::as_str).collect();
     let calm_run = TestRun::new(&format!("{tag}c"));
     calm_run.up_to_end("nav2d-wall", &sets, &[]);
     let calm = final_success(&calm_run.records());
@@ -140,23 +119,10 @@ fn kill_actors_at_random(tag: &str, iterations: u64, kills: usize, max_stall: Du
     assert!(landed * 5 >= kills * 4, "only {landed} of {kills} kills landed");
     assert_eq!(restarts.count(), landed, "every kill shows as a restart in the metrics");
     assert_iterations_continuous(&recs, iterations);
-    // Nothing half-written by a dying actor was used: every batch the learner took hashes to what
-    // its actor recorded after writing it completely.
-    let mut sent = HashMap::new();
-    for r in recs.iter().filter(|r| r.kind == "batch") {
-        let key = (r.u64("actor_id"), r.u64("incarnation"), r.u64("seq"));
-        sent.insert(key, r.get("checksum").clone());
-    }
-    let mut used = 0u64;
-    for it in learner_iterations(&recs) {
-        for u in it.get("used").as_array().expect("used batches recorded") {
-            let key = (u["actor_id"].as_u64(), u["incarnation"].as_u64(), u["seq"].as_u64());
-            assert_eq!(sent.get(&key), Some(&u["checksum_used"]), "batch {key:?} as used: {u}");
-            used += 1;
-        }
-    }
+    let sent = batches_written(&recs);
+    let used = assert_used_batches_intact(&recs, &sent).len() as u64;
     let its = learner_iterations(&recs);
-    let stall = its.windows(2).map(|w| w[1].time - w[0].time).fold(0.0, f64::max);
+    let stall = longest_gap(&recs);
     let last = its.last().unwrap();
     let (rejected, discarded) = (last.u64("rejected").unwrap(), last.u64("discarded").unwrap());
     let disturbed = final_success(&recs);
