@@ -618,6 +618,36 @@ struct Traffic {
     mb_per_s: f64,
 }
 
+/// A rollout publisher of benchmark batches of `layout` (fixed payload, sequence numbers as asked).
+struct BatchSender {
+    publisher: arcrl_shared::ipc::RolloutPublisher,
+    ready: arcrl_shared::ipc::EventNotifier,
+    layout: arcrl_shared::rollout::RolloutLayout,
+    payload: Vec<f32>,
+}
+
+impl BatchSender {
+    fn new(t: &arcrl_shared::ipc::Transport, layout: arcrl_shared::rollout::RolloutLayout) -> Result<Self> {
+        Ok(Self {
+            publisher: t.rollout_publisher(layout.len())?,
+            ready: t.notifier("arcrl/rollouts/ready")?,
+            layout,
+            payload: (0..layout.len()).map(|i| (i % 13) as f32 * 0.25).collect(),
+        })
+    }
+
+    /// Publishes batch `seq` and wakes the subscribers.
+    fn send(&self, seq: u64) -> Result<()> {
+        use anyhow::anyhow;
+        let loan = self.publisher.loan_slice_uninit(self.layout.len()).map_err(|e| anyhow!("loan: {e:?}"))?;
+        let mut sample = loan.write_from_slice(&self.payload);
+        *sample.user_header_mut() = arcrl_shared::ipc::RolloutHeader::new(1, seq, 0, &self.layout);
+        sample.send().map_err(|e| anyhow!("send: {e:?}"))?;
+        self.ready.notify().map_err(|e| anyhow!("notify: {e:?}"))?;
+        Ok(())
+    }
+}
+
 /// Sends `n` batches of `layout` on `prefix`'s rollout service from a thread of its own (and
 /// node), as fast as back-pressure lets it.
 fn send_stream(
@@ -625,27 +655,17 @@ fn send_stream(
     layout: arcrl_shared::rollout::RolloutLayout,
     n: usize,
 ) -> std::thread::JoinHandle<Result<()>> {
-    use arcrl_shared::ipc::{Limits, RolloutHeader, Transport};
+    use arcrl_shared::ipc::{Limits, Transport};
     std::thread::spawn(move || {
         let t = Transport::new(&prefix, "bench-sender", Limits { actors: 2 })?;
-        let publisher = t.rollout_publisher(layout.len())?;
-        let ready = t.notifier("arcrl/rollouts/ready")?;
-        let payload: Vec<f32> = (0..layout.len()).map(|i| (i % 13) as f32 * 0.25).collect();
-        for seq in 0..n as u64 {
-            let loan =
-                publisher.loan_slice_uninit(layout.len()).map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
-            let mut sample = loan.write_from_slice(&payload);
-            *sample.user_header_mut() = RolloutHeader::new(1, seq, 0, &layout);
-            sample.send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
-            ready.notify().map_err(|e| anyhow::anyhow!("notify: {e:?}"))?;
-        }
-        Ok(())
+        let sender = BatchSender::new(&t, layout)?;
+        (0..n as u64).try_for_each(|seq| sender.send(seq))
     })
 }
 
 fn bench_bridge(json: bool, preset: &str, n: usize) -> Result<()> {
     use anyhow::{anyhow, bail};
-    use arcrl_shared::ipc::{Limits, RolloutHeader, Transport, Waiter};
+    use arcrl_shared::ipc::{Limits, Transport, Waiter};
     use arcrl_shared::rollout::RolloutLayout;
     use std::time::Duration;
     let cfg = arcrl_shared::config::load(preset, &[])?;
@@ -696,20 +716,9 @@ fn bench_bridge(json: bool, preset: &str, n: usize) -> Result<()> {
             waiter.wait(left.min(Duration::from_millis(50)))?;
         }
     };
-    let measure = |prefix: &str| -> Result<Traffic> {
-        let publisher =
-            (if prefix == learner_side { &t_learner } else { &t_actor }).rollout_publisher(layout.len())?;
-        let ready =
-            (if prefix == learner_side { &t_learner } else { &t_actor }).notifier("arcrl/rollouts/ready")?;
-        let payload: Vec<f32> = (0..layout.len()).map(|i| (i % 13) as f32 * 0.25).collect();
-        let send = |seq: u64| -> Result<()> {
-            let loan = publisher.loan_slice_uninit(layout.len()).map_err(|e| anyhow!("loan: {e:?}"))?;
-            let mut sample = loan.write_from_slice(&payload);
-            *sample.user_header_mut() = RolloutHeader::new(1, seq, 0, &layout);
-            sample.send().map_err(|e| anyhow!("send: {e:?}"))?;
-            ready.notify().map_err(|e| anyhow!("notify: {e:?}"))?;
-            Ok(())
-        };
+    let measure = |t: &Transport, prefix: &str| -> Result<Traffic> {
+        let sender = BatchSender::new(t, layout)?;
+        let send = |seq: u64| sender.send(seq);
         // Until the path carries a batch (the bridges connect), then until it is quiet.
         let start = Instant::now();
         loop {
@@ -731,7 +740,7 @@ fn bench_bridge(json: bool, preset: &str, n: usize) -> Result<()> {
                 other => bail!("batch {seq} sent, {other:?} received"),
             }
         }
-        drop((publisher, ready));
+        drop(sender);
         let (p50, p99) = percentiles_us(&mut one_way);
         let t0 = Instant::now();
         let sender = send_stream(prefix.to_string(), layout, n);
@@ -749,7 +758,8 @@ fn bench_bridge(json: bool, preset: &str, n: usize) -> Result<()> {
             mb_per_s: n as f64 * batch_mb / seconds,
         })
     };
-    let outcome = measure(&learner_side).and_then(|shm| Ok((shm, measure(&actor_side)?)));
+    let outcome =
+        measure(&t_learner, &learner_side).and_then(|shm| Ok((shm, measure(&t_actor, &actor_side)?)));
     for mut child in [spoke, hub] {
         // SAFETY: SIGTERM to a child this function started; the bridge stops cleanly on it.
         unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };

@@ -378,13 +378,14 @@ impl WeightsOut {
         t: &Transport,
         run: &str,
         stream: Stream,
-        n_params: usize,
+        cfg: &TrainConfig,
+        spec: &EnvSpec,
     ) -> Result<Self> {
         let key = stream.key(run);
         Ok(Self {
             stream,
             local: t.weights_subscriber(stream.service())?,
-            n_params,
+            n_params: stream.n_params(cfg, spec),
             out: session
                 .declare_publisher(key.clone())
                 .congestion_control(CongestionControl::Block)
@@ -496,19 +497,18 @@ impl WeightsIn {
             match &self.replica {
                 Some(service) => service.publish(model),
                 None => {
-                    let input_dim = net.sizes[0];
                     self.replica = Some(PhiService::start(
                         &ctx.prefix,
                         ctx.limits,
                         mapping,
-                        input_dim,
+                        net.input_dim(),
                         ctx.max_request_states,
                         model,
                     )?);
                 }
             }
         } else {
-            (ctx.policy_ready)()?;
+            ctx.policy_ready.notify().map_err(|e| anyhow!("policy notify: {e:?}"))?;
         }
         self.stream.count(c);
         Ok(finished)
@@ -521,7 +521,7 @@ struct Local {
     limits: Limits,
     max_request_states: usize,
     /// Wakes this host's actors waiting for a policy.
-    policy_ready: Box<dyn Fn() -> Result<()>>,
+    policy_ready: ipc::EventNotifier,
 }
 
 fn zerr(e: zenoh::Error) -> anyhow::Error {
@@ -561,7 +561,7 @@ fn hub(
     let session = open_session(Some(&cfg.pipeline.listen), None, &LinkSecurity::of_hub(&cfg.pipeline))?;
     let mut streams = Stream::ALL
         .iter()
-        .map(|&s| WeightsOut::open(&session, t, &name, s, s.n_params(cfg, spec)))
+        .map(|&s| WeightsOut::open(&session, t, &name, s, cfg, spec))
         .collect::<Result<Vec<_>>>()?;
     let join_q = session.declare_queryable(format!("arcrl/{name}/join")).wait().map_err(zerr)?;
     let rollouts_in = session
@@ -722,9 +722,7 @@ fn spoke(
         prefix: cfg.pipeline.prefix.clone(),
         limits: Limits { actors: cfg.pipeline.actors },
         max_request_states: cfg.repr.max_request_states,
-        policy_ready: Box::new(move || {
-            policy_ready.notify().map(drop).map_err(|e| anyhow!("policy notify: {e:?}"))
-        }),
+        policy_ready,
     };
     // This host's records and heartbeats, for the run's metrics.jsonl and monitor.
     let metrics_in = t.metrics_subscriber()?;

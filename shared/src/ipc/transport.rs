@@ -74,6 +74,8 @@ pub type RolloutSubscriber = Subscriber<ipc::Service, [f32], RolloutHeader>;
 pub type WeightsPublisher = Publisher<ipc::Service, [f32], WeightsHeader>;
 /// Weights subscriber type.
 pub type WeightsSubscriber = Subscriber<ipc::Service, [f32], WeightsHeader>;
+/// Notifier of an event service (e.g. `arcrl/rollouts/ready`).
+pub type EventNotifier = Notifier<ipc::Service>;
 
 /// A run prefix usable as an iceoryx2 file-name prefix: letters, digits, `_`, `-`, `.`.
 pub fn check_prefix(prefix: &str) -> Result<(), String> {
@@ -216,7 +218,7 @@ impl Transport {
     }
 
     /// Notifier of the event service `name` (e.g. `arcrl/rollouts/ready`).
-    pub fn notifier(&self, name: &str) -> Result<Notifier<ipc::Service>, TransportError> {
+    pub fn notifier(&self, name: &str) -> Result<EventNotifier, TransportError> {
         tr!(self.event(name)?.notifier_builder().create(), format!("notifier {name}"))
     }
 
