@@ -161,7 +161,7 @@ fn report(
         let map = TargetMap::for_refit(&rc, d_train, 256);
         let (t_train, t_held) = (map.apply(d_train), map.apply(d_held));
         let mut phi = Phi::new(2, &rc, &mut Rng::new(1));
-        phi.fit_steps(goals, &t_train, steps, rc.pairs_per_step, &mut Rng::new(2));
+        phi.fit_steps(goals, &t_train, steps, rc.pairs_per_step, rc.states_per_step, &mut Rng::new(2));
         let mut z = vec![0.0; 400 * 2];
         phi.embed(&Dense::new(held, 2), &mut z);
         let dz = latent_pair_distances(&z, 2);

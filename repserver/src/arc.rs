@@ -58,7 +58,7 @@ impl Phi {
     /// `cfg.steps_per_refit` Adam steps on random pairs of the N × N target matrix `t` of
     /// `states`; returns the mean pair loss of the last step.
     pub fn fit(&mut self, states: &[f32], t: &[f32], cfg: &ReprConfig, rng: &mut Rng) -> f32 {
-        self.fit_steps(states, t, cfg.steps_per_refit, cfg.pairs_per_step, rng)
+        self.fit_steps(states, t, cfg.steps_per_refit, cfg.pairs_per_step, cfg.states_per_step, rng)
     }
 
     /// One refit: [`Phi::fit`], or with `cfg.refit_max_steps > 0` chunks of `cfg.steps_per_refit`
@@ -81,7 +81,7 @@ impl Phi {
         let mut steps = 0;
         while steps < cfg.refit_max_steps {
             let chunk = cfg.steps_per_refit.min(cfg.refit_max_steps - steps);
-            self.fit_steps(states, t, chunk, cfg.pairs_per_step, rng);
+            self.fit_steps(states, t, chunk, cfg.pairs_per_step, cfg.states_per_step, rng);
             steps += chunk;
             let after = self.loss(check.0, check.1);
             let gained = before - after >= CONVERGED_GAIN * before;
@@ -95,29 +95,54 @@ impl Phi {
     }
 
     /// `steps` Adam steps of `pairs` random pairs each on the N × N target matrix `t` of
-    /// `states`; returns the mean pair loss of the last step.
-    pub fn fit_steps(&mut self, states: &[f32], t: &[f32], steps: usize, pairs: usize, rng: &mut Rng) -> f32 {
+    /// `states`; returns the mean pair loss of the last step. With `subset` in 2..N a step draws
+    /// `subset` distinct states first and its pairs among them, so that it runs φ forward and
+    /// backward on those rows only (`repr.states_per_step`); otherwise on all N.
+    pub fn fit_steps(
+        &mut self,
+        states: &[f32],
+        t: &[f32],
+        steps: usize,
+        pairs: usize,
+        subset: usize,
+        rng: &mut Rng,
+    ) -> f32 {
         let din = self.mlp.input_dim();
         let n = states.len() / din;
         assert_eq!(t.len(), n * n, "target matrix for {n} states");
         assert!(n >= 2, "φ needs at least two states");
+        let m = if (2..n).contains(&subset) { subset } else { n };
         let k = self.mlp.output_dim();
-        let rows = Dense::new(states, din);
-        self.z.resize(n * k, 0.0);
-        self.grad_z.resize(n * k, 0.0);
+        self.z.resize(m * k, 0.0);
+        self.grad_z.resize(m * k, 0.0);
         self.grad.resize(self.params.len(), 0.0);
+        let mut pick: Vec<usize> = (0..n).collect();
+        let mut rows_buf = Vec::new();
         let b = pairs;
         let mut last = 0.0;
         for _ in 0..steps {
+            if m < n {
+                // A partial Fisher–Yates shuffle: the first m of `pick` are the step's states.
+                for a in 0..m {
+                    let c = a + rng.below(n - a);
+                    pick.swap(a, c);
+                }
+                rows_buf.clear();
+                for &i in &pick[..m] {
+                    rows_buf.extend_from_slice(&states[i * din..(i + 1) * din]);
+                }
+            }
+            let rows = Dense::new(if m < n { &rows_buf[..] } else { states }, din);
             self.mlp.forward_rows(&self.params, &rows, &mut self.work, &mut self.z);
             self.grad_z.iter_mut().for_each(|g| *g = 0.0);
             let mut sum = 0.0f64;
             for _ in 0..b {
-                let i = rng.below(n);
-                let j = (i + 1 + rng.below(n - 1)) % n;
+                let i = rng.below(m);
+                let j = (i + 1 + rng.below(m - 1)) % m;
                 let (zi, zj) = (&self.z[i * k..(i + 1) * k], &self.z[j * k..(j + 1) * k]);
                 let r = dist(zi, zj);
-                let e = r - t[i * n + j];
+                let target = if m < n { t[pick[i] * n + pick[j]] } else { t[i * n + j] };
+                let e = r - target;
                 sum += (e * e) as f64;
                 // d e² / d z_i = 2e (z_i − z_j) / r; the pair mean divides by b.
                 let c = 2.0 * e / (r.max(1e-6) * b as f32);
@@ -343,5 +368,26 @@ mod tests {
         let long = ReprConfig { refit_max_steps: 100_000, ..base };
         let steps = phi.fit_until_converged((&states, &t), (&states, &t), &long, &mut rng);
         assert!(steps < 100_000, "converged before the cap: {steps}");
+    }
+
+    #[test]
+    fn steps_on_a_subset_of_the_states_fit_the_whole_matrix() {
+        let mut rng = Rng::new(5);
+        let n = 64;
+        let states: Vec<f32> = (0..2 * n).map(|_| rng.range(-1.0, 1.0)).collect();
+        let mut t = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                t[i * n + j] = dist(&states[2 * i..2 * i + 2], &states[2 * j..2 * j + 2]);
+            }
+        }
+        let cfg = ReprConfig { hidden: vec![32], ..ReprConfig::default() };
+        let mut phi = Phi::new(2, &cfg, &mut rng);
+        let before = phi.loss(&states, &t);
+        // 8 of the 64 states a step: every pair of the matrix is fitted all the same.
+        phi.fit_steps(&states, &t, 1500, 256, 8, &mut rng);
+        let after = phi.loss(&states, &t);
+        assert!(after < 0.1 * before, "loss over all pairs {before} → {after}");
+        assert_eq!(phi.z.len(), 8 * 2, "the step ran φ on the subset only");
     }
 }

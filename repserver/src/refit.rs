@@ -58,8 +58,10 @@ pub struct Done {
     pub repr: Box<dyn Representation>,
     /// Its losses.
     pub report: RefitReport,
-    /// Wall-clock seconds the refit took.
+    /// Wall-clock seconds the refit took, ψ's fit included.
     pub seconds: f64,
+    /// Of those, the seconds of ψ's fit.
+    pub psi_seconds: f64,
     /// Version of the policy it used (0 without one).
     pub policy_version: u64,
     /// The refit random stream, advanced by the refit.
@@ -146,6 +148,7 @@ fn run(mut job: Job) -> Done {
     let start = Instant::now();
     let policy = job.policy.as_ref().map(|p| PolicyRef { policy: &p.shape, params: &p.params });
     let report = job.repr.refit(&job.data, policy, &mut job.rng);
+    let psi_start = Instant::now();
     let psi = job.psi.take().filter(|_| job.data.has(Split::Train)).map(|mut p| {
         let (train, held_out) = (job.data.all_states(Split::Train), job.data.all_states(Split::HeldOut));
         let phi = (job.repr.encoder(), job.repr.params());
@@ -153,6 +156,7 @@ fn run(mut job: Job) -> Done {
     });
     Done {
         psi,
+        psi_seconds: psi_start.elapsed().as_secs_f64(),
         repr: job.repr,
         report,
         seconds: start.elapsed().as_secs_f64(),

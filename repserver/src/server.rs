@@ -10,7 +10,8 @@
 //!
 //! A refit is due when `repr.refit_min_new_trajectories` new training trajectories or
 //! `repr.refit_every_versions` new policy versions (with some new data) have arrived since the
-//! last one. When the learner publishes its final policy, one last refit runs on whatever is new,
+//! last one, and the last refit's rest is over (`repr.refit_share`: the worker is busy at most
+//! that fraction of the wall clock). When the learner publishes its final policy, one last refit runs on whatever is new,
 //! the dataset is saved to `repr/dataset.safetensors`, and the process exits.
 
 use crate::dataset::{self, Dataset};
@@ -38,7 +39,7 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use serde_json::json;
 use std::path::Path;
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// Arguments of `arcrl repserver` / `arcrl-repserver`.
 #[derive(Args, Debug, Clone)]
@@ -283,7 +284,8 @@ impl Server {
         }
         if let Some((repr, rng)) = self.parked.take() {
             let policy_version = self.policy.as_ref().map(|p| p.version);
-            match self.schedule.decide(&self.rc, policy_version, self.data.train.len()) {
+            let now = Instant::now();
+            match self.schedule.decide(&self.rc, policy_version, self.data.train.len(), now) {
                 Decision::Finish => return Ok(Some(Ok(()))),
                 Decision::Refit => {
                     let psi = (self.rc.psi_steps > 0).then(|| PsiJob {
@@ -335,6 +337,7 @@ impl Server {
             self.psi.serve(p.params, version)?;
         }
         self.record(&done, psi_report)?;
+        self.schedule.rest_after(done.seconds, self.rc.refit_share, Instant::now());
         self.parked = Some((done.repr, done.rng));
         Ok(final_refit.then_some(Ok(())))
     }
@@ -389,7 +392,7 @@ impl Server {
                 "version": version, "method": self.rc.method.name(), "train_loss": r.train_loss, "val_loss": r.val_loss,
                 // NaN (no held-out data, no D_act target) becomes null, like every non-finite field.
                 "val_fit": r.val_fit, "val_rank_corr": r.val_rank_corr, "steps": r.steps,
-                "refit_s": done.seconds, "policy_version": done.policy_version,
+                "refit_s": done.seconds, "psi_s": done.psi_seconds, "policy_version": done.policy_version,
                 "dataset_train": data.train.len(), "dataset_held_out": data.held_out.len(), "arrived": data.arrived,
                 "served": self.service.served(), "refused": self.service.refused(),
                 "rejected": self.inbox.rejected,
@@ -530,6 +533,8 @@ struct RefitSchedule {
     finished: bool,
     /// The refit running (or last run) is the final one.
     final_started: bool,
+    /// No refit but the final one starts before this (`repr.refit_share`).
+    rest_until: Option<Instant>,
 }
 
 /// What the main loop does with the parked representation.
@@ -548,11 +553,19 @@ impl RefitSchedule {
     /// the dataset, and records a refit it starts. ARC waits for a first policy (its D_act needs
     /// one), every method for two training trajectories; `state` never refits. After the
     /// learner's final policy one last refit runs if anything new arrived, then the server stops.
-    fn decide(&mut self, rc: &ReprConfig, policy_version: Option<u64>, train: usize) -> Decision {
+    fn decide(
+        &mut self,
+        rc: &ReprConfig,
+        policy_version: Option<u64>,
+        train: usize,
+        now: Instant,
+    ) -> Decision {
         let pv = policy_version.unwrap_or(0);
         let have_policy = policy_version.is_some() || rc.method != Method::Arc;
-        let due = self.new_train >= rc.refit_min_new_trajectories.min(train.max(1))
-            || (pv >= self.versions_at_refit + rc.refit_every_versions && self.new_train > 0);
+        let rested = self.rest_until.is_none_or(|t| now >= t);
+        let due = rested
+            && (self.new_train >= rc.refit_min_new_trajectories.min(train.max(1))
+                || (pv >= self.versions_at_refit + rc.refit_every_versions && self.new_train > 0));
         let can = have_policy && train >= 2 && rc.method != Method::State && !rc.serve_only;
         if self.finished && (!can || self.new_train == 0) {
             return Decision::Finish;
@@ -565,6 +578,13 @@ impl RefitSchedule {
         } else {
             Decision::Wait
         }
+    }
+
+    /// After a refit of `seconds`: rest so that refits fill at most `share` of the wall clock.
+    fn rest_after(&mut self, seconds: f64, share: f32, now: Instant) {
+        let share = f64::from(share);
+        let rest = seconds.max(0.0) * (1.0 - share) / share;
+        self.rest_until = Some(now + Duration::from_secs_f64(rest));
     }
 }
 
@@ -585,46 +605,68 @@ mod tests {
     fn a_refit_is_due_after_enough_trajectories_or_policy_versions() {
         let rc = cfg(Method::Vae);
         let mut s = RefitSchedule { new_train: 9, ..RefitSchedule::default() };
-        assert_eq!(s.decide(&rc, None, 50), Decision::Wait);
+        assert_eq!(s.decide(&rc, None, 50, Instant::now()), Decision::Wait);
         s.new_train = 10;
-        assert_eq!(s.decide(&rc, None, 50), Decision::Refit);
+        assert_eq!(s.decide(&rc, None, 50, Instant::now()), Decision::Refit);
         assert_eq!(s.new_train, 0);
         // Three new policy versions with some new data.
         s.new_train = 1;
-        assert_eq!(s.decide(&rc, Some(2), 50), Decision::Wait);
-        assert_eq!(s.decide(&rc, Some(3), 50), Decision::Refit);
+        assert_eq!(s.decide(&rc, Some(2), 50, Instant::now()), Decision::Wait);
+        assert_eq!(s.decide(&rc, Some(3), 50, Instant::now()), Decision::Refit);
         assert_eq!(s.versions_at_refit, 3);
         // A small dataset is refitted when all of it is new.
         s.new_train = 4;
-        assert_eq!(s.decide(&rc, Some(3), 4), Decision::Refit);
+        assert_eq!(s.decide(&rc, Some(3), 4, Instant::now()), Decision::Refit);
+    }
+
+    #[test]
+    fn after_a_refit_the_next_waits_out_its_rest_but_the_final_one_does_not() {
+        let rc = cfg(Method::Vae);
+        let t0 = Instant::now();
+        let mut s = RefitSchedule::default();
+        // A 2 s refit at a share of 0.25 rests 6 s.
+        s.rest_after(2.0, 0.25, t0);
+        s.new_train = 100;
+        assert_eq!(s.decide(&rc, None, 200, t0 + Duration::from_secs(5)), Decision::Wait);
+        assert_eq!(s.decide(&rc, None, 200, t0 + Duration::from_secs(6)), Decision::Refit);
+        // A share of 1 never rests.
+        s.rest_after(2.0, 1.0, t0);
+        s.new_train = 100;
+        assert_eq!(s.decide(&rc, None, 200, t0), Decision::Refit);
+        // The learner's final policy is refitted at once.
+        s.rest_after(2.0, 0.1, t0);
+        s.new_train = 1;
+        s.finished = true;
+        assert_eq!(s.decide(&rc, None, 200, t0), Decision::Refit);
+        assert!(s.final_started);
     }
 
     #[test]
     fn arc_waits_for_a_policy_and_state_never_refits() {
         let mut s = RefitSchedule { new_train: 20, ..RefitSchedule::default() };
-        assert_eq!(s.decide(&cfg(Method::Arc), None, 50), Decision::Wait);
-        assert_eq!(s.decide(&cfg(Method::State), Some(1), 50), Decision::Wait);
-        assert_eq!(s.decide(&cfg(Method::Arc), Some(1), 1), Decision::Wait, "one trajectory");
-        assert_eq!(s.decide(&cfg(Method::Arc), Some(1), 50), Decision::Refit);
+        assert_eq!(s.decide(&cfg(Method::Arc), None, 50, Instant::now()), Decision::Wait);
+        assert_eq!(s.decide(&cfg(Method::State), Some(1), 50, Instant::now()), Decision::Wait);
+        assert_eq!(s.decide(&cfg(Method::Arc), Some(1), 1, Instant::now()), Decision::Wait, "one trajectory");
+        assert_eq!(s.decide(&cfg(Method::Arc), Some(1), 50, Instant::now()), Decision::Refit);
     }
 
     #[test]
     fn a_serve_only_server_never_refits_and_stops_with_the_learner() {
         let rc = ReprConfig { serve_only: true, ..cfg(Method::Arc) };
         let mut s = RefitSchedule { new_train: 100, ..RefitSchedule::default() };
-        assert_eq!(s.decide(&rc, Some(30), 100), Decision::Wait);
+        assert_eq!(s.decide(&rc, Some(30), 100, Instant::now()), Decision::Wait);
         s.finished = true;
-        assert_eq!(s.decide(&rc, Some(31), 100), Decision::Finish);
+        assert_eq!(s.decide(&rc, Some(31), 100, Instant::now()), Decision::Finish);
     }
 
     #[test]
     fn the_final_policy_gets_one_last_refit_on_what_is_new() {
         let rc = cfg(Method::Slowness);
         let mut s = RefitSchedule { new_train: 1, finished: true, ..RefitSchedule::default() };
-        assert_eq!(s.decide(&rc, Some(1), 50), Decision::Refit);
+        assert_eq!(s.decide(&rc, Some(1), 50, Instant::now()), Decision::Refit);
         assert!(s.final_started);
-        assert_eq!(s.decide(&rc, Some(1), 50), Decision::Finish, "nothing new after it");
+        assert_eq!(s.decide(&rc, Some(1), 50, Instant::now()), Decision::Finish, "nothing new after it");
         let mut state = RefitSchedule { new_train: 5, finished: true, ..RefitSchedule::default() };
-        assert_eq!(state.decide(&cfg(Method::State), Some(1), 50), Decision::Finish);
+        assert_eq!(state.decide(&cfg(Method::State), Some(1), 50, Instant::now()), Decision::Finish);
     }
 }

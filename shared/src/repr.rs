@@ -125,6 +125,10 @@ pub struct ReprConfig {
     pub refit_max_steps: usize,
     /// Pairs (ARC) or samples (baselines) per Adam step.
     pub pairs_per_step: usize,
+    /// ARC: states each Adam step draws from the refit's `dact_goals`, its pairs taken among
+    /// them; 0 (or ≥ `dact_goals`) = all of them. A step costs φ's forward and backward pass on
+    /// these rows, so fewer make a refit cheaper at the same pairs per step (issue 16).
+    pub states_per_step: usize,
     /// Refit after this many new policy versions …
     pub refit_every_versions: u64,
     /// … or after this many new training trajectories, whichever comes first.
@@ -134,6 +138,12 @@ pub struct ReprConfig {
     /// Request serving keeps normal priority either way. See the `bench pipeline` numbers in the
     /// README for the choice of default.
     pub refit_nice: i32,
+    /// Largest fraction of the wall clock the refit worker may be busy, in (0, 1]: after a refit
+    /// of t seconds the next one waits until t · (1 − share) / share more have passed (the final
+    /// refit never waits). 1 refits back to back whenever one is due. On a machine whose cores the
+    /// actors and the learner already fill, a refit takes its cores from them: a share of 0.1
+    /// bounds ARC's cost to about a tenth of the GCP's speed (issue 16; numbers in the README).
+    pub refit_share: f32,
     /// Largest batch one φ(s) request may carry; larger requests get a `TooLarge` error.
     pub max_request_states: usize,
     /// VAE: weight β of the KL term.
@@ -165,9 +175,11 @@ impl Default for ReprConfig {
             steps_per_refit: 500,
             refit_max_steps: 0,
             pairs_per_step: 1024,
+            states_per_step: 0,
             refit_every_versions: 10,
             refit_min_new_trajectories: 500,
             refit_nice: 0,
+            refit_share: 1.0,
             max_request_states: 65_536,
             vae_beta: 1.0,
             inverse_forward_beta: 1.0,
@@ -211,11 +223,17 @@ impl ReprConfig {
         if self.steps_per_refit == 0 || self.pairs_per_step == 0 {
             return bad("steps_per_refit/pairs_per_step", "must be at least 1");
         }
+        if self.states_per_step == 1 {
+            return bad("states_per_step", "must be 0 (all) or at least 2: a pair needs two states");
+        }
         if self.refit_max_steps != 0 && self.refit_max_steps < self.steps_per_refit {
             return bad("refit_max_steps", "must be 0 (off) or at least `repr.steps_per_refit`");
         }
         if !(0..=19).contains(&self.refit_nice) {
             return bad("refit_nice", "must be a niceness in 0..=19");
+        }
+        if !(self.refit_share > 0.0 && self.refit_share <= 1.0) {
+            return bad("refit_share", "must be a fraction in (0, 1]");
         }
         if self.refit_every_versions == 0 {
             return bad("refit_every_versions", "must be at least 1");
