@@ -267,6 +267,7 @@ fn a_host_joined_over_tls_with_a_password_serves_phi_and_psi_from_its_own_replic
         "pipeline.actors=1",
         "repr.refit_min_new_trajectories=200",
         "repr.steps_per_refit=200",
+        "repr.refit_share=1", // refits whenever due, not at the preset's rationed pace
         "repr.refit_max_steps=0",
     ];
     sets.extend(files.iter().map(String::as_str));

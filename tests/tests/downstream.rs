@@ -102,6 +102,7 @@ fn a_shaping_run_that_follows_a_live_gcp_run_shapes_with_its_newer_phi_versions(
             "pipeline.checkpoint_every=1",
             "repr.refit_min_new_trajectories=100",
             "repr.steps_per_refit=100",
+            "repr.refit_share=1", // refits whenever due, not at the preset's rationed pace
         ],
         &[],
     );

@@ -168,6 +168,7 @@ fn representation_server_killed_consumers_keep_phi_and_take_the_next_version() {
         "shaping.warmup_iterations=5",
         "repr.refit_min_new_trajectories=200",
         "repr.steps_per_refit=100",
+        "repr.refit_share=1", // refits whenever due, not at the preset's rationed pace
     ];
     let child = run.up("nav2d-wall-shaped", &sets, &[]);
     let shaped = |recs: &[Record]| -> Vec<(u64, Option<u64>)> {

@@ -133,6 +133,7 @@ fn representation_server_refits_and_serves_phi_during_a_run() {
             "seed=1",
             "repr.refit_min_new_trajectories=200",
             "repr.steps_per_refit=200",
+            "repr.refit_share=1", // refits whenever due, not at the preset's rationed pace
             "repr.max_request_states=1000",
         ],
         &["--actors", "2"],
