@@ -339,10 +339,8 @@ mod tests {
         assert_eq!(flat.divisor, 1.0, "a goal-blind policy: nothing to divide by");
     }
 
-    #[test]
-    fn refit_max_steps_stops_when_the_checked_loss_stalls_or_at_the_cap() {
-        let mut rng = Rng::new(3);
-        let n = 24;
+    /// `n` random 2-D points and the matrix of their Euclidean distances.
+    fn points_and_distances(n: usize, rng: &mut Rng) -> (Vec<f32>, Vec<f32>) {
         let states: Vec<f32> = (0..2 * n).map(|_| rng.range(-1.0, 1.0)).collect();
         let mut t = vec![0.0; n * n];
         for i in 0..n {
@@ -350,6 +348,13 @@ mod tests {
                 t[i * n + j] = dist(&states[2 * i..2 * i + 2], &states[2 * j..2 * j + 2]);
             }
         }
+        (states, t)
+    }
+
+    #[test]
+    fn refit_max_steps_stops_when_the_checked_loss_stalls_or_at_the_cap() {
+        let mut rng = Rng::new(3);
+        let (states, t) = points_and_distances(24, &mut rng);
         let base =
             ReprConfig { hidden: vec![32], steps_per_refit: 50, pairs_per_step: 64, ..ReprConfig::default() };
         let mut phi = Phi::new(2, &base, &mut rng);
@@ -373,14 +378,7 @@ mod tests {
     #[test]
     fn steps_on_a_subset_of_the_states_fit_the_whole_matrix() {
         let mut rng = Rng::new(5);
-        let n = 64;
-        let states: Vec<f32> = (0..2 * n).map(|_| rng.range(-1.0, 1.0)).collect();
-        let mut t = vec![0.0; n * n];
-        for i in 0..n {
-            for j in 0..n {
-                t[i * n + j] = dist(&states[2 * i..2 * i + 2], &states[2 * j..2 * j + 2]);
-            }
-        }
+        let (states, t) = points_and_distances(64, &mut rng);
         let cfg = ReprConfig { hidden: vec![32], ..ReprConfig::default() };
         let mut phi = Phi::new(2, &cfg, &mut rng);
         let before = phi.loss(&states, &t);
