@@ -141,8 +141,8 @@ impl Phi {
                 let j = (i + 1 + rng.below(m - 1)) % m;
                 let (zi, zj) = (&self.z[i * k..(i + 1) * k], &self.z[j * k..(j + 1) * k]);
                 let r = dist(zi, zj);
-                let target = if m < n { t[pick[i] * n + pick[j]] } else { t[i * n + j] };
-                let e = r - target;
+                // `pick` is the identity when the step uses all states.
+                let e = r - t[pick[i] * n + pick[j]];
                 sum += (e * e) as f64;
                 // d e² / d z_i = 2e (z_i − z_j) / r; the pair mean divides by b.
                 let c = 2.0 * e / (r.max(1e-6) * b as f32);

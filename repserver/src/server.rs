@@ -11,8 +11,9 @@
 //! A refit is due when `repr.refit_min_new_trajectories` new training trajectories or
 //! `repr.refit_every_versions` new policy versions (with some new data) have arrived since the
 //! last one, and the last refit's rest is over (`repr.refit_share`: the worker is busy at most
-//! that fraction of the wall clock). When the learner publishes its final policy, one last refit runs on whatever is new,
-//! the dataset is saved to `repr/dataset.safetensors`, and the process exits.
+//! that fraction of the wall clock). When the learner publishes its final policy, one last refit
+//! runs on whatever is new, the dataset is saved to `repr/dataset.safetensors`, and the process
+//! exits.
 
 use crate::dataset::{self, Dataset};
 use crate::methods::{self, Representation};
@@ -284,8 +285,7 @@ impl Server {
         }
         if let Some((repr, rng)) = self.parked.take() {
             let policy_version = self.policy.as_ref().map(|p| p.version);
-            let now = Instant::now();
-            match self.schedule.decide(&self.rc, policy_version, self.data.train.len(), now) {
+            match self.schedule.decide(&self.rc, policy_version, self.data.train.len(), Instant::now()) {
                 Decision::Finish => return Ok(Some(Ok(()))),
                 Decision::Refit => {
                     let psi = (self.rc.psi_steps > 0).then(|| PsiJob {
