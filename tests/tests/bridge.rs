@@ -64,6 +64,12 @@ fn send_rogue_rollouts(endpoint: &str, hub: &TestRun) -> (usize, usize) {
     let session = open_session(None, Some(endpoint), &Default::default()).unwrap();
     let key = format!("arcrl/{}/rollouts", hub.prefix);
     let rogue = session.declare_publisher(key).wait().unwrap();
+    // A put before the hub's subscription reaches this new session goes nowhere: wait for it.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !rogue.matching_status().wait().unwrap().matching() {
+        assert!(Instant::now() < deadline, "the hub's rollout subscription never reached the rogue peer");
+        std::thread::sleep(Duration::from_millis(20));
+    }
     let rogues = rogue_rollouts(&spec, cfg.envs_per_actor());
     let first = &rogues[0];
     let whole = encode_rollout(&first.header, &first.payload);
