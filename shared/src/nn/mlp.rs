@@ -6,6 +6,7 @@
 //! Batches are split into chunks processed in parallel with rayon; each chunk keeps its cached
 //! activations so backward and Jacobian-vector products reuse the forward pass.
 
+use super::dense;
 use super::gemm::gemm;
 use super::rows::{Dense, Rows};
 use crate::rng::Rng;
@@ -94,6 +95,8 @@ struct Chunk {
     rows: usize,
     /// `acts[0]` is the input, `acts[l]` the output of layer `l` (after its activation if hidden).
     acts: Vec<Vec<f32>>,
+    /// A layer's weights packed for [`dense::layer`].
+    packed: Vec<f32>,
     grad: Vec<f32>,
     d: Vec<f32>,
     d_next: Vec<f32>,
@@ -110,6 +113,8 @@ const INFER_BLOCK_FLOATS: usize = 1 << 16;
 pub struct InferScratch {
     a: Vec<f32>,
     b: Vec<f32>,
+    /// A layer's weights packed for [`dense::layer`].
+    packed: Vec<f32>,
 }
 
 /// Reusable buffers for batched passes; sized once, reused without allocation afterwards.
@@ -244,10 +249,14 @@ impl Mlp {
                     let (w, b) = (&params[off..off + i * o], &params[off + i * o..off + (i + 1) * o]);
                     let (prev, next) = chunk.acts.split_at_mut(l + 1);
                     let (a, z) = (&prev[l], &mut next[0]);
-                    for row in z.chunks_mut(o) {
-                        row.copy_from_slice(b);
+                    if dense::available() {
+                        dense::layer(chunk.rows, i, o, a, w, b, z, &mut chunk.packed);
+                    } else {
+                        for row in z.chunks_mut(o) {
+                            row.copy_from_slice(b);
+                        }
+                        gemm(chunk.rows, i, o, a, false, w, false, z, 1.0);
                     }
-                    gemm(chunk.rows, i, o, a, false, w, false, z, 1.0);
                     if l + 1 < self.layers() {
                         self.activation.apply(z);
                     }
@@ -279,18 +288,22 @@ impl Mlp {
                 let off = self.offset(l);
                 let (w, b) = (&params[off..off + i * o], &params[off + i * o..off + (i + 1) * o]);
                 let z = &mut scratch.b[..n * o];
-                for row in z.chunks_mut(o) {
-                    row.copy_from_slice(b);
-                }
-                if n <= SMALL_ROWS {
-                    // A GEMM call packs its operands: for a few rows, z += a_r W row by row is faster.
-                    for (zr, ar) in z.chunks_exact_mut(o).zip(scratch.a[..n * i].chunks_exact(i)) {
-                        for (&x, wr) in ar.iter().zip(w.chunks_exact(o)) {
-                            zr.iter_mut().zip(wr).for_each(|(z, w)| *z += x * w);
-                        }
-                    }
+                if n > SMALL_ROWS && dense::available() {
+                    dense::layer(n, i, o, &scratch.a[..n * i], w, b, z, &mut scratch.packed);
                 } else {
-                    gemm(n, i, o, &scratch.a[..n * i], false, w, false, z, 1.0);
+                    for row in z.chunks_mut(o) {
+                        row.copy_from_slice(b);
+                    }
+                    if n <= SMALL_ROWS {
+                        // A GEMM call packs its operands: for a few rows, z += a_r W row by row is faster.
+                        for (zr, ar) in z.chunks_exact_mut(o).zip(scratch.a[..n * i].chunks_exact(i)) {
+                            for (&x, wr) in ar.iter().zip(w.chunks_exact(o)) {
+                                zr.iter_mut().zip(wr).for_each(|(z, w)| *z += x * w);
+                            }
+                        }
+                    } else {
+                        gemm(n, i, o, &scratch.a[..n * i], false, w, false, z, 1.0);
+                    }
                 }
                 if l + 1 < self.layers() {
                     self.activation.apply(z);

@@ -4,6 +4,7 @@
 pub mod adam;
 pub mod categorical;
 pub mod checkpoint;
+pub mod dense;
 pub mod gaussian;
 pub mod gemm;
 pub mod mlp;
