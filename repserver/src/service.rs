@@ -119,7 +119,9 @@ fn serve_loop(
         let k = shared.current.lock().expect("φ lock").net.output_dim();
         let server = t.phi_server(mapping, state_dim, k)?;
         let wake = ipc::Waiter::new(t.listener(mapping.request_event())?)?;
-        let mut scratch = InferScratch::default();
+        // One scratch per rayon thread, kept across requests: a fresh one per request cost its
+        // buffers' page faults every time (~20 % of a 4096-state request on two cores).
+        let mut scratch = vec![InferScratch::default(); rayon::current_num_threads().max(1)];
         let mut last = Instant::now() - ACTIVE_SPIN;
         while !shared.stop.load(Ordering::Relaxed) {
             if answer_waiting(&server, mapping, state_dim, max_states, shared, &mut scratch) {
@@ -148,7 +150,7 @@ fn answer_waiting(
     state_dim: usize,
     max_states: usize,
     shared: &Shared,
-    scratch: &mut InferScratch,
+    scratch: &mut [InferScratch],
 ) -> bool {
     let mut any = false;
     loop {
@@ -231,7 +233,7 @@ fn answer(
     mapping: Mapping,
     state_dim: usize,
     max_states: usize,
-    scratch: &mut InferScratch,
+    scratch: &mut [InferScratch],
 ) -> Result<bool> {
     let h = *active.user_header();
     let x = active.payload();
@@ -252,14 +254,15 @@ fn answer(
         ..PhiResponse::default()
     };
     let out = r.payload_mut();
-    let threads = rayon::current_num_threads();
+    let threads = scratch.len();
     if n >= PARALLEL_STATES && threads > 1 {
         let rows = n.div_ceil(threads);
         x.par_chunks(rows * state_dim)
             .zip(out.par_chunks_mut(rows * k))
-            .for_each_init(InferScratch::default, |s, (xc, oc)| model.net.infer(&model.params, xc, oc, s));
+            .zip(scratch.par_iter_mut())
+            .for_each(|((xc, oc), s)| model.net.infer(&model.params, xc, oc, s));
     } else {
-        model.net.infer(&model.params, x, out, scratch);
+        model.net.infer(&model.params, x, out, &mut scratch[0]);
     }
     r.send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
     Ok(true)
@@ -287,5 +290,54 @@ mod tests {
         assert_eq!(wrong(old, &[0.0; 3]).0, PhiStatus::Unavailable);
         let (_, why) = check(&request(1, 3), &[0.0; 3], Mapping::Psi, 2, 4).expect("refused");
         assert!(why.contains("latent dimension 3 but ψ takes 2"), "{why}");
+    }
+
+    #[test]
+    fn requests_split_over_the_cores_answer_what_phi_computes_in_process() {
+        use arcrl_shared::phi::PhiClient;
+        use arcrl_shared::repr::{phi_network, ReprConfig};
+        use arcrl_shared::rng::Rng;
+        let (sd, n) = (15, PARALLEL_STATES + 37);
+        let cfg = ReprConfig { max_request_states: n, ..ReprConfig::default() };
+        let net = phi_network(sd, &cfg);
+        let params = net.init(&mut Rng::new(5), 1.0);
+        let prefix = format!("arcrlsvctest{}_", std::process::id());
+        let limits = Limits { actors: 1 };
+        let model = PhiModel { version: 3, net: net.clone(), params: params.clone() };
+        let service = PhiService::start(&prefix, limits, Mapping::Phi, sd, n, model).unwrap();
+        let t = Transport::new(&prefix, "svc-test-client", limits).unwrap();
+        let mut client = PhiClient::new(&t, sd, &cfg).unwrap();
+        let mut rng = Rng::new(6);
+        // Twice each: the second request reuses the serving threads' scratch.
+        for rows in [n, n, 3, PARALLEL_STATES, PARALLEL_STATES] {
+            let states: Vec<f32> = (0..rows * sd).map(|_| rng.range(-1.0, 1.0)).collect();
+            let mut want = vec![0.0; rows * net.output_dim()];
+            net.infer(&params, &states, &mut want, &mut InferScratch::default());
+            let start = Instant::now();
+            let got = loop {
+                match client.query(&states, Duration::from_secs(5)) {
+                    Ok(e) => break e,
+                    Err(e) => assert!(start.elapsed() < Duration::from_secs(10), "no answer: {e}"),
+                }
+            };
+            assert_eq!(got.version, 3);
+            assert_eq!(got.data, want, "{rows} states");
+        }
+        drop(client);
+        service.stop();
+        drop(t);
+        for dir in [
+            "/dev/shm",
+            "/tmp/iceoryx2",
+            "/tmp/iceoryx2/services",
+            "/tmp/iceoryx2/nodes",
+            "/tmp/iceoryx2/tmp",
+        ] {
+            for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+                if e.file_name().to_string_lossy().starts_with(&prefix) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
     }
 }
