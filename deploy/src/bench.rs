@@ -441,31 +441,49 @@ fn percentiles_us(v: &mut [f64]) -> (f64, f64) {
     (at(0.5), at(0.99))
 }
 
-/// Side of the square products [`gemm_peak_gflops`] times: large enough for the kernel's full
+/// Side of the square products [`gemm_rate`] times: large enough for the kernel's full
 /// speed, small enough to stay in cache.
 const PEAK_GEMM_SIDE: usize = 256;
 
-/// This machine's f32 GEMM rate (GFLOP/s) through the kernel φ's layers use (`matrixmultiply`,
-/// single-threaded): on one core, and on every rayon thread at once, one product each. The
-/// ceiling φ's throughput is judged against, measured in the same run.
-fn gemm_peak_gflops(seconds: f64) -> (f64, f64) {
-    use arcrl_shared::nn::gemm::gemm;
+/// This machine's f32 GEMM rate (GFLOP/s) on one thread for `seconds`: 256³ products through
+/// `matrixmultiply`, or through [`arcrl_shared::nn::dense`] if `dense` (W packed every product,
+/// as φ's layers do).
+fn gemm_rate(seconds: f64, dense: bool) -> f64 {
+    use arcrl_shared::nn::{dense as kernel, gemm::gemm};
     let n = PEAK_GEMM_SIDE;
-    let rate = |seconds: f64| {
-        let a: Vec<f32> = (0..n * n).map(|i| (i % 7) as f32 * 0.1).collect();
-        let mut c = vec![0.0f32; n * n];
-        gemm(n, n, n, &a, false, &a, false, &mut c, 0.0); // warm-up
-        let (t0, mut products) = (Instant::now(), 0u64);
-        while t0.elapsed().as_secs_f64() < seconds {
-            gemm(n, n, n, &a, false, &a, false, &mut c, 0.0);
-            std::hint::black_box(&c);
-            products += 1;
+    let a: Vec<f32> = (0..n * n).map(|i| (i % 7) as f32 * 0.1).collect();
+    let bias = vec![0.0f32; n];
+    let (mut c, mut packed) = (vec![0.0f32; n * n], Vec::new());
+    let mut product = |c: &mut [f32]| {
+        if dense {
+            kernel::layer(n, n, n, &a, &a, &bias, c, &mut packed);
+        } else {
+            gemm(n, n, n, &a, false, &a, false, c, 0.0);
         }
-        products as f64 * 2.0 * (n * n * n) as f64 / t0.elapsed().as_secs_f64() / 1e9
     };
-    let one = rate(seconds);
-    let all: f64 = rayon::broadcast(|_| rate(seconds)).into_iter().sum();
-    (one, all)
+    product(&mut c); // warm-up
+    let (t0, mut products) = (Instant::now(), 0u64);
+    while t0.elapsed().as_secs_f64() < seconds {
+        product(&mut c);
+        std::hint::black_box(&c);
+        products += 1;
+    }
+    products as f64 * 2.0 * (n * n * n) as f64 / t0.elapsed().as_secs_f64() / 1e9
+}
+
+/// [`gemm_rate`] on every rayon thread at once, one product each: the all-core ceiling.
+fn gemm_rate_all(seconds: f64, dense: bool) -> f64 {
+    rayon::broadcast(|_| gemm_rate(seconds, dense)).into_iter().sum()
+}
+
+/// Rounds of [`bench_phi`]: each times the GEMM peak right beside each φ measurement, so that the
+/// fractions compare numbers taken under the same load of this shared host.
+const PHI_ROUNDS: usize = 5;
+
+/// The median of `v`.
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
 }
 
 fn bench_phi(json: bool, batches: &[usize], sd: usize, seconds: f64) -> Result<()> {
@@ -474,6 +492,7 @@ fn bench_phi(json: bool, batches: &[usize], sd: usize, seconds: f64) -> Result<(
     use arcrl_shared::nn::InferScratch;
     use arcrl_shared::phi::PhiClient;
     use arcrl_shared::repr::{phi_network, ReprConfig};
+    use rayon::prelude::*;
     use std::time::Duration;
     let cfg = ReprConfig { max_request_states: *batches.iter().max().unwrap_or(&1), ..ReprConfig::default() };
     let net = phi_network(sd, &cfg);
@@ -497,67 +516,108 @@ fn bench_phi(json: bool, batches: &[usize], sd: usize, seconds: f64) -> Result<(
     while client.query(&vec![0.0; sd], Duration::from_millis(200)).is_err() {
         anyhow::ensure!(start.elapsed() < Duration::from_secs(10), "the φ server did not come up");
     }
-    let (peak_one, peak_all) = gemm_peak_gflops(seconds.max(0.5));
+    // The ceiling: the faster kernel φ's layers may run on, so that a faster kernel raises the bar
+    // with it.
+    let dense = arcrl_shared::nn::dense::available();
+    let mm_rate = gemm_rate(0.5, false);
+    let dense_rate = if dense { gemm_rate(0.5, true) } else { 0.0 };
+    let (peak_dense, peak_kernel) =
+        if dense_rate > mm_rate { (true, "dense AVX2") } else { (false, "matrixmultiply") };
     // φ's forward pass: 2 · d_in · d_out per layer and state (biases and ReLUs are noise beside it).
     let flops_per_state: f64 = net.sizes.windows(2).map(|w| 2.0 * (w[0] * w[1]) as f64).sum();
+    let threads = rayon::current_num_threads();
     if !json {
         println!(
-            "f32 GEMM peak here ({PEAK_GEMM_SIDE}³ products): {peak_one:.1} GFLOP/s on one core, {peak_all:.1} on {} threads; φ costs {:.1} kFLOP a state",
-            rayon::current_num_threads(),
+            "f32 GEMM on one core ({PEAK_GEMM_SIDE}³ products): matrixmultiply {mm_rate:.1} GFLOP/s{}; the \
+             peak is {peak_kernel}'s, timed beside each measurement ({PHI_ROUNDS} rounds, medians); φ costs \
+             {:.1} kFLOP a state",
+            if dense { format!(", dense AVX2 {dense_rate:.1}") } else { String::new() },
             flops_per_state / 1e3
         );
-    }
-    if !json {
         println!(
-            "{:>7} {:>10} {:>10} {:>14} {:>14} {:>8}",
+            "{:>7} {:>10} {:>10} {:>14} {:>14} {:>8}  fraction of the GEMM peak: served (all cores), in-process on one core, in-process on all {threads}",
             "batch", "p50 µs", "p99 µs", "states/s", "local states/s", "ratio"
         );
     }
     let mut rng = Rng::new(6);
+    let gflops = |states: usize, secs: &[f64]| {
+        states as f64 * secs.len() as f64 / secs.iter().sum::<f64>() * flops_per_state / 1e9
+    };
     for &b in batches {
         let states: Vec<f32> = (0..b * sd).map(|_| rng.range(-1.0, 1.0)).collect();
-        let mut rtt = Vec::new();
-        let mut local = Vec::new();
+        let (mut rtt, mut local, mut parallel) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut served_frac, mut local_frac, mut parallel_frac) = (Vec::new(), Vec::new(), Vec::new());
+        let mut peaks_all = Vec::new();
         let mut out = vec![0.0; b * net.output_dim()];
         let mut scratch = InferScratch::default();
+        // The server's own split over every core, in this process: what the transport adds to it.
+        let rows = b.div_ceil(threads);
+        let mut scratches = vec![InferScratch::default(); threads];
         for _ in 0..20 {
             client.query(&states, timeout)?; // warm-up: segments sized, caches hot
         }
-        let t0 = Instant::now();
-        while t0.elapsed().as_secs_f64() < seconds || rtt.len() < 10 {
-            let t = Instant::now();
-            let e = client.query(&states, timeout)?;
-            rtt.push(t.elapsed().as_secs_f64());
-            std::hint::black_box(e);
-        }
-        let t0 = Instant::now();
-        while t0.elapsed().as_secs_f64() < seconds / 2.0 || local.len() < 10 {
-            let t = Instant::now();
-            net.infer(&params, &states, &mut out, &mut scratch);
-            local.push(t.elapsed().as_secs_f64());
-            std::hint::black_box(&out);
+        let slice = seconds / PHI_ROUNDS as f64;
+        for _ in 0..PHI_ROUNDS {
+            let peak_all = gemm_rate_all(0.15, peak_dense);
+            let mut round = Vec::new();
+            let t0 = Instant::now();
+            while t0.elapsed().as_secs_f64() < slice || round.len() < 3 {
+                let t = Instant::now();
+                let e = client.query(&states, timeout)?;
+                round.push(t.elapsed().as_secs_f64());
+                std::hint::black_box(e);
+            }
+            served_frac.push(gflops(b, &round) / peak_all);
+            rtt.extend(round);
+            let mut round = Vec::new();
+            let t0 = Instant::now();
+            while t0.elapsed().as_secs_f64() < slice / 2.0 || round.len() < 3 {
+                let t = Instant::now();
+                states
+                    .par_chunks(rows * sd)
+                    .zip(out.par_chunks_mut(rows * net.output_dim()))
+                    .zip(scratches.par_iter_mut())
+                    .for_each(|((x, o), s)| net.infer(&params, x, o, s));
+                round.push(t.elapsed().as_secs_f64());
+                std::hint::black_box(&out);
+            }
+            parallel_frac.push(gflops(b, &round) / peak_all);
+            parallel.extend(round);
+            peaks_all.push(peak_all);
+            let peak_one = gemm_rate(0.1, peak_dense);
+            let mut round = Vec::new();
+            let t0 = Instant::now();
+            while t0.elapsed().as_secs_f64() < slice / 2.0 || round.len() < 3 {
+                let t = Instant::now();
+                net.infer(&params, &states, &mut out, &mut scratch);
+                round.push(t.elapsed().as_secs_f64());
+                std::hint::black_box(&out);
+            }
+            local_frac.push(gflops(b, &round) / peak_one);
+            local.extend(round);
         }
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-        let (sps, lsps) = (b as f64 / mean(&rtt), b as f64 / mean(&local));
+        let (sps, lsps, psps) = (b as f64 / mean(&rtt), b as f64 / mean(&local), b as f64 / mean(&parallel));
         let (p50, p99) = percentiles_us(&mut rtt);
         let (lp50, _) = percentiles_us(&mut local);
+        let (frac, lfrac, pfrac) = (median(served_frac), median(local_frac), median(parallel_frac));
         if json {
             println!(
                 "{}",
                 serde_json::json!({"bench": "phi", "batch": b, "state_dim": sd, "latent_dim": net.output_dim(),
                     "hidden": cfg.hidden, "requests": rtt.len(), "p50_us": p50, "p99_us": p99,
                     "states_per_sec": sps, "local_p50_us": lp50, "local_states_per_sec": lsps,
+                    "local_all_cores_states_per_sec": psps,
                     "ratio_to_local": sps / lsps, "server": "own thread and node of this process",
                     "flops_per_state": flops_per_state, "gflops": sps * flops_per_state / 1e9,
-                    "gemm_peak_one_core_gflops": peak_one, "gemm_peak_all_cores_gflops": peak_all,
-                    "fraction_of_all_cores_peak": sps * flops_per_state / 1e9 / peak_all,
-                    "local_fraction_of_one_core_peak": lsps * flops_per_state / 1e9 / peak_one})
+                    "gemm_one_core_gflops_matrixmultiply": mm_rate, "gemm_one_core_gflops_dense": dense_rate,
+                    "gemm_peak_kernel": peak_kernel, "gemm_peak_all_cores_gflops_median": median(peaks_all),
+                    "fraction_of_all_cores_peak": frac, "local_fraction_of_one_core_peak": lfrac,
+                    "local_all_cores_fraction_of_all_cores_peak": pfrac, "rounds": PHI_ROUNDS})
             );
         } else {
-            let frac = sps * flops_per_state / 1e9 / peak_all;
-            let lfrac = lsps * flops_per_state / 1e9 / peak_one;
             println!(
-                "{b:>7} {p50:>10.1} {p99:>10.1} {sps:>14.0} {lsps:>14.0} {:>8.2}  served {frac:.2} of the all-core peak, local {lfrac:.2} of one core's",
+                "{b:>7} {p50:>10.1} {p99:>10.1} {sps:>14.0} {lsps:>14.0} {:>8.2}  {frac:.2} / {lfrac:.2} / {pfrac:.2}",
                 sps / lsps
             );
         }
