@@ -118,25 +118,38 @@ fn pusher_moves_the_block_and_friction_stops_it() {
 
 #[test]
 fn ant_random_torques_stay_physical() {
-    let mut ant = Ant::new(&EnvConfig::default()).unwrap();
-    let mut rng = Rng::new(11);
-    let mut s = vec![0.0; 15];
-    ant.reset(&mut rng, &mut s);
-    let (mut worst_pen, mut worst_limit) = (0.0f32, 0.0f32);
-    for _ in 0..1000 {
-        let a: Vec<f32> = (0..8).map(|_| rng.range(-1.0, 1.0)).collect();
-        ant.step(&a, &[0.0; 15], &mut s).unwrap();
-        assert!(s.iter().all(|x| x.is_finite()), "NaN in {s:?}");
-        worst_pen = worst_pen.max(-ant.lowest_point());
-        for k in 0..8 {
-            let (lo, hi) = joint_limits(k);
-            worst_limit = worst_limit.max(lo - s[7 + k]).max(s[7 + k] - hi);
+    // The Ant as configured, and as it was before issue 16 (2 substeps, self-contacts).
+    let previous = EnvConfig { solver_substeps: Some(2), self_contacts: Some(true), ..Default::default() };
+    let mut paths = Vec::new();
+    for config in [EnvConfig::default(), previous] {
+        let mut ant = Ant::new(&config).unwrap();
+        let mut rng = Rng::new(11);
+        let mut s = vec![0.0; 15];
+        ant.reset(&mut rng, &mut s);
+        let (mut worst_pen, mut worst_limit) = (0.0f32, 0.0f32);
+        for _ in 0..1000 {
+            let a: Vec<f32> = (0..8).map(|_| rng.range(-1.0, 1.0)).collect();
+            ant.step(&a, &[0.0; 15], &mut s).unwrap();
+            assert!(s.iter().all(|x| x.is_finite()), "NaN in {s:?}");
+            worst_pen = worst_pen.max(-ant.lowest_point());
+            for k in 0..8 {
+                let (lo, hi) = joint_limits(k);
+                worst_limit = worst_limit.max(lo - s[7 + k]).max(s[7 + k] - hi);
+            }
         }
+        eprintln!(
+            "ant {config:?}: penetration {worst_pen} m, limit violation {} deg",
+            worst_limit.to_degrees()
+        );
+        assert!(worst_pen < 0.05, "feet sink {worst_pen} m into the floor");
+        // MuJoCo's ant.xml (soft limits) overshoots by 8.5° under the same random torques.
+        assert!(worst_limit.to_degrees() < 10.0, "joint limit violated by {}°", worst_limit.to_degrees());
+        paths.push(s);
     }
-    eprintln!("ant: penetration {worst_pen} m, limit violation {} deg", worst_limit.to_degrees());
-    assert!(worst_pen < 0.05, "feet sink {worst_pen} m into the floor");
-    // MuJoCo's ant.xml (soft limits) overshoots by 8.5° under the same random torques.
-    assert!(worst_limit.to_degrees() < 10.0, "joint limit violated by {}°", worst_limit.to_degrees());
+    assert_ne!(paths[0], paths[1], "the previous Ant's settings changed nothing");
+    let zero = EnvConfig { solver_substeps: Some(0), ..Default::default() };
+    let err = Ant::new(&zero).err().expect("0 substeps refused").to_string();
+    assert!(err.contains("solver_substeps"), "{err}");
 }
 
 #[test]

@@ -116,13 +116,18 @@ fn free_body(at: Vector) -> RigidBodyBuilder {
 }
 
 /// A leg segment: a body at `at` with a capsule from there to `at + end`.
-fn insert_limb(world: &mut PhysicsWorld, at: Vector, end: Vector) -> RigidBodyHandle {
+fn insert_limb(
+    world: &mut PhysicsWorld,
+    at: Vector,
+    end: Vector,
+    groups: InteractionGroups,
+) -> RigidBodyHandle {
     let body = world.insert_body(free_body(at));
     world.insert_collider(
         ColliderBuilder::capsule_from_endpoints(Vector::ZERO, end, CAPSULE_RADIUS)
             .density(5.0)
             .friction(1.0)
-            .collision_groups(BODY_GROUPS),
+            .collision_groups(groups),
         Some(body),
     );
     body
@@ -144,17 +149,31 @@ impl Ant {
         };
         apply_common(&mut spec, config)?;
         let goal_half = super::region_side("ant", config, 2.0 * GOAL_HALF)? / 2.0;
+        let substeps = config.solver_substeps.unwrap_or(SOLVER_SUBSTEPS);
+        if substeps == 0 {
+            return Err(EnvError::Config {
+                env: "ant",
+                key: "solver_substeps",
+                reason: "must be at least 1".into(),
+            });
+        }
+        // Self-contacts: every part against every other part and the floor (rapier's default).
+        let (body_groups, floor_groups) = if config.self_contacts.unwrap_or(false) {
+            (InteractionGroups::all(), InteractionGroups::all())
+        } else {
+            (BODY_GROUPS, FLOOR_GROUPS)
+        };
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::new(0.0, 0.0, -9.81);
         world.integration_parameters.dt = DT;
-        world.integration_parameters.num_solver_iterations = SOLVER_SUBSTEPS;
+        world.integration_parameters.num_solver_iterations = substeps;
         world.insert(
             RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -0.5)),
-            ColliderBuilder::cuboid(50.0, 50.0, 0.5).friction(1.0).collision_groups(FLOOR_GROUPS),
+            ColliderBuilder::cuboid(50.0, 50.0, 0.5).friction(1.0).collision_groups(floor_groups),
         );
         let torso = world.insert_body(free_body(Vector::new(0.0, 0.0, START_HEIGHT)));
         world.insert_collider(
-            ColliderBuilder::ball(0.25).density(5.0).collision_groups(BODY_GROUPS),
+            ColliderBuilder::ball(0.25).density(5.0).collision_groups(body_groups),
             Some(torso),
         );
         let init = init_joint_angles();
@@ -170,11 +189,11 @@ impl Ant {
                     CAPSULE_RADIUS,
                 )
                 .density(5.0)
-                .collision_groups(BODY_GROUPS),
+                .collision_groups(body_groups),
                 Some(torso),
             );
             let hip_at = Vector::new(dx, dy, START_HEIGHT);
-            let thigh = insert_limb(&mut world, hip_at, Vector::new(dx, dy, 0.0));
+            let thigh = insert_limb(&mut world, hip_at, Vector::new(dx, dy, 0.0), body_groups);
             let hip = RevoluteJointBuilder::new(Vector::Z)
                 .local_anchor1(Vector::new(dx, dy, 0.0))
                 .local_anchor2(Vector::ZERO)
@@ -185,7 +204,7 @@ impl Ant {
             limb_ends.push(Vector::new(dx, dy, 0.0));
 
             let ankle_at = hip_at + Vector::new(dx, dy, 0.0);
-            let shin = insert_limb(&mut world, ankle_at, Vector::new(2.0 * dx, 2.0 * dy, 0.0));
+            let shin = insert_limb(&mut world, ankle_at, Vector::new(2.0 * dx, 2.0 * dy, 0.0), body_groups);
             let axis = Vector::new(leg.ankle_axis.0, leg.ankle_axis.1, 0.0).normalize();
             let (lo, hi) =
                 if leg.ankle_sign > 0.0 { (30.0 * DEG, 70.0 * DEG) } else { (-70.0 * DEG, -30.0 * DEG) };

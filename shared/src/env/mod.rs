@@ -251,6 +251,12 @@ pub struct EnvConfig {
     /// the 2 m square), so the whole task scales with the region; the shaping task sets 0.1 m in
     /// the 8 m square, so the small-region GCP meets the same dynamics over a larger space.
     pub step_length: Option<f32>,
+    /// ant only: rapier solver substeps per 10 ms physics step. Unset = 1
+    /// ([`ant::SOLVER_SUBSTEPS`]); 2 is the Ant before issue 16's speed-up.
+    pub solver_substeps: Option<usize>,
+    /// ant only: whether the body's parts collide with each other. Unset = false, as in ant.xml
+    /// (`conaffinity="0"`: only the floor touches the body); true is the Ant before issue 16.
+    pub self_contacts: Option<bool>,
     /// A downstream task on top of the environment (wheeled, ant); unset = the environment's
     /// own goal reaching.
     pub task: Option<Task>,
