@@ -119,8 +119,8 @@ fn serve_loop(
         let k = shared.current.lock().expect("φ lock").net.output_dim();
         let server = t.phi_server(mapping, state_dim, k)?;
         let wake = ipc::Waiter::new(t.listener(mapping.request_event())?)?;
-        // One scratch per rayon thread, kept across requests: a fresh one per request cost its
-        // buffers' page faults every time (~20 % of a 4096-state request on two cores).
+        // One scratch per rayon thread, kept across requests: a fresh one per request would pay
+        // its buffers' allocation and page faults every time.
         let mut scratch = vec![InferScratch::default(); rayon::current_num_threads().max(1)];
         let mut last = Instant::now() - ACTIVE_SPIN;
         while !shared.stop.load(Ordering::Relaxed) {
