@@ -108,6 +108,29 @@ const SMALL_ROWS: usize = 1;
 /// Floats per activation buffer of [`Mlp::infer`] (256 KiB: L2-resident).
 const INFER_BLOCK_FLOATS: usize = 1 << 16;
 
+/// `z = x · w + b` for `n` rows (`x`: `n × i`, `w`: `i × o`, row-major): on [`dense::layer`] where
+/// the CPU runs it, else Z pre-filled with the bias and `Z += X·W` by GEMM (bitwise the same).
+#[allow(clippy::too_many_arguments)]
+fn affine(
+    n: usize,
+    i: usize,
+    o: usize,
+    x: &[f32],
+    w: &[f32],
+    b: &[f32],
+    z: &mut [f32],
+    packed: &mut Vec<f32>,
+) {
+    if dense::available() {
+        dense::layer(n, i, o, x, w, b, z, packed);
+    } else {
+        for row in z.chunks_mut(o) {
+            row.copy_from_slice(b);
+        }
+        gemm(n, i, o, x, false, w, false, z, 1.0);
+    }
+}
+
 /// The two ping-pong activation buffers of [`Mlp::infer`].
 #[derive(Default, Clone)]
 pub struct InferScratch {
@@ -249,14 +272,7 @@ impl Mlp {
                     let (w, b) = (&params[off..off + i * o], &params[off + i * o..off + (i + 1) * o]);
                     let (prev, next) = chunk.acts.split_at_mut(l + 1);
                     let (a, z) = (&prev[l], &mut next[0]);
-                    if dense::available() {
-                        dense::layer(chunk.rows, i, o, a, w, b, z, &mut chunk.packed);
-                    } else {
-                        for row in z.chunks_mut(o) {
-                            row.copy_from_slice(b);
-                        }
-                        gemm(chunk.rows, i, o, a, false, w, false, z, 1.0);
-                    }
+                    affine(chunk.rows, i, o, a, w, b, z, &mut chunk.packed);
                     if l + 1 < self.layers() {
                         self.activation.apply(z);
                     }
@@ -288,22 +304,16 @@ impl Mlp {
                 let off = self.offset(l);
                 let (w, b) = (&params[off..off + i * o], &params[off + i * o..off + (i + 1) * o]);
                 let z = &mut scratch.b[..n * o];
-                if n > SMALL_ROWS && dense::available() {
-                    dense::layer(n, i, o, &scratch.a[..n * i], w, b, z, &mut scratch.packed);
-                } else {
-                    for row in z.chunks_mut(o) {
-                        row.copy_from_slice(b);
-                    }
-                    if n <= SMALL_ROWS {
-                        // A GEMM call packs its operands: for a few rows, z += a_r W row by row is faster.
-                        for (zr, ar) in z.chunks_exact_mut(o).zip(scratch.a[..n * i].chunks_exact(i)) {
-                            for (&x, wr) in ar.iter().zip(w.chunks_exact(o)) {
-                                zr.iter_mut().zip(wr).for_each(|(z, w)| *z += x * w);
-                            }
+                if n <= SMALL_ROWS {
+                    // A kernel call packs W: for a few rows, z = b + a_r W row by row is faster.
+                    for (zr, ar) in z.chunks_exact_mut(o).zip(scratch.a[..n * i].chunks_exact(i)) {
+                        zr.copy_from_slice(b);
+                        for (&x, wr) in ar.iter().zip(w.chunks_exact(o)) {
+                            zr.iter_mut().zip(wr).for_each(|(z, w)| *z += x * w);
                         }
-                    } else {
-                        gemm(n, i, o, &scratch.a[..n * i], false, w, false, z, 1.0);
                     }
+                } else {
+                    affine(n, i, o, &scratch.a[..n * i], w, b, z, &mut scratch.packed);
                 }
                 if l + 1 < self.layers() {
                     self.activation.apply(z);
