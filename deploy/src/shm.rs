@@ -2,7 +2,7 @@
 //! and nothing of it left on disk once it ends.
 
 use anyhow::{Context, Result};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// A per-run iceoryx2 prefix: unique across concurrent runs on the host.
 pub fn unique_prefix() -> String {
@@ -11,25 +11,7 @@ pub fn unique_prefix() -> String {
     format!("arcrl{}x{:x}_", std::process::id(), nanos % 0xffff_ffff)
 }
 
-/// Files of the run's iceoryx2 prefix still on disk (shared memory and iceoryx2's own state).
-pub fn leftover_files(prefix: &str) -> Vec<PathBuf> {
-    let mut out = Vec::new();
-    let mut scan = |dir: &Path| {
-        if let Ok(rd) = std::fs::read_dir(dir) {
-            for e in rd.flatten() {
-                let name = e.file_name().to_string_lossy().to_string();
-                if name.starts_with(prefix) {
-                    out.push(e.path());
-                }
-            }
-        }
-    };
-    scan(Path::new("/dev/shm"));
-    for sub in ["", "services", "nodes", "tmp"] {
-        scan(&Path::new("/tmp/iceoryx2").join(sub));
-    }
-    out
-}
+pub use arcrl_shared::ipc::leftover_files;
 
 /// Makes every file of the run's prefix owner-only. iceoryx2 creates its node-counter segment
 /// (`<prefix>…global_mgmt`) readable and writable by everyone (`enable_global_access(true)`, so

@@ -326,18 +326,8 @@ mod tests {
         drop(client);
         service.stop();
         drop(t);
-        for dir in [
-            "/dev/shm",
-            "/tmp/iceoryx2",
-            "/tmp/iceoryx2/services",
-            "/tmp/iceoryx2/nodes",
-            "/tmp/iceoryx2/tmp",
-        ] {
-            for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
-                if e.file_name().to_string_lossy().starts_with(&prefix) {
-                    let _ = std::fs::remove_file(e.path());
-                }
-            }
+        for f in ipc::leftover_files(&prefix) {
+            let _ = std::fs::remove_file(f);
         }
     }
 }

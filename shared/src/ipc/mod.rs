@@ -33,3 +33,25 @@ pub mod wait;
 pub use messages::*;
 pub use transport::*;
 pub use wait::*;
+
+use std::path::{Path, PathBuf};
+
+/// Files of the run's iceoryx2 prefix still on disk (shared memory and iceoryx2's own state).
+pub fn leftover_files(prefix: &str) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut scan = |dir: &Path| {
+        if let Ok(rd) = std::fs::read_dir(dir) {
+            for e in rd.flatten() {
+                let name = e.file_name().to_string_lossy().to_string();
+                if name.starts_with(prefix) {
+                    out.push(e.path());
+                }
+            }
+        }
+    };
+    scan(Path::new("/dev/shm"));
+    for sub in ["", "services", "nodes", "tmp"] {
+        scan(&Path::new("/tmp/iceoryx2").join(sub));
+    }
+    out
+}
