@@ -480,6 +480,18 @@ fn gemm_rate_all(seconds: f64, dense: bool) -> f64 {
 /// fractions compare numbers taken under the same load of this shared host.
 const PHI_ROUNDS: usize = 5;
 
+/// Seconds of each call of `call`, called for at least `seconds` and at least 3 times.
+fn time_calls(seconds: f64, mut call: impl FnMut() -> Result<()>) -> Result<Vec<f64>> {
+    let mut took = Vec::new();
+    let t0 = Instant::now();
+    while t0.elapsed().as_secs_f64() < seconds || took.len() < 3 {
+        let t = Instant::now();
+        call()?;
+        took.push(t.elapsed().as_secs_f64());
+    }
+    Ok(took)
+}
+
 /// The median of `v`.
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -559,40 +571,30 @@ fn bench_phi(json: bool, batches: &[usize], sd: usize, seconds: f64) -> Result<(
         let slice = seconds / PHI_ROUNDS as f64;
         for _ in 0..PHI_ROUNDS {
             let peak_all = gemm_rate_all(0.15, peak_dense);
-            let mut round = Vec::new();
-            let t0 = Instant::now();
-            while t0.elapsed().as_secs_f64() < slice || round.len() < 3 {
-                let t = Instant::now();
-                let e = client.query(&states, timeout)?;
-                round.push(t.elapsed().as_secs_f64());
-                std::hint::black_box(e);
-            }
+            let round = time_calls(slice, || {
+                std::hint::black_box(client.query(&states, timeout))?;
+                Ok(())
+            })?;
             served_frac.push(gflops(b, &round) / peak_all);
             rtt.extend(round);
-            let mut round = Vec::new();
-            let t0 = Instant::now();
-            while t0.elapsed().as_secs_f64() < slice / 2.0 || round.len() < 3 {
-                let t = Instant::now();
+            let round = time_calls(slice / 2.0, || {
                 states
                     .par_chunks(rows * sd)
                     .zip(out.par_chunks_mut(rows * net.output_dim()))
                     .zip(scratches.par_iter_mut())
                     .for_each(|((x, o), s)| net.infer(&params, x, o, s));
-                round.push(t.elapsed().as_secs_f64());
                 std::hint::black_box(&out);
-            }
+                Ok(())
+            })?;
             parallel_frac.push(gflops(b, &round) / peak_all);
             parallel.extend(round);
             peaks_all.push(peak_all);
             let peak_one = gemm_rate(0.1, peak_dense);
-            let mut round = Vec::new();
-            let t0 = Instant::now();
-            while t0.elapsed().as_secs_f64() < slice / 2.0 || round.len() < 3 {
-                let t = Instant::now();
+            let round = time_calls(slice / 2.0, || {
                 net.infer(&params, &states, &mut out, &mut scratch);
-                round.push(t.elapsed().as_secs_f64());
                 std::hint::black_box(&out);
-            }
+                Ok(())
+            })?;
             local_frac.push(gflops(b, &round) / peak_one);
             local.extend(round);
         }
