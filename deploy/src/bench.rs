@@ -610,7 +610,7 @@ fn bench_phi(json: bool, batches: &[usize], sd: usize, seconds: f64) -> Result<(
                     "hidden": cfg.hidden, "requests": rtt.len(), "p50_us": p50, "p99_us": p99,
                     "states_per_sec": sps, "local_p50_us": lp50, "local_states_per_sec": lsps,
                     "local_all_cores_states_per_sec": psps,
-                    "ratio_to_local": sps / lsps, "server": "own thread and node of this process",
+                    "ratio_to_local": sps / lsps, "server": "own thread pool and node of this process",
                     "flops_per_state": flops_per_state, "gflops": sps * flops_per_state / 1e9,
                     "gemm_one_core_gflops_matrixmultiply": mm_rate, "gemm_one_core_gflops_dense": dense_rate,
                     "gemm_peak_kernel": peak_kernel, "gemm_peak_all_cores_gflops_median": median(peaks_all),

@@ -1,5 +1,5 @@
 //! The `arcrl/phi` request-response service: answers φ(s) requests from the newest φ on its own
-//! thread and iceoryx2 node, so a refit or a slow main loop never delays an answer. The decoder ψ
+//! thread pool and iceoryx2 node, so a refit or a slow main loop never delays an answer. The decoder ψ
 //! is served the same way on `arcrl/psi` ([`Mapping::Psi`]), latents in and states out. A bad request
 //! gets an error response naming the problem and the service goes on. The thread spins for
 //! [`ACTIVE_SPIN`] after the last request (microsecond round trips under load), then blocks on
@@ -64,9 +64,20 @@ impl PhiService {
             refused: AtomicU64::new(0),
         });
         let (s, prefix) = (shared.clone(), prefix.to_string());
-        let thread = std::thread::Builder::new()
-            .name(format!("{}-server", mapping.service().trim_start_matches("arcrl/")))
-            .spawn(move || serve_loop(&prefix, limits, mapping, state_dim, max_states, &s))?;
+        let name = mapping.service().trim_start_matches("arcrl/").to_string();
+        // The serving loop runs on a worker of its own pool, so a split request runs one share on
+        // the serving thread and hands the rest to the other workers: no thread sleeps on the
+        // request while others compute it, and no other work of the process queues before it.
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(rayon::current_num_threads())
+            .thread_name({
+                let name = name.clone();
+                move |i| format!("{name}-server-{i}")
+            })
+            .build()?;
+        let thread = std::thread::Builder::new().name(format!("{name}-server")).spawn(move || {
+            pool.install(|| serve_loop(&prefix, limits, mapping, state_dim, max_states, &s))
+        })?;
         Ok(Self { shared, thread: Some(thread) })
     }
 
