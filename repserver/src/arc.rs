@@ -62,9 +62,9 @@ impl Phi {
     }
 
     /// One refit: [`Phi::fit`], or with `cfg.refit_max_steps > 0` chunks of `cfg.steps_per_refit`
-    /// steps until a chunk lowers the loss on `check` (states and target matrix, fixed for the
-    /// refit) by less than [`CONVERGED_GAIN`] or `refit_max_steps` steps are done. Returns the
-    /// steps taken.
+    /// steps until `cfg.refit_patience` chunks in a row fail to lower the loss on `check` (states
+    /// and target matrix, fixed for the refit) by [`CONVERGED_GAIN`] of the lowest loss so far, or
+    /// `refit_max_steps` steps are done. Returns the steps taken.
     pub fn fit_until_converged(
         &mut self,
         train: (&[f32], &[f32]),
@@ -77,19 +77,24 @@ impl Phi {
             self.fit(states, t, cfg, rng);
             return cfg.steps_per_refit;
         }
-        let mut before = self.loss(check.0, check.1);
-        let mut steps = 0;
+        let mut lowest = self.loss(check.0, check.1);
+        let (mut steps, mut stalled) = (0, 0);
         while steps < cfg.refit_max_steps {
             let chunk = cfg.steps_per_refit.min(cfg.refit_max_steps - steps);
             self.fit_steps(states, t, chunk, cfg.pairs_per_step, cfg.states_per_step, rng);
             steps += chunk;
             let after = self.loss(check.0, check.1);
-            let gained = before - after >= CONVERGED_GAIN * before;
-            // A NaN loss compares false, so it stops too.
-            if !gained {
+            if after.is_nan() {
                 break;
             }
-            before = after;
+            if lowest - after >= CONVERGED_GAIN * lowest {
+                (lowest, stalled) = (after, 0);
+            } else {
+                stalled += 1;
+                if stalled >= cfg.refit_patience {
+                    break;
+                }
+            }
         }
         steps
     }
@@ -373,6 +378,27 @@ mod tests {
         let long = ReprConfig { refit_max_steps: 100_000, ..base };
         let steps = phi.fit_until_converged((&states, &t), (&states, &t), &long, &mut rng);
         assert!(steps < 100_000, "converged before the cap: {steps}");
+    }
+
+    #[test]
+    fn refit_patience_lets_that_many_chunks_in_a_row_fall_short() {
+        let mut rng = Rng::new(4);
+        let (states, t) = points_and_distances(24, &mut rng);
+        // A check matrix the training target moves away from: no chunk gains on it.
+        let zeros = vec![0.0; t.len()];
+        let cfg = ReprConfig {
+            hidden: vec![32],
+            steps_per_refit: 50,
+            pairs_per_step: 64,
+            refit_max_steps: 500,
+            ..ReprConfig::default()
+        };
+        for patience in [1, 3] {
+            let c = ReprConfig { refit_patience: patience, ..cfg.clone() };
+            let mut phi = Phi::new(2, &c, &mut Rng::new(9));
+            let steps = phi.fit_until_converged((&states, &t), (&states, &zeros), &c, &mut rng);
+            assert_eq!(steps, 50 * patience, "patience {patience}");
+        }
     }
 
     #[test]

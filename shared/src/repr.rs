@@ -113,6 +113,11 @@ pub struct ReprConfig {
     pub dact_goals: usize,
     /// Intermediate states s the D_act expectation averages over (M).
     pub dact_states: usize,
+    /// States the held-out D_act matrix of the validation numbers averages over; 0 = `dact_states`.
+    /// Those numbers are only as exact as this Monte Carlo estimate: on nav2d-wall, two estimates
+    /// of 128 states rank the same held-out pairs alike only to 0.96–0.99, so one final φ read
+    /// 0.91–0.96 against them and 0.95–0.97 against 2048 states (issue 12).
+    pub dact_val_states: usize,
     /// ARC: ‖φ_i − φ_j‖ is fitted to D_act (`"dact"`, the paper) or to √D_act (`"sqrt"`).
     pub dact_target: DactTarget,
     /// ARC: `"none"` (the paper) or `"mean"`: targets divided by their training-matrix mean.
@@ -123,6 +128,10 @@ pub struct ReprConfig {
     /// steps continue while a chunk improves the held-out loss (the train loss without held-out
     /// data) by at least 1 %, up to this many steps in all.
     pub refit_max_steps: usize,
+    /// ARC with `refit_max_steps`: chunks in a row that may fall short of the 1 % gain before the
+    /// refit stops (1: the first one stops it). 2 measured within the seeds' spread of 1 on the
+    /// nav2d presets (`nav2d-wall.toml`, issue 12).
+    pub refit_patience: usize,
     /// Pairs (ARC) or samples (baselines) per Adam step.
     pub pairs_per_step: usize,
     /// ARC: states each Adam step draws from the refit's `dact_goals`, its pairs taken among
@@ -170,10 +179,12 @@ impl Default for ReprConfig {
             holdout: 0.2,
             dact_goals: 256,
             dact_states: 128,
+            dact_val_states: 0,
             dact_target: DactTarget::Dact,
             dact_normalise: DactNormalise::None,
             steps_per_refit: 500,
             refit_max_steps: 0,
+            refit_patience: 1,
             pairs_per_step: 1024,
             states_per_step: 0,
             refit_every_versions: 10,
@@ -228,6 +239,12 @@ impl ReprConfig {
         }
         if self.refit_max_steps != 0 && self.refit_max_steps < self.steps_per_refit {
             return bad("refit_max_steps", "must be 0 (off) or at least `repr.steps_per_refit`");
+        }
+        if self.refit_patience == 0 {
+            return bad(
+                "refit_patience",
+                "must be at least 1 (the first chunk without gain stops the refit)",
+            );
         }
         if !(0..=19).contains(&self.refit_nice) {
             return bad("refit_nice", "must be a niceness in 0..=19");
@@ -316,6 +333,8 @@ mod tests {
         assert!(toml::from_str::<ReprConfig>("dact_target = \"log\"").is_err());
         let short = ReprConfig { refit_max_steps: 100, ..ReprConfig::default() };
         assert!(short.validate().unwrap_err().contains("refit_max_steps"));
+        let impatient = ReprConfig { refit_patience: 0, ..ReprConfig::default() };
+        assert!(impatient.validate().unwrap_err().contains("refit_patience"));
     }
 
     #[test]

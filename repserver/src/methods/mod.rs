@@ -102,7 +102,7 @@ pub fn make(state_dim: usize, act_dim: usize, cfg: &ReprConfig, rng: &mut Rng) -
 }
 
 /// A D_act matrix of held-out goal states, for validation: half of `dact_goals` goals (at least
-/// 2) and `dact_states` states, all from held-out trajectories.
+/// 2) and `dact_val_states` states (`dact_states` when 0), all from held-out trajectories.
 struct HeldOutDact {
     /// The goal states, `n × state_dim`.
     goals: Vec<f32>,
@@ -117,7 +117,8 @@ impl HeldOutDact {
             return None;
         }
         let goals = data.sample_states(Split::HeldOut, (cfg.dact_goals / 2).max(2), rng);
-        let states = data.sample_states(Split::HeldOut, cfg.dact_states, rng);
+        let m = if cfg.dact_val_states > 0 { cfg.dact_val_states } else { cfg.dact_states };
+        let states = data.sample_states(Split::HeldOut, m, rng);
         let d = dact(p.policy, p.params, &states, &goals);
         Some(Self { goals, d })
     }
@@ -274,6 +275,25 @@ mod tests {
         let r = refits(&c, &walks(&c, true), 0.0, 1);
         assert!(r.steps >= c.steps_per_refit && r.steps <= 1000 && r.steps.is_multiple_of(200), "{r:?}");
         assert!(r.val_fit.is_finite(), "{r:?}");
+    }
+
+    #[test]
+    fn the_held_out_d_act_averages_over_dact_val_states() {
+        let c = ReprConfig { dact_states: 2, ..cfg(Method::Arc) };
+        let data = walks(&c, true);
+        let (policy, params) = policy(0.0);
+        let p = PolicyRef { policy: &policy, params: &params };
+        // The goals are drawn first, so the same seed gives both configs the same goals.
+        let error = |val_states: usize| {
+            let cv = ReprConfig { dact_val_states: val_states, ..c.clone() };
+            let h = HeldOutDact::sample(&data, &p, &cv, &mut Rng::new(3)).expect("held-out data");
+            let many = data.sample_states(Split::HeldOut, 1000, &mut Rng::new(4));
+            let exact = dact(&policy, &params, &many, &h.goals);
+            h.d.iter().zip(&exact).map(|(a, b)| (a - b).abs()).sum::<f32>() / exact.len() as f32
+        };
+        let (two, default, many) = (error(2), error(0), error(256));
+        assert_eq!(two, default, "0 means `dact_states`");
+        assert!(many < 0.5 * two, "256 states: mean error {many} against {two} with 2");
     }
 
     #[test]
