@@ -109,6 +109,46 @@ pub struct Embeddings {
 
 /// How long a client spins for an answer before it wakes a possibly sleeping server.
 const SPIN_BEFORE_WAKE: Duration = Duration::from_micros(20);
+/// Requests expected to take longer than this are slept through rather than polled: a polling
+/// client would take a core from the server, which embeds a large request on every core.
+const SLEEP_THROUGH: Duration = Duration::from_micros(200);
+/// The share of a request's expected time a client sleeps before it polls again; the rest (and
+/// the sleep's own overshoot of ~50 µs) keeps a faster-than-expected answer from waiting.
+const SLEEP_SHARE: f64 = 0.85;
+/// Answers the expected round trip is the fastest of: one slow answer (a preempted server) does not
+/// make the next requests sleep past theirs.
+const RECENT_ANSWERS: usize = 8;
+
+/// States and round-trip seconds of a client's last [`RECENT_ANSWERS`] answers.
+#[derive(Debug, Default)]
+struct AnswerTimes {
+    recent: [(usize, f64); RECENT_ANSWERS],
+    recorded: usize,
+}
+
+impl AnswerTimes {
+    fn record(&mut self, states: usize, seconds: f64) {
+        self.recent[self.recorded % RECENT_ANSWERS] = (states, seconds);
+        self.recorded += 1;
+    }
+
+    /// The round trip of `n` states expected from the recent answers, low rather than high: a
+    /// smaller request costs at least its share of a larger one's time, a larger one at least
+    /// that time, and the fastest recent answer counts.
+    fn expected(&self, n: usize) -> Duration {
+        let seconds = self
+            .recent
+            .iter()
+            .filter(|(m, _)| *m > 0)
+            .map(|&(m, t)| t * n.min(m) as f64 / m as f64)
+            .fold(f64::INFINITY, f64::min);
+        if seconds.is_finite() {
+            Duration::from_secs_f64(seconds)
+        } else {
+            Duration::ZERO
+        }
+    }
+}
 
 /// A consumer of φ: queries the server and/or follows the newest weights.
 pub struct PhiClient {
@@ -119,6 +159,8 @@ pub struct PhiClient {
     net: Mlp,
     latest: Option<(u64, Vec<f32>)>,
     scratch: InferScratch,
+    /// How long the last answers took: how long the next is expected to take.
+    answer_times: AnswerTimes,
 }
 
 impl PhiClient {
@@ -152,6 +194,7 @@ impl PhiClient {
             net,
             latest: None,
             scratch: InferScratch::default(),
+            answer_times: AnswerTimes::default(),
         })
     }
 
@@ -180,15 +223,13 @@ impl PhiClient {
         timeout: Duration,
     ) -> Result<Embeddings, PhiError> {
         let port = |e: &dyn std::fmt::Debug| PhiError::Port(format!("{e:?}"));
+        let n_states = states.len() / state_dim.max(1) as usize;
         let mut req = self.port.loan_slice_uninit(states.len()).map_err(|e| port(&e))?;
-        *req.user_header_mut() = PhiRequest {
-            schema: SCHEMA_VERSION,
-            state_dim,
-            n_states: (states.len() / state_dim.max(1) as usize) as u64,
-        };
+        *req.user_header_mut() = PhiRequest { schema: SCHEMA_VERSION, state_dim, n_states: n_states as u64 };
         let pending = req.write_from_slice(states).send().map_err(|e| port(&e))?;
         let start = Instant::now();
-        let mut woke = false;
+        let expected = self.answer_times.expected(n_states);
+        let (mut woke, mut slept) = (false, false);
         loop {
             if let Some(resp) = pending.receive().map_err(|e| port(&e))? {
                 let h: PhiResponse = *resp.user_header();
@@ -202,6 +243,15 @@ impl PhiClient {
                 if status != PhiStatus::Ok {
                     return Err(PhiError::Refused { status, message: h.message() });
                 }
+                // An answer found on waking came at some time during the sleep: count the time the
+                // client meant to wake at, so that the estimate falls until answers are polled
+                // again, rather than settle at the sleep's own overshoot.
+                let seconds = if slept {
+                    expected.mul_f64(SLEEP_SHARE).as_secs_f64()
+                } else {
+                    start.elapsed().as_secs_f64()
+                };
+                self.answer_times.record(n_states, seconds);
                 return Ok(Embeddings {
                     version: h.version,
                     latent_dim: h.latent_dim as usize,
@@ -212,14 +262,18 @@ impl PhiClient {
             if waited > timeout {
                 return Err(PhiError::Timeout(timeout));
             }
-            if !woke && waited > SPIN_BEFORE_WAKE {
+            let sleep_through = expected > SLEEP_THROUGH && waited < expected.mul_f64(SLEEP_SHARE);
+            if !woke && (waited > SPIN_BEFORE_WAKE || sleep_through) {
                 // The server blocks on this event when idle; an active server is spinning already.
                 self.wake.notify().map_err(|e| port(&e))?;
                 woke = true;
             }
-            if waited < SPIN_BEFORE_WAKE {
+            slept = sleep_through;
+            if sleep_through {
+                std::thread::sleep(expected.mul_f64(SLEEP_SHARE) - waited);
+            } else if waited < SPIN_BEFORE_WAKE {
                 std::hint::spin_loop();
-            } else if waited < Duration::from_millis(1) {
+            } else if waited < expected.max(Duration::from_millis(1)) {
                 // Poll without holding the core: a large request is embedded on every core,
                 // and a spinning client would take one of them from the server.
                 std::thread::yield_now();
@@ -258,5 +312,27 @@ impl PhiClient {
     /// The φ network and newest parameters (for consumers that batch on their own).
     pub fn network(&self) -> (&Mlp, Option<&[f32]>) {
         (&self.net, self.latest.as_ref().map(|(_, p)| p.as_slice()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_expected_round_trip_is_the_fastest_recent_one_scaled_down_never_up() {
+        let mut times = AnswerTimes::default();
+        assert_eq!(times.expected(4096), Duration::ZERO, "nothing answered yet: poll");
+        times.record(4096, 1e-3);
+        assert_eq!(times.expected(1024), Duration::from_micros(250), "a quarter of the states");
+        assert_eq!(times.expected(65536), Duration::from_millis(1), "at least the smaller one's time");
+        // A slow answer (a preempted server) does not lengthen the next sleep.
+        times.record(4096, 9e-3);
+        assert_eq!(times.expected(4096), Duration::from_millis(1));
+        // It counts once the fast one has left the window.
+        for _ in 0..RECENT_ANSWERS - 1 {
+            times.record(4096, 2e-3);
+        }
+        assert_eq!(times.expected(4096), Duration::from_millis(2));
     }
 }
