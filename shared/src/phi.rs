@@ -270,7 +270,8 @@ impl PhiClient {
             }
             slept = sleep_through;
             if sleep_through {
-                std::thread::sleep(expected.mul_f64(SLEEP_SHARE) - waited);
+                // Never past the caller's timeout, however slow the recent answers were.
+                std::thread::sleep(expected.mul_f64(SLEEP_SHARE).min(timeout) - waited);
             } else if waited < SPIN_BEFORE_WAKE {
                 std::hint::spin_loop();
             } else if waited < expected.max(Duration::from_millis(1)) {
@@ -334,5 +335,24 @@ mod tests {
             times.record(4096, 2e-3);
         }
         assert_eq!(times.expected(4096), Duration::from_millis(2));
+    }
+
+    #[test]
+    fn a_query_after_slow_answers_still_times_out_on_time() {
+        use crate::ipc::Limits;
+        let prefix = format!("arcrlphitimeout{}_", std::process::id());
+        let t = Transport::new(&prefix, "phi-timeout-client", Limits { actors: 1 }).unwrap();
+        let mut client = PhiClient::new(&t, 3, &ReprConfig::default()).unwrap();
+        // Recent answers of 5 s a state: the client would sleep 4 s on the next one.
+        client.answer_times.record(1, 5.0);
+        let start = Instant::now();
+        let got = client.query(&[0.0; 3], Duration::from_millis(50));
+        assert!(matches!(got, Err(PhiError::Timeout(_))), "no server: {got:?}");
+        assert!(start.elapsed() < Duration::from_secs(1), "slept {:?} past a 50 ms timeout", start.elapsed());
+        drop(client);
+        drop(t);
+        for f in ipc::leftover_files(&prefix) {
+            let _ = std::fs::remove_file(f);
+        }
     }
 }
