@@ -10,7 +10,10 @@
 //!   space (1: tight separate clusters, 0: no structure), and the purity of a k-means clustering
 //!   (k = 4) of the latent points against their true rooms (1: the clusters are the rooms, about
 //!   0.25: unrelated to them), the clusters the paper's hierarchical policy commands. The paper's
-//!   claim: the rooms form clusters.
+//!   claim: the rooms form clusters. Purity is also taken on a uniform grid of the free space
+//!   (`room_purity_free_grid`): the held-out states are where the GCP went, and their clumps pull
+//!   k-means' centres, while the grid shows the map's rooms wherever the GCP went. The raw state
+//!   scores ≈ 1 on the grid by construction (its quadrants are the rooms).
 //!
 //! The picture (`plots/latent_maps.png`): one panel per representation, every state coloured by
 //! its position (x, y) with the same colour in every panel, so a neighbourhood can be followed
@@ -95,6 +98,20 @@ pub fn room_purity(states: &[f32], z: &[f32], k: usize, seed: u64) -> f32 {
     let rooms: Vec<usize> = states.chunks_exact(2).map(|s| quadrant(s[0], s[1])).collect();
     let clusters = kmeans(z, k, 4, PURITY_RESTARTS, &mut Rng::new(seed));
     purity(&clusters.labels, &rooms, 4, 4)
+}
+
+/// Points a side of [`free_grid`]: ~1900 free states, as many as the held-out sample.
+const FREE_GRID_SIDE: usize = 45;
+
+/// A `side × side` grid of cell centres over the region, without those inside a wall (`n × 2`).
+pub fn free_grid(env: &Nav2d, side: usize) -> Vec<f32> {
+    let h = env.half_side();
+    let at = |i: usize| -h + (2 * i + 1) as f32 * h / side as f32;
+    (0..side * side)
+        .map(|c| (at(c % side), at(c / side)))
+        .filter(|&(x, y)| env.is_free(x, y))
+        .flat_map(|(x, y)| [x, y])
+        .collect()
 }
 
 /// Colours of the region's corners, bottom-left, bottom-right, top-left, top-right: hues far
@@ -195,6 +212,7 @@ pub fn figure4(args: &FiguresArgs, run: &RunDir, cfg: &TrainConfig) -> Result<()
     let (mut panels, mut names) = (vec![], vec![]);
     // The same k-means seed for every representation: only the map differs.
     let kmeans_seed = cfg.seed ^ 0x6b6d;
+    let grid = if rooms { free_grid(&env, FREE_GRID_SIDE) } else { vec![] };
     for e in subjects.encoders() {
         let z = e.embed(&states);
         let value =
@@ -207,6 +225,9 @@ pub fn figure4(args: &FiguresArgs, run: &RunDir, cfg: &TrainConfig) -> Result<()
             summary["room_purity"][e.method.name()] = json!(p);
             println!("room_purity {:>8}: {p:.3}", e.method.name());
             title += &format!(", k-means purity {p:.2}");
+            let g = room_purity(&grid, &e.embed(&grid), e.k(), kmeans_seed);
+            summary["room_purity_free_grid"][e.method.name()] = json!(g);
+            println!("room_purity_free_grid {:>8}: {g:.3}", e.method.name());
         }
         names.push(e.method.name());
         panels.push(panel(&e, &z, &outlines, &colours, title));
@@ -252,6 +273,22 @@ mod tests {
             position_colour(0.5, -0.8, 1.0),
         );
         assert!(d(a, near) < 10 && d(a, far) > 100, "{a:?} {near:?} {far:?}");
+    }
+
+    #[test]
+    fn the_free_grid_is_free_space_spread_evenly_over_the_four_rooms() {
+        let env = Nav2d::new(Layout::Rooms, &Default::default()).unwrap();
+        let grid = free_grid(&env, FREE_GRID_SIDE);
+        let n = grid.len() / 2;
+        assert!(n > 1500 && n < FREE_GRID_SIDE * FREE_GRID_SIDE, "walls take some cells: {n}");
+        let mut per_room = [0usize; 4];
+        for s in grid.chunks_exact(2) {
+            assert!(env.is_free(s[0], s[1]), "{s:?} is inside a wall");
+            per_room[quadrant(s[0], s[1])] += 1;
+        }
+        assert!(per_room.iter().all(|&r| r.abs_diff(n / 4) <= n / 40), "{per_room:?}");
+        // The raw state's quadrants are the rooms: k-means on the grid finds them.
+        assert!(room_purity(&grid, &grid, 2, 3) > 0.95);
     }
 
     #[test]
