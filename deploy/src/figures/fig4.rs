@@ -5,7 +5,8 @@
 //!   has no gap) whose Euclidean distance is in [0.2, 0.4] of the region's half side, the mean
 //!   latent distance of pairs on opposite sides of the wall divided by that of pairs on the same
 //!   side. Raw states give ≈ 1 by construction; the paper's claim is that ARC puts the two sides
-//!   clearly apart (> 1).
+//!   clearly apart (> 1). Also taken on a uniform grid of the free space
+//!   (`wall_separation_free_grid`), where no representation is judged on where the GCP went.
 //! - **room clustering** (`nav2d-rooms`): the silhouette coefficient of the four rooms in latent
 //!   space (1: tight separate clusters, 0: no structure), and the purity of a k-means clustering
 //!   (k = 4) of the latent points against their true rooms (1: the clusters are the rooms, about
@@ -100,7 +101,7 @@ pub fn room_purity(states: &[f32], z: &[f32], k: usize, seed: u64) -> f32 {
     purity(&clusters.labels, &rooms, 4, 4)
 }
 
-/// Points a side of [`free_grid`]: ~1900 free states, as many as the held-out sample.
+/// Points a side of [`free_grid`]: ~2000 free states, about as many as the held-out sample.
 const FREE_GRID_SIDE: usize = 45;
 
 /// A `side × side` grid of cell centres over the region, without those inside a wall (`n × 2`).
@@ -212,7 +213,7 @@ pub fn figure4(args: &FiguresArgs, run: &RunDir, cfg: &TrainConfig) -> Result<()
     let (mut panels, mut names) = (vec![], vec![]);
     // The same k-means seed for every representation: only the map differs.
     let kmeans_seed = cfg.seed ^ 0x6b6d;
-    let grid = if rooms { free_grid(&env, FREE_GRID_SIDE) } else { vec![] };
+    let grid = free_grid(&env, FREE_GRID_SIDE);
     for e in subjects.encoders() {
         let z = e.embed(&states);
         let value =
@@ -220,15 +221,18 @@ pub fn figure4(args: &FiguresArgs, run: &RunDir, cfg: &TrainConfig) -> Result<()
         summary[e.method.name()] = json!(value);
         println!("{metric} {:>8}: {value:.3}", e.method.name());
         let mut title = format!("{}: {metric_title} {value:.2}", e.name);
-        if rooms {
+        let z_grid = e.embed(&grid);
+        let (grid_metric, on_grid) = if rooms {
             let p = room_purity(&states, &z, e.k(), kmeans_seed);
             summary["room_purity"][e.method.name()] = json!(p);
             println!("room_purity {:>8}: {p:.3}", e.method.name());
             title += &format!(", k-means purity {p:.2}");
-            let g = room_purity(&grid, &e.embed(&grid), e.k(), kmeans_seed);
-            summary["room_purity_free_grid"][e.method.name()] = json!(g);
-            println!("room_purity_free_grid {:>8}: {g:.3}", e.method.name());
-        }
+            ("room_purity_free_grid", room_purity(&grid, &z_grid, e.k(), kmeans_seed))
+        } else {
+            ("wall_separation_free_grid", wall_separation(&grid, &z_grid, e.k(), h))
+        };
+        summary[grid_metric][e.method.name()] = json!(on_grid);
+        println!("{grid_metric} {:>8}: {on_grid:.3}", e.method.name());
         names.push(e.method.name());
         panels.push(panel(&e, &z, &outlines, &colours, title));
     }
