@@ -229,6 +229,8 @@ impl PhiClient {
         let pending = req.write_from_slice(states).send().map_err(|e| port(&e))?;
         let start = Instant::now();
         let expected = self.answer_times.expected(n_states);
+        // When a request expected to be long is slept through, the client polls again.
+        let wake_at = expected.mul_f64(SLEEP_SHARE);
         let (mut woke, mut slept) = (false, false);
         loop {
             if let Some(resp) = pending.receive().map_err(|e| port(&e))? {
@@ -246,11 +248,7 @@ impl PhiClient {
                 // An answer found on waking came at some time during the sleep: count the time the
                 // client meant to wake at, so that the estimate falls until answers are polled
                 // again, rather than settle at the sleep's own overshoot.
-                let seconds = if slept {
-                    expected.mul_f64(SLEEP_SHARE).as_secs_f64()
-                } else {
-                    start.elapsed().as_secs_f64()
-                };
+                let seconds = if slept { wake_at.as_secs_f64() } else { start.elapsed().as_secs_f64() };
                 self.answer_times.record(n_states, seconds);
                 return Ok(Embeddings {
                     version: h.version,
@@ -262,7 +260,7 @@ impl PhiClient {
             if waited > timeout {
                 return Err(PhiError::Timeout(timeout));
             }
-            let sleep_through = expected > SLEEP_THROUGH && waited < expected.mul_f64(SLEEP_SHARE);
+            let sleep_through = expected > SLEEP_THROUGH && waited < wake_at;
             if !woke && (waited > SPIN_BEFORE_WAKE || sleep_through) {
                 // The server blocks on this event when idle; an active server is spinning already.
                 self.wake.notify().map_err(|e| port(&e))?;
@@ -271,7 +269,7 @@ impl PhiClient {
             slept = sleep_through;
             if sleep_through {
                 // Never past the caller's timeout, however slow the recent answers were.
-                std::thread::sleep(expected.mul_f64(SLEEP_SHARE).min(timeout) - waited);
+                std::thread::sleep(wake_at.min(timeout) - waited);
             } else if waited < SPIN_BEFORE_WAKE {
                 std::hint::spin_loop();
             } else if waited < expected.max(Duration::from_millis(1)) {
