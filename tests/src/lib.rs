@@ -55,8 +55,8 @@ impl TestRun {
     }
 
     /// Starts [`Self::up_command`] with its standard error captured (see [`finish`]).
-    pub fn up(&self, preset: &str, sets: &[&str], flags: &[&str]) -> Child {
-        self.up_command(preset, sets, flags).stderr(Stdio::piped()).spawn().expect("starting arcrl up")
+    pub fn up(&self, preset: &str, sets: &[&str], flags: &[&str]) -> Running {
+        self.up_command(preset, sets, flags).stderr(Stdio::piped()).start("arcrl up")
     }
 
     /// Runs [`Self::up_command`] to the end and asserts it succeeded.
@@ -108,9 +108,70 @@ impl TestRun {
     }
 }
 
+/// A started process of a test, stopped when dropped if it is still running: a test that fails
+/// half-way must not leave its run going. Such a run outlives the test binary, writes into a
+/// temporary directory that is gone, and holds the harness's standard output open, so that
+/// `cargo test | tee` never ends.
+pub struct Running(Option<Child>);
+
+/// How long a dropped [`Running`] gets after SIGTERM to stop its own processes before SIGKILL.
+const STOP_GRACE: Duration = Duration::from_secs(10);
+
+impl Running {
+    /// The process, no longer stopped on drop.
+    pub fn into_child(mut self) -> Child {
+        self.0.take().expect("a running child")
+    }
+}
+
+impl std::ops::Deref for Running {
+    type Target = Child;
+    fn deref(&self) -> &Child {
+        self.0.as_ref().expect("a running child")
+    }
+}
+
+impl std::ops::DerefMut for Running {
+    fn deref_mut(&mut self) -> &mut Child {
+        self.0.as_mut().expect("a running child")
+    }
+}
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        let Some(child) = self.0.as_mut() else { return };
+        if !matches!(child.try_wait(), Ok(None)) {
+            return;
+        }
+        // SIGTERM first, so that `arcrl up` stops its processes and removes its shared memory.
+        // SAFETY: kill(2) on our own child, which has not been reaped.
+        unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+        let deadline = Instant::now() + STOP_GRACE;
+        while matches!(child.try_wait(), Ok(None)) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+}
+
+/// Starting a [`Command`] as a [`Running`] process, its standard output discarded (the
+/// harness's own must not be held open by it).
+pub trait Start {
+    /// Spawns the command; panics naming `what` if it cannot be started.
+    fn start(&mut self, what: &str) -> Running;
+}
+
+impl Start for Command {
+    fn start(&mut self, what: &str) -> Running {
+        Running(Some(self.stdout(Stdio::null()).spawn().unwrap_or_else(|e| panic!("starting {what}: {e}"))))
+    }
+}
+
 /// Waits for a started `arcrl up` (see [`TestRun::up`]), asserts it succeeded, and returns its
 /// standard error.
-pub fn finish(mut child: Child) -> String {
+pub fn finish(running: Running) -> String {
+    let mut child = running.into_child();
     let status = child.wait().expect("waiting for arcrl up");
     let mut err = String::new();
     if let Some(e) = child.stderr.as_mut() {

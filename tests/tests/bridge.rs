@@ -7,10 +7,11 @@ use arcrl_shared::run_dir::RunDir;
 use arcrl_tests::{
     arcrl, assert_iterations_continuous, assert_used_batches_intact, batches_written, final_success, finish,
     kill_test_settings, learner_iterations, longest_gap, rogue_rollouts, sigkill, wait_for_rejections,
-    TestRun,
+    Running, Start, TestRun,
 };
-use std::process::{Child, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
+use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
 /// A loopback endpoint with a port that was free a moment ago.
@@ -20,8 +21,8 @@ fn free_endpoint() -> String {
 }
 
 /// `arcrl join <endpoint> --actors 1` into `remote`'s directory, on `remote`'s prefix.
-fn join(endpoint: &str, remote: &TestRun) -> Child {
-    join_command(endpoint, remote).args(["--prefix", &remote.prefix]).spawn().expect("starting arcrl join")
+fn join(endpoint: &str, remote: &TestRun) -> Running {
+    join_command(endpoint, remote).args(["--prefix", &remote.prefix]).start("arcrl join")
 }
 
 /// `arcrl join <endpoint> --actors 1` into `remote`'s directory, not yet started.
@@ -63,7 +64,9 @@ fn send_rogue_rollouts(endpoint: &str, hub: &TestRun) -> (usize, usize) {
     let spec = arcrl_shared::env::make_env(&cfg.env, &cfg.env_config).unwrap().spec().clone();
     let session = open_session(None, Some(endpoint), &Default::default()).unwrap();
     let key = format!("arcrl/{}/rollouts", hub.prefix);
-    let rogue = session.declare_publisher(key).wait().unwrap();
+    // Blocking, as the run's own publishers: by default Zenoh drops a put that finds the link's
+    // queue full, which a slow hub (a loaded machine) lets happen after the large message below.
+    let rogue = session.declare_publisher(key).congestion_control(CongestionControl::Block).wait().unwrap();
     // A put before the hub's subscription reaches this new session goes nowhere: wait for it.
     let deadline = Instant::now() + Duration::from_secs(30);
     while !rogue.matching_status().wait().unwrap().matching() {
@@ -175,7 +178,7 @@ fn losing_the_remote_host_or_its_bridge_leaves_the_learner_training_and_the_host
     // This host's prefix is `arcrl join`'s own (`arcrl<pid>x…`), as on a real host: the files
     // a killed tree leaves are then recognisably those of a dead run.
     let first = TestRun::new("r1");
-    let mut joined = join_command(&endpoint, &first).spawn().expect("starting arcrl join");
+    let mut joined = join_command(&endpoint, &first).start("arcrl join");
     let remote_used =
         |r: &TestRun| remote_batches_used(&hub.records(), &read_records(&RunDir::new(r.path()).metrics()));
     let wait_for = |what: &str, ok: &dyn Fn() -> bool| {
@@ -281,8 +284,7 @@ fn a_host_joined_over_tls_with_a_password_serves_phi_and_psi_from_its_own_replic
     let joined = join_command(&endpoint, &remote)
         .args(["--prefix", &remote.prefix, "--tls-root-ca", &ca, "--user", "actors", "--password-file"])
         .arg(&password)
-        .spawn()
-        .expect("starting arcrl join");
+        .start("arcrl join");
     let repr = ReprConfig::default();
     let (t_hub, t_remote) = (
         Transport::new(&hub.prefix, "test-client", Limits { actors: 1 }).unwrap(),
@@ -462,10 +464,7 @@ fn bridged_run_with_kills(tag: &str, iterations: u64, kills: usize) -> (usize, f
     );
     let sets: Vec<&str> = sets.iter().map(String::as_str).collect();
     let up = hub.up("nav2d-wall", &sets, &["--verify-zero-copy", "--listen", &endpoint]);
-    let joined = join_actors(&endpoint, &remote, 2)
-        .args(["--prefix", &remote.prefix])
-        .spawn()
-        .expect("starting arcrl join");
+    let joined = join_actors(&endpoint, &remote, 2).args(["--prefix", &remote.prefix]).start("arcrl join");
     let mut rng = arcrl_shared::rng::Rng::new(2025);
     let (mut landed, mut bridge_kills) = (0, 0);
     for i in 0..kills {

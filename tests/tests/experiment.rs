@@ -3,7 +3,7 @@
 
 use arcrl_shared::metrics::{read_records, Record};
 use arcrl_shared::run_dir::RunDir;
-use arcrl_tests::{arcrl, exists, learner_iterations};
+use arcrl_tests::{arcrl, exists, learner_iterations, Start};
 use std::path::Path;
 use std::process::{Output, Stdio};
 use std::time::{Duration, Instant};
@@ -164,10 +164,8 @@ fn a_grid_stopped_by_sigterm_resumes_where_it_stopped() {
         .args(["experiment", "run", "--out"])
         .arg(&out)
         .arg(&file)
-        .stdout(Stdio::null())
         .stderr(Stdio::null())
-        .spawn()
-        .expect("starting arcrl experiment run");
+        .start("arcrl experiment run");
     let deadline = Instant::now() + Duration::from_secs(120);
     while steps(&dir).len() < 2 {
         assert!(Instant::now() < deadline, "the run never reached iteration 2");
