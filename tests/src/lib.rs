@@ -331,3 +331,23 @@ pub fn assert_used_batches_intact(
 pub fn longest_gap(recs: &[Record]) -> f64 {
     learner_iterations(recs).windows(2).map(|w| w[1].time - w[0].time).fold(0.0, f64::max)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_dropped_running_process_is_stopped_and_one_taken_out_is_not() {
+        let stopped = Command::new("sleep").arg("60").start("sleep");
+        let pid = stopped.id() as i32;
+        let start = Instant::now();
+        drop(stopped);
+        assert!(!exists(pid), "the dropped process still runs");
+        assert!(start.elapsed() < STOP_GRACE, "SIGTERM did not stop it: it waited for SIGKILL");
+
+        let mut kept = Command::new("sleep").arg("60").start("sleep").into_child();
+        assert!(exists(kept.id() as i32), "a process taken out of its guard was stopped");
+        kept.kill().unwrap();
+        kept.wait().unwrap();
+    }
+}
