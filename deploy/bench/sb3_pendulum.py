@@ -4,7 +4,7 @@ Both train on Pendulum-v1 with sb3-contrib's tuned settings (rl-baselines3-zoo `
 Gaussian policy (no gSDE): gamma 0.9, GAE lambda 0.95, about 2048 steps per update (sb3: 2 envs x
 1024; arcrl: 10 episodes x 200), 15 critic epochs of 128-sample Adam minibatches at 1e-3, 15 CG
 iterations, damping 0.1, max KL 0.01, 64-64 tanh networks. The `pendulum` preset carries these, with
-sb3's orthogonal initialisation and one measured deviation, 30 critic epochs (see the preset).
+sb3's orthogonal initialisation and one measured deviation, 50 critic epochs (see the preset).
 
 Each side is evaluated with the policy's mean action after every update (sb3: `--eval-episodes`
 episodes; arcrl: its `eval_episodes`), and each curve is interpolated linearly onto a grid of
@@ -12,11 +12,11 @@ environment steps, so that both are compared at equal steps although their updat
 slightly different step counts (2048 k against 2000 k).
 
 Usage: python deploy/bench/sb3_pendulum.py [--arcrl target/release/arcrl] [--seeds 3]
-       [--arcrl-seeds N] [--steps 100000] [--grid 10000] [--eval-episodes 50] [--set KEY=VALUE ...]
-       [--sb3-cache FILE]
+       [--arcrl-seeds N] [--arcrl-first-seed S] [--steps 100000] [--grid 10000] [--eval-episodes 50]
+       [--set KEY=VALUE ...] [--sb3-cache FILE]
 (needs `pip install sb3-contrib`). `--set` passes a config override to `arcrl train` (to measure a
 candidate); `--sb3-cache` keeps sb3-contrib's curves in FILE and reuses them when it exists (they
-take ~10 min a seed here, arcrl's ~4 s). Prints one JSON object: per grid step, each side's mean
+take ~3 min a seed here, arcrl's ~10 s). Prints one JSON object: per grid step, each side's mean
 and sd over seeds, the difference arcrl - sb3, and the mean of that difference over the grid.
 """
 import argparse, json, os, statistics, subprocess, tempfile
@@ -103,7 +103,9 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--arcrl", default="target/release/arcrl")
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--arcrl-seeds", type=int, help="arcrl's seeds (default --seeds; ~4 s each)")
+    ap.add_argument("--arcrl-seeds", type=int, help="arcrl's seeds (default --seeds; ~10 s each)")
+    ap.add_argument("--arcrl-first-seed", type=int, default=0,
+                    help="arcrl's first seed (fresh seeds confirm a candidate chosen on others)")
     ap.add_argument("--steps", type=int, default=100_000)
     ap.add_argument("--grid", type=int, default=10_000)
     ap.add_argument("--eval-episodes", type=int, default=50)
@@ -126,14 +128,15 @@ def main():
                 json.dump(cached, f)
     sb3 = [on_grid(c, grid) for c in cached["curves"]]
     arc_seeds = args.arcrl_seeds or args.seeds
-    arc = [on_grid(arcrl_curve(args.arcrl, s, args.steps, args.overrides), grid) for s in range(arc_seeds)]
+    arc_range = range(args.arcrl_first_seed, args.arcrl_first_seed + arc_seeds)
+    arc = [on_grid(arcrl_curve(args.arcrl, s, args.steps, args.overrides), grid) for s in arc_range]
     rows = []
     for k, g in enumerate(grid):
         (am, asd), (sm, ssd) = mean_sd([c[k] for c in arc]), mean_sd([c[k] for c in sb3])
         rows.append({"steps": g, "arcrl": [round(am, 1), round(asd, 1)], "sb3": [round(sm, 1), round(ssd, 1)],
                      "arcrl_minus_sb3": round(am - sm, 1)})
     mean_diff = statistics.mean(r["arcrl_minus_sb3"] for r in rows)
-    print(json.dumps({"seeds": {"sb3": args.seeds, "arcrl": arc_seeds}, "eval": "mean action", "arcrl_set": args.overrides,
+    print(json.dumps({"seeds": {"sb3": args.seeds, "arcrl": arc_seeds, "arcrl_first": args.arcrl_first_seed}, "eval": "mean action", "arcrl_set": args.overrides,
                       "mean_arcrl_minus_sb3": round(mean_diff, 1), "grid": rows}))
 
 
