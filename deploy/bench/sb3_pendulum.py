@@ -15,7 +15,7 @@ Usage: python deploy/bench/sb3_pendulum.py [--arcrl target/release/arcrl] [--see
        [--arcrl-seeds N] [--arcrl-first-seed S] [--steps 100000] [--grid 10000] [--eval-episodes 50]
        [--set KEY=VALUE ...] [--sb3-cache FILE]
 (needs `pip install sb3-contrib`). `--set` passes a config override to `arcrl train` (to measure a
-candidate); `--sb3-cache` keeps sb3-contrib's curves in FILE and reuses them when it exists (they
+candidate); `--sb3-cache` keeps sb3-contrib's curves in FILE, reuses them and adds missing seeds (they
 take ~3 min a seed here, arcrl's ~10 s). Prints one JSON object: per grid step, each side's mean
 and sd over seeds, the difference arcrl - sb3, and the mean of that difference over the grid.
 """
@@ -114,19 +114,24 @@ def main():
     args = ap.parse_args()
     torch.set_num_threads(2)
     grid = list(range(args.grid, args.steps + 1, args.grid))
-    key = {"seeds": args.seeds, "steps": args.steps, "eval_episodes": args.eval_episodes}
-    cached = None
+    # Seed s's curve is the same however many seeds are asked for: a cache of fewer seeds is
+    # extended with the missing ones, one of more gives its first `--seeds`.
+    key = {"steps": args.steps, "eval_episodes": args.eval_episodes}
+    cached = {"key": key, "curves": []}
     if args.sb3_cache and os.path.exists(args.sb3_cache):
         with open(args.sb3_cache) as f:
             cached = json.load(f)
-        if cached.get("key") != key:
-            raise SystemExit(f"{args.sb3_cache} holds curves of {cached.get('key')}, not {key}")
-    if cached is None:
-        cached = {"key": key, "curves": [sb3_curve(s, args.steps, args.eval_episodes) for s in range(args.seeds)]}
+        held = {k: v for k, v in cached.get("key", {}).items() if k != "seeds"}
+        if held != key:
+            raise SystemExit(f"{args.sb3_cache} holds curves of {held}, not {key}")
+        cached["key"] = key
+    missing = range(len(cached["curves"]), args.seeds)
+    for s in missing:
+        cached["curves"].append(sb3_curve(s, args.steps, args.eval_episodes))
         if args.sb3_cache:
             with open(args.sb3_cache, "w") as f:
                 json.dump(cached, f)
-    sb3 = [on_grid(c, grid) for c in cached["curves"]]
+    sb3 = [on_grid(c, grid) for c in cached["curves"][: args.seeds]]
     arc_seeds = args.arcrl_seeds or args.seeds
     arc_range = range(args.arcrl_first_seed, args.arcrl_first_seed + arc_seeds)
     arc = [on_grid(arcrl_curve(args.arcrl, s, args.steps, args.overrides), grid) for s in arc_range]
