@@ -141,7 +141,8 @@ def main():
         rows.append({"steps": g, "arcrl": [round(am, 1), round(asd, 1)], "sb3": [round(sm, 1), round(ssd, 1)],
                      "arcrl_minus_sb3": round(am - sm, 1)})
     mean_diff = statistics.mean(r["arcrl_minus_sb3"] for r in rows)
-    print(json.dumps({"seeds": {"sb3": args.seeds, "arcrl": arc_seeds, "arcrl_first": args.arcrl_first_seed}, "eval": "mean action", "arcrl_set": args.overrides,
+    seeds = {"sb3": args.seeds, "arcrl": arc_seeds, "arcrl_first": args.arcrl_first_seed}
+    print(json.dumps({"seeds": seeds, "eval": "mean action", "arcrl_set": args.overrides,
                       "mean_arcrl_minus_sb3": round(mean_diff, 1), "grid": rows}))
 
 
