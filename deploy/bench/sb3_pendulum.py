@@ -17,7 +17,8 @@ Usage: python deploy/bench/sb3_pendulum.py [--arcrl target/release/arcrl] [--see
 (needs `pip install sb3-contrib`). `--set` passes a config override to `arcrl train` (to measure a
 candidate); `--sb3-cache` keeps sb3-contrib's curves in FILE, reuses them and adds missing seeds (they
 take ~3 min a seed here, arcrl's ~10 s). Prints one JSON object: per grid step, each side's mean
-and sd over seeds, the difference arcrl - sb3, and the mean of that difference over the grid.
+and sd over seeds, the difference arcrl - sb3 with its Welch t, and the mean of that difference over the
+grid.
 """
 import argparse, json, os, statistics, subprocess, tempfile
 
@@ -138,8 +139,10 @@ def main():
     rows = []
     for k, g in enumerate(grid):
         (am, asd), (sm, ssd) = mean_sd([c[k] for c in arc]), mean_sd([c[k] for c in sb3])
+        # Welch's t of the difference: whether a lead or a lag is more than the seeds' spread.
+        se = (asd**2 / len(arc) + ssd**2 / len(sb3)) ** 0.5
         rows.append({"steps": g, "arcrl": [round(am, 1), round(asd, 1)], "sb3": [round(sm, 1), round(ssd, 1)],
-                     "arcrl_minus_sb3": round(am - sm, 1)})
+                     "arcrl_minus_sb3": round(am - sm, 1), "welch_t": round((am - sm) / se, 2) if se > 0 else None})
     mean_diff = statistics.mean(r["arcrl_minus_sb3"] for r in rows)
     seeds = {"sb3": args.seeds, "arcrl": arc_seeds, "arcrl_first": args.arcrl_first_seed}
     print(json.dumps({"seeds": seeds, "eval": "mean action", "arcrl_set": args.overrides,
