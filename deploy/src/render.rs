@@ -182,7 +182,7 @@ fn view(cfg: &TrainConfig) -> Result<View> {
         }
         "wheeled" | "wheeled-rooms" => (Some([2, 3]), Some((wheeled_half(cfg), "region border (a wall)"))),
         "ant" => {
-            let half = cfg.env_config.region.map_or(ant::GOAL_HALF, |side| side / 2.0);
+            let half = cfg.env_config.region.unwrap_or(ant::REGION_SIDE) / 2.0;
             (None, Some((half, "area goals are drawn from")))
         }
         _ => (None, None),

@@ -9,7 +9,7 @@ use std::path::PathBuf;
 /// Arguments of `arcrl train`.
 #[derive(Args)]
 pub struct TrainArgs {
-    /// Preset name (nav2d-wall, nav2d-rooms, wheeled, wheeled-rooms, ant, pusher, pendulum) or a TOML file.
+    /// Preset name (nav2d-wall, nav2d-rooms, wheeled, wheeled-rooms, ant, ant-5m, pusher, pendulum) or a TOML file.
     preset: String,
     /// Override a config value, e.g. `--set iterations=50 --set trpo.max_kl=0.02`.
     #[arg(long = "set", value_name = "KEY=VALUE")]

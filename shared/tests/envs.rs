@@ -118,10 +118,12 @@ fn pusher_moves_the_block_and_friction_stops_it() {
 
 #[test]
 fn ant_random_torques_stay_physical() {
-    // The Ant as configured, and as it was before issue 16 (2 substeps, self-contacts).
-    let previous = EnvConfig { solver_substeps: Some(2), self_contacts: Some(true), ..Default::default() };
+    // The Ant as configured, and a stiffer one (2 substeps, self-contacts), from one start: the
+    // physics, not the start distribution, is under test.
+    let origin = EnvConfig { start: Some(arcrl_shared::env::Start::Origin), ..Default::default() };
+    let stiffer = EnvConfig { solver_substeps: Some(2), self_contacts: Some(true), ..origin.clone() };
     let mut paths = Vec::new();
-    for config in [EnvConfig::default(), previous] {
+    for config in [origin, stiffer] {
         let mut ant = Ant::new(&config).unwrap();
         let mut rng = Rng::new(11);
         let mut s = vec![0.0; 15];
@@ -146,10 +148,58 @@ fn ant_random_torques_stay_physical() {
         assert!(worst_limit.to_degrees() < 10.0, "joint limit violated by {}°", worst_limit.to_degrees());
         paths.push(s);
     }
-    assert_ne!(paths[0], paths[1], "the previous Ant's settings changed nothing");
+    assert_ne!(paths[0], paths[1], "the stiffer Ant's settings changed nothing");
     let zero = EnvConfig { solver_substeps: Some(0), ..Default::default() };
     let err = Ant::new(&zero).err().expect("0 substeps refused").to_string();
     assert!(err.contains("solver_substeps"), "{err}");
+}
+
+#[test]
+fn ant_paper_starts_and_goals_are_uniform_in_the_square() {
+    // The `ant` preset's settings: start and goal both uniform in the 2 × 2 m square.
+    let mut ant = Ant::new(&EnvConfig::default()).unwrap();
+    let mut rng = Rng::new(5);
+    let (mut s, mut g) = (vec![0.0; 15], vec![0.0; 15]);
+    let n = 4000;
+    let (mut sums, mut within) = ([0.0f64; 4], 0usize);
+    let mut quadrants = [[0usize; 4]; 2];
+    for _ in 0..n {
+        ant.reset(&mut rng, &mut s);
+        ant.sample_goal(&mut rng, &mut g);
+        for (k, &v) in [s[0], s[1], g[0], g[1]].iter().enumerate() {
+            assert!(v.abs() <= 1.0, "position {v} outside the 2 m square");
+            sums[k] += f64::from(v * v);
+        }
+        let qn = s[3..7].iter().map(|x| x * x).sum::<f32>().sqrt();
+        assert!((qn - 1.0).abs() < 1e-4, "start quaternion normalised: {qn}");
+        assert!(s[3] > 0.95, "start tilt is gym's small noise: w = {}", s[3]);
+        quadrants[0][arcrl_shared::env::quadrant(s[0], s[1])] += 1;
+        quadrants[1][arcrl_shared::env::quadrant(g[0], g[1])] += 1;
+        within += usize::from(ant.success(&s, &g));
+    }
+    // Uniform on [−1, 1]: E[x²] = 1/3; every quadrant a quarter.
+    for m in sums {
+        assert!((m / n as f64 - 1.0 / 3.0).abs() < 0.02, "second moment {} (uniform: 1/3)", m / n as f64);
+    }
+    for q in quadrants.iter().flatten() {
+        assert!((*q as f64 / n as f64 - 0.25).abs() < 0.03, "quadrant shares {quadrants:?}");
+    }
+    // Both positions uniform in the square, ε = 1 per axis: P(|Δx| < 1)² = (3/4)² = 9/16.
+    let share = within as f64 / n as f64;
+    eprintln!("ant: {share:.3} of start/goal pairs within ε at the start");
+    assert!((share - 9.0 / 16.0).abs() < 0.03, "share within ε at the start: {share}");
+    // The `ant-5m` settings: gym's start at the origin, goals in the 5 m square.
+    let wide =
+        EnvConfig { region: Some(5.0), start: Some(arcrl_shared::env::Start::Origin), ..Default::default() };
+    let mut ant = Ant::new(&wide).unwrap();
+    let mut far = 0;
+    for _ in 0..500 {
+        ant.reset(&mut rng, &mut s);
+        assert_eq!((s[0], s[1]), (0.0, 0.0), "origin start");
+        ant.sample_goal(&mut rng, &mut g);
+        far += usize::from(g[0].abs() > 1.0 || g[1].abs() > 1.0);
+    }
+    assert!(far > 300, "goals fill the 5 m square: {far} of 500 outside the 2 m one");
 }
 
 #[test]
@@ -211,8 +261,9 @@ fn every_env_is_deterministic_and_resets_to_a_state() {
         let mut back = vec![0.0; spec.state_dim];
         env.state(&mut back);
         let err = mid.iter().zip(&back).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
-        // 2e-3: the Ant's hard joint limits can overshoot by ~1e-3 rad and reset_to clamps them in.
-        assert!(err < 2e-3, "{name}: reset_to read-back error {err}: {mid:?} vs {back:?}");
+        // 1e-2: the Ant's hard joint limits overshoot under load (here by up to 4e-3 rad) and
+        // reset_to clamps them in.
+        assert!(err < 1e-2, "{name}: reset_to read-back error {err}: {mid:?} vs {back:?}");
         let mut first = vec![0.0; spec.state_dim];
         env.step(&act, &goal, &mut first).unwrap();
         env.reset_to(&mid).unwrap();
@@ -417,11 +468,13 @@ fn the_ants_limbs_start_at_its_hips_and_follow_its_pose() {
     env.reset(&mut Rng::new(4), &mut s);
     let limbs = env.limbs_at(&s).expect("the ant has legs");
     assert_eq!(limbs.len(), 8);
+    let r = |p: &[f32; 2]| ((p[0] - s[0]).powi(2) + (p[1] - s[1]).powi(2)).sqrt();
     for (k, [a, b]) in limbs.iter().enumerate() {
-        let (ra, rb) = ((a[0].powi(2) + a[1].powi(2)).sqrt(), (b[0].powi(2) + b[1].powi(2)).sqrt());
-        // Thighs start at the hips, 0.28 m out; every limb reaches farther out than it starts.
+        let (ra, rb) = (r(a), r(b));
+        // Thighs start at the hips, 0.28 m from the torso's centre (a little less seen from
+        // above when the start tilts it); every limb reaches farther out than it starts.
         if k % 2 == 0 {
-            assert!((ra - 0.2 * 2f32.sqrt()).abs() < 0.02, "thigh {k} starts {ra} m out");
+            assert!((ra - 0.2 * 2f32.sqrt()).abs() < 0.03, "thigh {k} starts {ra} m out");
         }
         assert!(rb > ra + 0.1, "limb {k}: {a:?} → {b:?}");
     }
@@ -445,7 +498,7 @@ fn the_ants_goal_square_follows_the_region() {
             .fold(0.0f32, f32::max)
     };
     let (default, large) = (far(None), far(Some(10.0)));
-    assert!(default <= 2.5 && default > 2.3, "{default}");
+    assert!(default <= 1.0 && default > 0.9, "{default}");
     assert!(large <= 5.0 && large > 4.5, "{large}");
     assert!(make_env("ant", &EnvConfig { region: Some(-1.0), ..Default::default() }).is_err());
 }

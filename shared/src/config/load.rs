@@ -11,6 +11,7 @@ const PRESETS: &[(&str, &str)] = &[
     ("wheeled", include_str!("../../presets/wheeled.toml")),
     ("wheeled-rooms", include_str!("../../presets/wheeled-rooms.toml")),
     ("ant", include_str!("../../presets/ant.toml")),
+    ("ant-5m", include_str!("../../presets/ant-5m.toml")),
     ("pusher", include_str!("../../presets/pusher.toml")),
     ("pendulum", include_str!("../../presets/pendulum.toml")),
     ("nav2d-wall-shaped", include_str!("../../presets/nav2d-wall-shaped.toml")),

@@ -12,7 +12,7 @@
 //! (gym's actuator list starts at leg 4; we keep one order for state and action).
 
 use super::physics::WorldSnapshot;
-use super::{apply_common, check_state, Env, EnvConfig, EnvError, EnvSpec};
+use super::{apply_common, check_state, Env, EnvConfig, EnvError, EnvSpec, Start};
 use crate::rng::Rng;
 use rapier3d::prelude::*;
 
@@ -39,11 +39,15 @@ pub const START_HEIGHT: f32 = 0.75;
 pub const ARMATURE: f32 = 1.0;
 /// Joint damping (N·m·s/rad), ant.xml default.
 pub const DAMPING: f32 = 1.0;
-/// Half-side of the square goal positions are drawn from by default (m): a 5 × 5 m square
-/// (`env_config.region` sets its side). With the paper's ε = 1 in ‖·‖∞ a ±1 m square made every
-/// goal reached from the start (measured: success 1.00 at iteration 1); at ±2.5 m about 16 % of
-/// goals are within ε of the start, like nav2d's share.
-pub const GOAL_HALF: f32 = 2.5;
+/// Side of the square (m) the torso's centre starts and goals lie in by default: the paper's
+/// "2 × 2 meter square". With ε = 1 in ‖·‖∞, about 9/16 of start/goal pairs are within ε at the
+/// start (`ant_paper_starts_and_goals_are_uniform_in_the_square` measures it).
+pub const REGION_SIDE: f32 = 2.0;
+/// The wider square of the `ant-5m` preset and of the downstream layouts (waypoints, the car's
+/// reach-while-avoid scale) that were laid out around it (m).
+pub const WIDE_REGION_SIDE: f32 = 5.0;
+/// Gym's start noise: U(−0.1, 0.1) added to every `qpos` coordinate.
+const START_NOISE: f32 = 0.1;
 
 /// Torso height of goal states (m): standing on the floor.
 pub const GOAL_HEIGHT: f32 = 0.55;
@@ -101,8 +105,10 @@ pub struct Ant {
     world: PhysicsWorld,
     initial: WorldSnapshot,
     torso: RigidBodyHandle,
-    /// Half-side of the goal square (m).
-    goal_half: f32,
+    /// Half-side of the region square (m).
+    half: f32,
+    /// Where episodes start.
+    start: Start,
     /// Multibody joint handle and (child, parent) body of each actuated joint, qpos order.
     joints: Vec<(MultibodyJointHandle, RigidBodyHandle, RigidBodyHandle)>,
     /// The far end of each joint's child limb, in the limb's own frame (its capsule runs from the
@@ -148,7 +154,8 @@ impl Ant {
             choices: None,
         };
         apply_common(&mut spec, config)?;
-        let goal_half = super::region_side("ant", config, 2.0 * GOAL_HALF)? / 2.0;
+        let half = super::region_side("ant", config, REGION_SIDE)? / 2.0;
+        let start = config.start.unwrap_or(Start::Region);
         let substeps = config.solver_substeps.unwrap_or(SOLVER_SUBSTEPS);
         if substeps == 0 {
             return Err(EnvError::Config {
@@ -237,7 +244,7 @@ impl Ant {
             mb.update_rigid_bodies(&mut world.bodies, false);
         }
         let initial = WorldSnapshot::take(&world);
-        Ok(Self { spec, world, initial, torso, goal_half, joints, limb_ends })
+        Ok(Self { spec, world, initial, torso, half, start, joints, limb_ends })
     }
 
     /// Every leg segment (thigh, shin) of the current pose projected on the floor, (x, y) of
@@ -306,14 +313,25 @@ impl Env for Ant {
         Some(self.limbs())
     }
 
-    /// Gym's start: init_qpos at the origin with U(−0.1, 0.1) noise on the joints (kept in range).
+    /// `Start::Region` (the paper's arbitrary starts): the torso's centre uniform in the region
+    /// square, every other `qpos` coordinate gym's init_qpos plus gym's U(−0.1, 0.1) noise (height,
+    /// quaternion, then normalised, and joints, kept in range). `Start::Origin`: gym's start at the
+    /// origin, upright, with the noise on the joints only.
     fn reset(&mut self, rng: &mut Rng, state: &mut [f32]) {
         let mut q = init_joint_angles();
         for (k, a) in q.iter_mut().enumerate() {
             let (lo, hi) = joint_limits(k);
-            *a = (*a + rng.range(-0.1, 0.1)).clamp(lo, hi);
+            *a = (*a + rng.range(-START_NOISE, START_NOISE)).clamp(lo, hi);
         }
-        self.place([0.0, 0.0, START_HEIGHT], [1.0, 0.0, 0.0, 0.0], &q);
+        match self.start {
+            Start::Origin => self.place([0.0, 0.0, START_HEIGHT], [1.0, 0.0, 0.0, 0.0], &q),
+            Start::Region => {
+                let xy = [rng.range(-self.half, self.half), rng.range(-self.half, self.half)];
+                let z = START_HEIGHT + rng.range(-START_NOISE, START_NOISE);
+                let quat = [1.0, 0.0, 0.0, 0.0].map(|c: f32| c + rng.range(-START_NOISE, START_NOISE));
+                self.place([xy[0], xy[1], z], quat, &q);
+            }
+        }
         self.state(state);
     }
 
@@ -385,10 +403,11 @@ impl Env for Ant {
         true
     }
 
-    /// Torso anywhere in the goal square (5 × 5 m by default) at standing height, upright, joints near init_qpos.
+    /// Torso anywhere in the region square (2 × 2 m by default) at standing height, upright,
+    /// joints near init_qpos.
     fn sample_goal(&mut self, rng: &mut Rng, goal: &mut [f32]) {
-        goal[0] = rng.range(-self.goal_half, self.goal_half);
-        goal[1] = rng.range(-self.goal_half, self.goal_half);
+        goal[0] = rng.range(-self.half, self.half);
+        goal[1] = rng.range(-self.half, self.half);
         goal[2] = GOAL_HEIGHT;
         goal[3..7].copy_from_slice(&[1.0, 0.0, 0.0, 0.0]);
         let q = init_joint_angles();

@@ -251,6 +251,9 @@ pub struct EnvConfig {
     /// the 2 m square), so the whole task scales with the region; the shaping task sets 0.1 m in
     /// the 8 m square, so the small-region GCP meets the same dynamics over a larger space.
     pub step_length: Option<f32>,
+    /// ant only: where episodes start. Unset = `region`, the paper's arbitrary starts (the torso
+    /// uniform in the region square); `origin` = gym's fixed start at the origin.
+    pub start: Option<Start>,
     /// ant only: rapier solver substeps per 10 ms physics step. Unset = 1
     /// ([`ant::SOLVER_SUBSTEPS`]); 2 is the Ant before issue 16's speed-up.
     pub solver_substeps: Option<usize>,
@@ -265,6 +268,16 @@ pub struct EnvConfig {
     /// `arcrl up --phi-from` for runs with `hrl.scheme` set (`<run>/checkpoints/commander`); unset =
     /// the task is acted on directly (the flat baseline).
     pub commander: Option<String>,
+}
+
+/// Where the Ant's episodes start ([`EnvConfig::start`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Start {
+    /// Torso centre uniform in the region square, the rest gym's start noise.
+    Region,
+    /// Gym's start at the origin.
+    Origin,
 }
 
 /// Downstream tasks that wrap an environment, keeping its state.

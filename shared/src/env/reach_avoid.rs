@@ -38,9 +38,9 @@ const DISC_RADIUS: f32 = 1.0;
 const SUCCESS_RADIUS: f32 = 0.5;
 /// Penalty per step inside the disc.
 pub const DISC_PENALTY: f32 = 4.0;
-/// The square the Ant's GCP learned goals in (m): what the paper's geometry is laid out in; the
-/// car's geometry is scaled from it to the car's region.
-const ANT_GOAL_SQUARE: f32 = 2.0 * super::ant::GOAL_HALF;
+/// The square (m) the paper's Ant geometry is read in; the car's geometry is scaled from it to the
+/// car's region.
+const ANT_GOAL_SQUARE: f32 = super::ant::WIDE_REGION_SIDE;
 
 impl Geometry {
     /// The paper's geometry scaled by `scale` metres per unit.

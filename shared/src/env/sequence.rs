@@ -58,7 +58,7 @@ fn goal_square(env: &str, region: Option<f32>) -> Result<f32, EnvError> {
     let default = match env {
         "nav2d-wall" | "nav2d-rooms" => 2.0,
         "wheeled" | "wheeled-rooms" => 3.0,
-        "ant" => 2.0 * super::ant::GOAL_HALF,
+        "ant" => super::ant::WIDE_REGION_SIDE,
         _ => {
             return Err(EnvError::Config {
                 env: "sequence",
