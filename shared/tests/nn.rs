@@ -224,3 +224,26 @@ fn orthogonal_init_gives_orthonormal_columns_or_rows_times_the_gain() {
     }
     assert!(b0.iter().chain(b1).all(|&b| b == 0.0));
 }
+
+#[test]
+fn checkpoints_of_the_same_tensors_are_the_same_bytes_and_load_back() {
+    use arcrl_shared::nn::checkpoint::{load, save};
+    use std::collections::HashMap;
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (vec![1.0f32, -2.5, 3.25], vec![0.5f32; 7]);
+    let meta = || -> HashMap<String, String> {
+        (0..12).map(|i| (format!("key{i}"), format!("value \"{i}\""))).collect()
+    };
+    let mut files = Vec::new();
+    for k in 0..3 {
+        let path = dir.path().join(format!("c{k}.safetensors"));
+        save(&path, &[("a", &a), ("b", &b)], meta()).unwrap();
+        files.push(std::fs::read(&path).unwrap());
+    }
+    // Each `meta()` is a HashMap with its own random iteration order.
+    assert!(files.iter().all(|f| *f == files[0]), "the bytes depend on the metadata map's order");
+    let back = load(&dir.path().join("c0.safetensors")).unwrap();
+    assert_eq!(back.tensors["a"], a);
+    assert_eq!(back.tensors["b"], b);
+    assert_eq!(back.metadata, meta());
+}

@@ -2,7 +2,7 @@
 
 use super::mlp::{Activation, Mlp};
 use super::policy::{Head, Policy};
-use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use safetensors::tensor::{Dtype, SafeTensors};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -39,17 +39,7 @@ pub fn save(
     tensors: &[(&str, &[f32])],
     metadata: HashMap<String, String>,
 ) -> Result<(), CheckpointError> {
-    let bytes: Vec<Vec<u8>> =
-        tensors.iter().map(|(_, t)| t.iter().flat_map(|x| x.to_le_bytes()).collect()).collect();
-    let views: Vec<(String, TensorView)> = tensors
-        .iter()
-        .zip(&bytes)
-        .map(|((name, t), b)| {
-            (name.to_string(), TensorView::new(Dtype::F32, vec![t.len()], b).expect("f32 view"))
-        })
-        .collect();
-    let data = safetensors::serialize(views, Some(metadata))
-        .map_err(|e| CheckpointError::Format { path: path.into(), reason: e.to_string() })?;
+    let data = encode(tensors, &metadata);
     let io = |source| CheckpointError::Write { path: path.into(), source };
     let tmp = path.with_extension("safetensors.tmp");
     {
@@ -59,6 +49,36 @@ pub fn save(
         f.sync_all().map_err(io)?;
     }
     std::fs::rename(&tmp, path).map_err(io)
+}
+
+/// The safetensors bytes of 1-D f32 `tensors` (in the order given) and `metadata` (sorted by
+/// key): the same inputs give the same bytes, which `safetensors::serialize` does not promise
+/// (it writes the metadata in a `HashMap`'s order).
+fn encode(tensors: &[(&str, &[f32])], metadata: &HashMap<String, String>) -> Vec<u8> {
+    let quote = |s: &str| serde_json::to_string(s).expect("a string serialises");
+    let sorted: std::collections::BTreeMap<&String, &String> = metadata.iter().collect();
+    let meta: Vec<String> = sorted.iter().map(|(k, v)| format!("{}:{}", quote(k), quote(v))).collect();
+    let mut entries = vec![format!("\"__metadata__\":{{{}}}", meta.join(","))];
+    let mut offset = 0usize;
+    for (name, t) in tensors {
+        let end = offset + 4 * t.len();
+        entries.push(format!(
+            "{}:{{\"dtype\":\"F32\",\"shape\":[{}],\"data_offsets\":[{offset},{end}]}}",
+            quote(name),
+            t.len()
+        ));
+        offset = end;
+    }
+    let mut header = format!("{{{}}}", entries.join(",")).into_bytes();
+    // The data starts 8-aligned, as safetensors writes it: pad the header with spaces.
+    header.resize(header.len().next_multiple_of(8), b' ');
+    let mut out = Vec::with_capacity(8 + header.len() + offset);
+    out.extend_from_slice(&(header.len() as u64).to_le_bytes());
+    out.extend_from_slice(&header);
+    for (_, t) in tensors {
+        out.extend(t.iter().flat_map(|x| x.to_le_bytes()));
+    }
+    out
 }
 
 /// Exit status of a process that stops because the file system refuses its checkpoint (full,
