@@ -50,6 +50,31 @@ impl Method {
     }
 }
 
+/// The slowness baseline's objective (`repr.slowness_objective`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum SlownessObjective {
+    /// The appendix's: the VAE objective on s_t (β = `vae_beta`) plus α‖μ(s_{t+1}) − μ(s_t)‖
+    /// (α = `slowness_alpha`).
+    #[default]
+    Paper,
+    /// ‖φ(s_t) − φ(s_{t+1})‖² plus a hinge max(0, m − ‖φ(s_a) − φ(s_b)‖)² on random pairs
+    /// (m = `slowness_margin`): slowness as a contrastive metric-learning objective.
+    Hinge,
+}
+
+/// The predictive baseline's objective (`repr.predictive_objective`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum PredictiveObjective {
+    /// The appendix's: decode the predicted next latent into the next state,
+    /// ‖ŝ_{t+1} − ψ(f(φ(s_t), a_t))‖².
+    #[default]
+    Paper,
+    /// A latent forward model with a reconstruction, ‖ψ(φ(s_t)) − ŝ_t‖² + ‖f(φ(s_t), a_t) − φ(s_{t+1})‖².
+    Latent,
+}
+
 /// What ARC regresses ‖φ(s_i) − φ(s_j)‖ onto (`repr.dact_target`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
@@ -159,8 +184,14 @@ pub struct ReprConfig {
     pub vae_beta: f32,
     /// Inverse model: weight β of the forward-model term.
     pub inverse_forward_beta: f32,
-    /// Slowness: margin of the hinge that keeps random pairs apart.
+    /// Slowness: the appendix's VAE-based objective or a contrastive hinge.
+    pub slowness_objective: SlownessObjective,
+    /// Slowness (`paper`): weight α of ‖μ(s_{t+1}) − μ(s_t)‖; its β is `vae_beta`.
+    pub slowness_alpha: f32,
+    /// Slowness (`hinge`): margin of the hinge that keeps random pairs apart.
     pub slowness_margin: f32,
+    /// Predictive: the appendix's decoded next state or a latent forward model.
+    pub predictive_objective: PredictiveObjective,
     /// Adam steps of the decoder ψ (latent → state) fitted after each refit, warm-started from the
     /// previous ψ, on the refit's dataset (appendix A.5); served on `arcrl/psi`. 0 = no ψ.
     pub psi_steps: usize,
@@ -194,7 +225,10 @@ impl Default for ReprConfig {
             max_request_states: 65_536,
             vae_beta: 1.0,
             inverse_forward_beta: 1.0,
+            slowness_objective: SlownessObjective::Paper,
+            slowness_alpha: 1.0,
             slowness_margin: 1.0,
+            predictive_objective: PredictiveObjective::Paper,
             psi_steps: 500,
         }
     }

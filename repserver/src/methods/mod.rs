@@ -9,9 +9,10 @@
 //!   states averaged over `dact_states` states, recomputed with the newest policy; T is D_act (the
 //!   paper) or √D_act, optionally divided by its mean (`repr.dact_target`, `repr.dact_normalise`).
 //! - [`vae`]: ‖dec(z) − ŝ‖² + β KL(q(z|s) ‖ N(0, I)), z = μ(s) + σ ⊙ ε, ŝ the standardised state.
-//! - [`slowness`]: ‖φ(s_t) − φ(s_{t+1})‖² + max(0, m − ‖φ(s_a) − φ(s_b)‖)² for random pairs (a, b).
-//! - [`predictive`]: ‖dec(φ(s_t)) − ŝ_t‖² + ‖f(φ(s_t), a_t) − φ(s_{t+1})‖² (latent forward model
-//!   f with reconstruction).
+//! - [`slowness`]: the VAE objective on s_t + α‖μ(s_{t+1}) − μ(s_t)‖ (the paper), or a contrastive
+//!   hinge (`repr.slowness_objective = "hinge"`).
+//! - [`predictive`]: ‖ŝ_{t+1} − dec(f(φ(s_t), a_t))‖² (the paper), or a latent forward model with
+//!   a reconstruction (`repr.predictive_objective = "latent"`).
 //! - [`inverse`]: ‖g(φ(s_t), φ(s_{t+1})) − a_t‖² + β ‖f(φ(s_t), a_t) − φ(s_{t+1})‖².
 //! - [`state`]: φ(s) = s; nothing to fit.
 //!
@@ -31,7 +32,9 @@ use crate::arc::{latent_pair_distances, rank_correlation, upper_pairs};
 use crate::dact::dact;
 use crate::dataset::{Dataset, Split};
 use arcrl_shared::nn::{Adam, InferScratch, Mlp, Policy};
-use arcrl_shared::repr::{identity_params, phi_network, Method, ReprConfig};
+use arcrl_shared::repr::{
+    identity_params, phi_network, Method, PredictiveObjective, ReprConfig, SlownessObjective,
+};
 use arcrl_shared::rng::Rng;
 use std::collections::HashMap;
 
@@ -95,8 +98,22 @@ pub fn make(state_dim: usize, act_dim: usize, cfg: &ReprConfig, rng: &mut Rng) -
             params: identity_params(state_dim),
         }),
         Method::Vae => Box::new(Baseline::<vae::Vae>::new(state_dim, act_dim, cfg, rng)),
-        Method::Slowness => Box::new(Baseline::<slowness::Slowness>::new(state_dim, act_dim, cfg, rng)),
-        Method::Predictive => Box::new(Baseline::<predictive::Predictive>::new(state_dim, act_dim, cfg, rng)),
+        Method::Slowness => match cfg.slowness_objective {
+            SlownessObjective::Paper => {
+                Box::new(Baseline::<slowness::Slowness>::new(state_dim, act_dim, cfg, rng))
+            }
+            SlownessObjective::Hinge => {
+                Box::new(Baseline::<slowness::SlownessHinge>::new(state_dim, act_dim, cfg, rng))
+            }
+        },
+        Method::Predictive => match cfg.predictive_objective {
+            PredictiveObjective::Paper => {
+                Box::new(Baseline::<predictive::Predictive>::new(state_dim, act_dim, cfg, rng))
+            }
+            PredictiveObjective::Latent => {
+                Box::new(Baseline::<predictive::PredictiveLatent>::new(state_dim, act_dim, cfg, rng))
+            }
+        },
         Method::Inverse => Box::new(Baseline::<inverse::Inverse>::new(state_dim, act_dim, cfg, rng)),
     }
 }

@@ -64,32 +64,10 @@ impl Objective for Vae {
 
     fn loss_and_grad(&mut self, enc: &mut Net, batch: &Minibatch, norm: &Standardiser, rng: &mut Rng) -> f32 {
         let tr = &batch.tr;
-        let k = enc.mlp.output_dim();
-        let n = tr.states.len() / enc.mlp.input_dim();
-        let target = norm.apply(&tr.states);
-        let log_var = &self.log_var.values;
         let mu = enc.forward(&tr.states);
-        let eps: Vec<f32> = (0..n * k).map(|_| rng.normal()).collect();
-        let sigma: Vec<f32> = log_var.iter().map(|lv| (0.5 * lv).exp()).collect();
-        let z: Vec<f32> = (0..n * k).map(|i| mu[i] + sigma[i % k] * eps[i]).collect();
-        let (recon, g) = mse(&self.decoder.forward(&z), &target, n, 1.0);
-        let dz = self.decoder.backward(&g);
-        let beta = self.beta;
-        let kl: f32 = (0..n * k)
-            .map(|i| 0.5 * (mu[i] * mu[i] + log_var[i % k].exp() - log_var[i % k] - 1.0))
-            .sum::<f32>()
-            / n as f32;
-        let dmu: Vec<f32> = (0..n * k).map(|i| dz[i] + beta * mu[i] / n as f32).collect();
-        let mut log_var_grad = vec![0.0; k];
-        for i in 0..n * k {
-            log_var_grad[i % k] += dz[i] * eps[i] * 0.5 * sigma[i % k];
-        }
-        for (g, lv) in log_var_grad.iter_mut().zip(log_var) {
-            *g += beta * 0.5 * (lv.exp() - 1.0);
-        }
-        self.log_var.grad = log_var_grad;
+        let (loss, dmu) = self.terms(&mu, &norm.apply(&tr.states), rng);
         enc.backward(&dmu);
-        recon + beta * kl
+        loss
     }
 
     fn nets(&self) -> Vec<(&'static str, &Net)> {
@@ -106,6 +84,37 @@ impl Objective for Vae {
 
     fn log_var_mut(&mut self) -> Option<&mut LogVar> {
         Some(&mut self.log_var)
+    }
+}
+
+impl Vae {
+    /// The VAE objective for encoder means `mu` (rows of the latent width) of states whose
+    /// standardised values are `target`: its value and its gradient with respect to `mu`, the
+    /// decoder's and the log-variance's gradients accumulated.
+    pub(super) fn terms(&mut self, mu: &[f32], target: &[f32], rng: &mut Rng) -> (f32, Vec<f32>) {
+        let k = self.log_var.values.len();
+        let n = mu.len() / k;
+        let log_var = &self.log_var.values;
+        let eps: Vec<f32> = (0..n * k).map(|_| rng.normal()).collect();
+        let sigma: Vec<f32> = log_var.iter().map(|lv| (0.5 * lv).exp()).collect();
+        let z: Vec<f32> = (0..n * k).map(|i| mu[i] + sigma[i % k] * eps[i]).collect();
+        let (recon, g) = mse(&self.decoder.forward(&z), target, n, 1.0);
+        let dz = self.decoder.backward(&g);
+        let beta = self.beta;
+        let kl: f32 = (0..n * k)
+            .map(|i| 0.5 * (mu[i] * mu[i] + log_var[i % k].exp() - log_var[i % k] - 1.0))
+            .sum::<f32>()
+            / n as f32;
+        let dmu: Vec<f32> = (0..n * k).map(|i| dz[i] + beta * mu[i] / n as f32).collect();
+        let mut log_var_grad = vec![0.0; k];
+        for i in 0..n * k {
+            log_var_grad[i % k] += dz[i] * eps[i] * 0.5 * sigma[i % k];
+        }
+        for (g, lv) in log_var_grad.iter_mut().zip(log_var) {
+            *g += beta * 0.5 * (lv.exp() - 1.0);
+        }
+        self.log_var.grad = log_var_grad;
+        (recon + beta * kl, dmu)
     }
 }
 
