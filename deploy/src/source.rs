@@ -1,10 +1,13 @@
 //! `arcrl source <run-dir>`: makes a finished GCP run a source for downstream runs, as model zoos
-//! ship checkpoints. It fits each baseline representation offline on the run's own dataset (the
-//! paper gives every method the same data), writing `checkpoints/phi-<method>.safetensors`, and
-//! with `--out` writes a self-contained pretrained source: the run's config, GCP, φ, the
-//! baselines (and with `--with-dataset` the dataset), `summary.json` (the run's evaluation and fit
-//! numbers, its budget against the paper's) and `SOURCE.md` (the same in words, with the exact
-//! commands that made it).
+//! ship checkpoints. By default it follows the paper's protocol: it rolls out the final GCP for
+//! 500 fresh trajectories of 100 steps (start and goal drawn as in training, actions sampled),
+//! holds out every fifth trajectory, and fits every representation (ARC with D_act of that GCP,
+//! and each baseline) once on that same dataset. `--dataset run` instead keeps the φ the run's
+//! representation server fitted interleaved and fits the baselines on the run's own sliding
+//! dataset. It writes `checkpoints/phi-<method>.safetensors`, and with `--out` a self-contained
+//! pretrained source: the config, GCP, every φ and ψ (and with `--with-dataset` the dataset),
+//! `summary.json` (evaluation and fit numbers, the budget against the paper's) and `SOURCE.md`
+//! (the same in words, with the exact commands that made it).
 
 use crate::figures::{fit_offline, run_summary};
 use anyhow::{bail, Context, Result};
@@ -12,9 +15,13 @@ use arcrl_repserver::dataset::{load_run_dataset, Dataset, Split};
 use arcrl_repserver::methods::PolicyRef;
 use arcrl_repserver::psi::fit_psi;
 use arcrl_shared::config::{self, TrainConfig};
+use arcrl_shared::env::{make_env, EnvBatch, EnvConfig};
 use arcrl_shared::nn::checkpoint::load_policy;
+use arcrl_shared::nn::Policy;
 use arcrl_shared::phi::{load_phi, save_phi, save_psi, save_states};
 use arcrl_shared::repr::{Method, ReprConfig};
+use arcrl_shared::rng::Rng;
+use arcrl_shared::rollout::{collect, CollectWork, InputMap, RolloutLayout, RolloutView};
 use arcrl_shared::run_dir::RunDir;
 use clap::Args;
 use serde_json::{json, Value};
@@ -43,11 +50,51 @@ pub struct SourceArgs {
     /// baselines can be refitted from it; downstream runs do not need it.
     #[arg(long)]
     pub with_dataset: bool,
+    /// Which data every representation is fitted on: `fresh` (the paper's: 500 new trajectories
+    /// × 100 steps of the final GCP) or `run` (the run's own dataset, keeping its server's φ).
+    #[arg(long, value_enum, default_value_t = DatasetChoice::Fresh)]
+    pub dataset: DatasetChoice,
     /// Fit every representation with this latent dimension instead of the run's, the run's own
     /// (ARC) refitted offline on its dataset with D_act of its GCP, into a new source (`--out`,
     /// whose config records the dimension): an ablation of φ's width on the same data and GCP.
     #[arg(long)]
     pub latent_dim: Option<usize>,
+}
+
+/// What `arcrl source` fits its representations on.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DatasetChoice {
+    /// The paper's protocol: fresh rollouts of the final GCP, every φ fitted on them.
+    Fresh,
+    /// The run's own sliding dataset; the run's φ is kept as its server fitted it.
+    Run,
+}
+
+/// Trajectories of the paper's representation dataset ("500 trajectories each of length 100").
+pub const FRESH_TRAJECTORIES: usize = 500;
+/// Steps of each of them.
+pub const FRESH_STEPS: usize = 100;
+/// Seeds the fresh dataset's environments and action noise apart from training and evaluation.
+const FRESH_SEED_SALT: u64 = 0xda7a_5e7;
+
+/// The paper's representation dataset for the run `cfg` with its final GCP: [`FRESH_TRAJECTORIES`]
+/// episodes of [`FRESH_STEPS`] steps, start and goal drawn exactly as in training, actions sampled
+/// from the policy, every `1 / holdout`-th trajectory (20 %) held out. Drawn from `cfg.seed`
+/// alone, so one run and seed give the same dataset every time.
+pub fn fresh_dataset(cfg: &TrainConfig, gcp: &Policy, params: &[f32]) -> Result<Dataset> {
+    let env_config = EnvConfig { horizon: Some(FRESH_STEPS), ..cfg.env_config.clone() };
+    let seed = cfg.seed ^ FRESH_SEED_SALT;
+    let mut envs = EnvBatch::new(FRESH_TRAJECTORIES, seed, || make_env(&cfg.env, &env_config))?;
+    let mut rng = Rng::stream(seed, u64::MAX);
+    let layout = RolloutLayout::for_spec(envs.spec(), envs.len());
+    let mut buf = vec![0.0; layout.len()];
+    let inputs = InputMap::StateGoal;
+    collect(&mut envs, gcp, params, inputs, false, &mut rng, &mut CollectWork::default(), &mut buf)?;
+    let view = RolloutView::new(layout, 0, &buf).map_err(anyhow::Error::msg)?;
+    let repr = ReprConfig { dataset_trajectories: FRESH_TRAJECTORIES, ..cfg.repr.clone() };
+    let mut data = Dataset::new(layout.state_dim, layout.act_dim, &repr);
+    data.ingest(&view);
+    Ok(data)
 }
 
 /// The paper's GCP budget for an environment: (iterations, trajectories per iteration, steps).
@@ -73,17 +120,42 @@ pub fn run(args: SourceArgs) -> Result<()> {
         .iter()
         .map(|m| Method::parse(m.trim()).map_err(anyhow::Error::msg))
         .collect::<Result<_>>()?;
-    for needed in [run.policy(), run.phi(), run.dataset()] {
+    let fresh = args.dataset == DatasetChoice::Fresh;
+    if fresh && args.out.is_none() {
+        bail!(
+            "fitting every φ on fresh data writes a new source: give it --out <dir> (or `--dataset run` \
+             to fit the baselines into the run beside its server's φ)"
+        );
+    }
+    let needed = if fresh { vec![run.policy()] } else { vec![run.policy(), run.phi(), run.dataset()] };
+    for needed in needed {
         if !needed.exists() {
             bail!("{}: {} is missing; is the run finished?", args.run_dir.display(), needed.display());
         }
+    }
+    if fresh && cfg.policy_input != arcrl_shared::config::PolicyInput::StateGoal {
+        bail!(
+            "{}: a source is made from a goal-conditioned policy (policy_input = \"state-goal\"); \
+             this run's policy sees {:?}",
+            args.run_dir.display(),
+            cfg.policy_input
+        );
     }
     let out = RunDir::new(args.out.clone().unwrap_or_else(|| args.run_dir.clone()));
     std::fs::create_dir_all(out.checkpoints())?;
     if args.with_dataset {
         std::fs::create_dir_all(out.repr())?;
     }
-    let data = load_run_dataset(run.root(), &cfg)?;
+    let (gcp, gcp_params, _) = load_policy(&run.policy())
+        .with_context(|| format!("reading the run's GCP {}", run.policy().display()))?;
+    let data = if fresh {
+        eprintln!(
+            "arcrl source: rolling out the GCP for {FRESH_TRAJECTORIES} fresh trajectories × {FRESH_STEPS} steps"
+        );
+        fresh_dataset(&cfg, &gcp, &gcp_params)?
+    } else {
+        load_run_dataset(run.root(), &cfg)?
+    };
     let mut out_cfg = cfg.clone();
     let mut methods = methods;
     if let Some(k) = args.latent_dim {
@@ -96,9 +168,20 @@ pub fn run(args: SourceArgs) -> Result<()> {
         out_cfg.repr.latent_dim = k;
         methods.insert(0, cfg.repr.method);
     }
-    let (gcp, gcp_params, _) = load_policy(&run.policy())
-        .with_context(|| format!("reading the run's GCP {}", run.policy().display()))?;
-    let refit_own = args.latent_dim.is_some();
+    // With fresh data the run's own method is fitted here too, on the same dataset as the rest.
+    let refit_own = args.latent_dim.is_some() || fresh;
+    if fresh && args.latent_dim.is_none() {
+        methods.insert(0, cfg.repr.method);
+    }
+    let mut seen = Vec::new();
+    methods.retain(|m| {
+        if seen.contains(m) {
+            false
+        } else {
+            seen.push(*m);
+            true
+        }
+    });
     let repr = ReprConfig { pairs_per_step: args.batch, ..out_cfg.repr.clone() };
     let mut fits = serde_json::Map::new();
     let fitted_here = |m: &Method| *m != Method::State && (refit_own || *m != cfg.repr.method);
@@ -140,7 +223,10 @@ pub fn run(args: SourceArgs) -> Result<()> {
         } else {
             files.extend([(run.config(), out.config()), (run.phi(), out.phi())]);
         }
-        if args.with_dataset {
+        if args.with_dataset && fresh {
+            arcrl_repserver::dataset::save(&data, &out.dataset())
+                .with_context(|| format!("writing {}", out.dataset().display()))?;
+        } else if args.with_dataset {
             files.push((run.dataset(), out.dataset()));
         }
         for (from, to) in files {
@@ -153,6 +239,12 @@ pub fn run(args: SourceArgs) -> Result<()> {
     if out.root() != run.root() {
         let mut summary = summary(&out_cfg, &run, fits);
         summary["latent_dim"] = json!(out_cfg.repr.latent_dim);
+        summary["dataset"] = json!({
+            "protocol": if fresh { "fresh" } else { "run" },
+            "train_trajectories": data.train.len(),
+            "held_out_trajectories": data.held_out.len(),
+            "steps": data.train.front().map(|t| t.steps(data.act_dim)),
+        });
         if refit_own {
             summary["phi_refitted_offline"] =
                 json!({"run_latent_dim": cfg.repr.latent_dim, "steps": args.steps});
@@ -244,7 +336,7 @@ fn source_page(cfg: &TrainConfig, summary: &Value, args: &SourceArgs) -> String 
          A goal-conditioned policy (GCP) and its {repr} representation φ, with baselines fitted on the same\n\
          dataset, for downstream runs: `arcrl up <preset> --phi-from {out}`.\n\n\
          - GCP: `checkpoints/policy.safetensors`; φ: `checkpoints/phi.safetensors`; baselines:\n  \
-           `checkpoints/phi-<method>.safetensors` ({steps} Adam steps each on the run's dataset); each φ's\n  \
+           `checkpoints/phi-<method>.safetensors` ({steps} Adam steps each on one dataset); each φ's\n  \
            decoder ψ beside it (`psi.safetensors`, `psi-<method>.safetensors`); a sample of the dataset's\n  \
            states for k-means (`repr/states.safetensors`).\n\
          - Resolved config: `config.toml` (seed {seed}). Numbers: `summary.json`.\n\n\
@@ -275,6 +367,16 @@ fn source_page(cfg: &TrainConfig, summary: &Value, args: &SourceArgs) -> String 
         succ = fmt(&run["eval_success_last3"]),
         blocked = fmt(&run["eval_blocked_success_last3"]),
         phi_line = match summary.get("phi_refitted_offline") {
+            Some(_) if summary["dataset"]["protocol"] == "fresh" => format!(
+                "every φ fitted once on {} fresh trajectories of the final GCP ({} steps each, start and goal \
+                 as in training, sampled actions; another {} held out): {} Adam steps each, {}'s held-out loss {}",
+                summary["dataset"]["train_trajectories"],
+                summary["dataset"]["steps"],
+                summary["dataset"]["held_out_trajectories"],
+                args.steps,
+                cfg.repr.method.name(),
+                fmt(&summary["baselines"][cfg.repr.method.name()]["val_loss"]),
+            ),
             Some(r) => format!(
                 "φ refitted offline at latent dimension {} ({} Adam steps, held-out loss {}); the run's server fitted dimension {} (R² {}, rank correlation {})",
                 summary["latent_dim"],
@@ -331,6 +433,81 @@ fn flatten(prefix: &str, v: &toml::Value, out: &mut Vec<(String, toml::Value)>) 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A run directory holding only what a finished GCP run leaves for `arcrl source`: its config
+    /// and an (untrained) GCP.
+    fn gcp_run(dir: &Path) -> TrainConfig {
+        let cfg = config::load("nav2d-wall", &["seed=3".into()]).unwrap();
+        let run = RunDir::new(dir);
+        std::fs::create_dir_all(run.checkpoints()).unwrap();
+        std::fs::write(run.config(), toml::to_string(&cfg).unwrap()).unwrap();
+        let learner = arcrl_learner::update::Learner::new(cfg.clone()).unwrap();
+        arcrl_shared::nn::checkpoint::save_policy(&run.policy(), &learner.policy, &learner.params, 0)
+            .unwrap();
+        cfg
+    }
+
+    #[test]
+    fn the_fresh_dataset_is_the_papers_and_one_seed_gives_the_same_source_bytes() {
+        let tmp = tempfile::tempdir().unwrap();
+        let run_dir = tmp.path().join("run");
+        let cfg = gcp_run(&run_dir);
+        let (gcp, params, _) = load_policy(&RunDir::new(&run_dir).policy()).unwrap();
+        let data = fresh_dataset(&cfg, &gcp, &params).unwrap();
+        // 500 trajectories × 100 steps, every fifth held out whole.
+        assert_eq!((data.train.len(), data.held_out.len()), (400, 100));
+        for t in data.train.iter().chain(&data.held_out) {
+            assert_eq!(t.steps(data.act_dim), FRESH_STEPS);
+            assert_eq!(t.states.len(), (FRESH_STEPS + 1) * data.state_dim);
+        }
+        let starts: Vec<&[f32]> = data.train.iter().map(|t| &t.states[..data.state_dim]).collect();
+        assert!(starts.windows(2).any(|w| w[0] != w[1]), "starts are drawn, not fixed");
+        let made = |name: &str| {
+            let out = tmp.path().join(name);
+            let args = SourceArgs {
+                run_dir: run_dir.clone(),
+                out: Some(out.clone()),
+                methods: vec!["vae".into(), "inverse".into()],
+                steps: 20,
+                batch: 64,
+                with_dataset: true,
+                dataset: DatasetChoice::Fresh,
+                latent_dim: None,
+            };
+            run(args).unwrap();
+            let mut files: Vec<(String, Vec<u8>)> = ["checkpoints", "repr"]
+                .iter()
+                .flat_map(|d| std::fs::read_dir(out.join(d)).unwrap())
+                .map(|e| e.unwrap().path())
+                .map(|p| (p.file_name().unwrap().to_string_lossy().to_string(), std::fs::read(&p).unwrap()))
+                .collect();
+            files.sort();
+            files
+        };
+        let (first, second) = (made("a"), made("b"));
+        let names: Vec<&str> = first.iter().map(|(n, _)| n.as_str()).collect();
+        for expected in
+            ["phi.safetensors", "phi-vae.safetensors", "phi-inverse.safetensors", "psi.safetensors"]
+        {
+            assert!(names.contains(&expected), "{expected} missing from {names:?}");
+        }
+        for ((name, a), (_, b)) in first.iter().zip(&second) {
+            assert!(a == b, "{name} differs between two sources of one run and seed");
+        }
+        // Without --out the paper's protocol has nowhere to put its φ.
+        let e = run(SourceArgs {
+            run_dir: run_dir.clone(),
+            out: None,
+            methods: vec![],
+            steps: 1,
+            batch: 8,
+            with_dataset: false,
+            dataset: DatasetChoice::Fresh,
+            latent_dim: None,
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("--out"), "{e}");
+    }
 
     #[test]
     fn the_up_command_names_every_setting_that_differs_from_the_preset() {
