@@ -90,6 +90,7 @@ fn run_episodes(
         blocked_success_rate: None,
         final_distance: Some(distance / n as f32),
         clean_success_rate: Some(count(&|i| reached[i] && !entered[i])),
+        sampled_success_rate: None,
     };
     Ok(Episodes { transitions, eval })
 }

@@ -54,6 +54,7 @@ fn evaluation(r: &Rollout, state_dim: usize, goal_dim: usize, com: Option<[usize
         blocked_success_rate: None,
         final_distance,
         clean_success_rate: None,
+        sampled_success_rate: None,
     }
 }
 

@@ -124,7 +124,8 @@ fn input_map(l: &Learner) -> anyhow::Result<arcrl_shared::rollout::InputMap<'_>>
 }
 
 /// Adds `eval_return_mean`, `eval_success_rate`, `eval_blocked_success_rate`,
-/// `eval_final_distance` and `eval_clean_success_rate` to a metrics record.
+/// `eval_final_distance`, `eval_clean_success_rate` and `eval_sampled_success_rate` to a metrics
+/// record.
 pub fn insert_eval(f: &mut serde_json::Map<String, serde_json::Value>, eval: Option<Evaluation>) {
     if let Some(e) = eval {
         f.insert("eval_return_mean".into(), e.return_mean.into());
@@ -139,6 +140,9 @@ pub fn insert_eval(f: &mut serde_json::Map<String, serde_json::Value>, eval: Opt
         }
         if let Some(c) = e.clean_success_rate {
             f.insert("eval_clean_success_rate".into(), c.into());
+        }
+        if let Some(s) = e.sampled_success_rate {
+            f.insert("eval_sampled_success_rate".into(), s.into());
         }
     }
 }

@@ -283,6 +283,9 @@ pub struct Evaluation {
     /// For tasks with a region to stay out of: the fraction of episodes that reached the goal
     /// without ever entering it (reach-while-avoid's "reached without entering the disc").
     pub clean_success_rate: Option<f32>,
+    /// Success rate over uniform episodes with actions sampled from the policy (its training
+    /// noise) instead of its mean (None without goals or when not measured).
+    pub sampled_success_rate: Option<f32>,
 }
 
 /// Deterministic-policy evaluation on its own environments (seeded apart from training): fresh
@@ -333,28 +336,41 @@ impl Evaluator {
         Ok(Self { envs, rng, blocked, work: CollectWork::default(), buf: vec![] })
     }
 
-    /// Mean return and success rates of the mean action over fresh and blocked episodes, the
-    /// policy seeing each step through `inputs`.
+    /// Mean return and success rates of the mean action over fresh and blocked episodes, and the
+    /// success rate of sampled actions over as many fresh ones, the policy seeing each step
+    /// through `inputs`.
     pub fn evaluate(
         &mut self,
         policy: &Policy,
         params: &[f32],
         inputs: InputMap,
     ) -> anyhow::Result<Evaluation> {
-        let mut episodes = |envs: &mut EnvBatch| {
-            run_episodes(envs, policy, params, inputs, &mut self.rng, &mut self.work, &mut self.buf)
+        let mut episodes = |envs: &mut EnvBatch, deterministic: bool| {
+            run_episodes(
+                envs,
+                policy,
+                params,
+                inputs,
+                deterministic,
+                &mut self.rng,
+                &mut self.work,
+                &mut self.buf,
+            )
         };
-        let uniform = episodes(&mut self.envs)?;
+        let uniform = episodes(&mut self.envs, true)?;
         let blocked_success_rate = match &mut self.blocked {
-            Some(b) => episodes(b)?.success,
+            Some(b) => episodes(b, true)?.success,
             None => None,
         };
+        let sampled_success_rate =
+            if uniform.success.is_some() { episodes(&mut self.envs, false)?.success } else { None };
         Ok(Evaluation {
             return_mean: uniform.return_mean,
             success_rate: uniform.success,
             blocked_success_rate,
             final_distance: uniform.final_distance,
             clean_success_rate: uniform.clean_success,
+            sampled_success_rate,
         })
     }
 }
@@ -367,12 +383,14 @@ struct EpisodeStats {
     clean_success: Option<f32>,
 }
 
-/// One deterministic episode in each of `envs`.
+/// One episode in each of `envs`, of the mean action or (`deterministic` false) sampled actions.
+#[allow(clippy::too_many_arguments)]
 fn run_episodes(
     envs: &mut EnvBatch,
     policy: &Policy,
     params: &[f32],
     inputs: InputMap,
+    deterministic: bool,
     rng: &mut Rng,
     work: &mut CollectWork,
     buf: &mut Vec<f32>,
@@ -380,7 +398,7 @@ fn run_episodes(
     let n = envs.len();
     let layout = RolloutLayout::for_spec(envs.spec(), n);
     buf.resize(layout.len(), 0.0);
-    collect(envs, policy, params, inputs, true, rng, work, buf)?;
+    collect(envs, policy, params, inputs, deterministic, rng, work, buf)?;
     let view = RolloutView::new(layout, 0, buf).map_err(anyhow::Error::msg)?;
     let return_mean = view.rewards().iter().sum::<f32>() / n as f32;
     let has_goal = layout.goal_dim > 0;
