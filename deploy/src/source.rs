@@ -75,7 +75,7 @@ pub const FRESH_TRAJECTORIES: usize = 500;
 /// Steps of each of them.
 pub const FRESH_STEPS: usize = 100;
 /// Seeds the fresh dataset's environments and action noise apart from training and evaluation.
-const FRESH_SEED_SALT: u64 = 0xda7a_5e7;
+const FRESH_SEED_SALT: u64 = 0x0da7_a5e7;
 
 /// The paper's representation dataset for the run `cfg` with its final GCP: [`FRESH_TRAJECTORIES`]
 /// episodes of [`FRESH_STEPS`] steps, start and goal drawn exactly as in training, actions sampled
