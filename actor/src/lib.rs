@@ -10,7 +10,7 @@ use anyhow::{Context, Result};
 use arcrl_shared::config::{PolicyInput, ProcessArgs, TrainConfig};
 use arcrl_shared::env::{make_env, EnvBatch};
 use arcrl_shared::ipc::{self, Limits, RolloutHeader, Transport, Waiter, Wake, WeightsHeader};
-use arcrl_shared::metrics::{fields, MetricsWriter};
+use arcrl_shared::metrics::{fields, MetricsWriter, Waiting};
 use arcrl_shared::phi::PhiClient;
 use arcrl_shared::rng::Rng;
 use arcrl_shared::rollout::{checksum, collect, CollectWork, InputMap, RolloutLayout};
@@ -70,6 +70,7 @@ pub fn run_with(cfg: TrainConfig, actor_id: u32, incarnation: u32, run_dir: &std
     let mut params: Option<(WeightsHeader, Vec<f32>)> = None;
     let (mut seq, mut same_version, mut env_steps) = (0u64, 0usize, 0u64);
     let start = Instant::now();
+    let mut waiting = Waiting::default();
     loop {
         metrics.beat();
         if t.terminating() {
@@ -82,6 +83,7 @@ pub fn run_with(cfg: TrainConfig, actor_id: u32, incarnation: u32, run_dir: &std
             params = Some(w);
         }
         let Some((header, theta)) = &params else {
+            waiting.still(&mut metrics, "weights", json!({"have_version": null}))?;
             if policy_ready.wait(Duration::from_millis(200))? == Wake::Terminate {
                 break;
             }
@@ -92,6 +94,7 @@ pub fn run_with(cfg: TrainConfig, actor_id: u32, incarnation: u32, run_dir: &std
         }
         if let Some(p) = &mut phi {
             if !p.ready()? {
+                waiting.still(&mut metrics, "phi", json!({"have_version": header.version}))?;
                 if policy_ready.wait(Duration::from_millis(200))? == Wake::Terminate {
                     break;
                 }
@@ -100,11 +103,14 @@ pub fn run_with(cfg: TrainConfig, actor_id: u32, incarnation: u32, run_dir: &std
         }
         if same_version >= cfg.pipeline.batches_per_version {
             // Enough batches of this version are in flight: wait for the learner's next one.
+            let sent = json!({"have_version": header.version, "batches_sent": same_version});
+            waiting.still(&mut metrics, "weights", sent)?;
             if policy_ready.wait(Duration::from_millis(200))? == Wake::Terminate {
                 break;
             }
             continue;
         }
+        waiting.over();
         let t0 = Instant::now();
         let sample =
             publisher.loan_slice_uninit(layout.len()).map_err(|e| anyhow::anyhow!("rollout loan: {e:?}"))?;

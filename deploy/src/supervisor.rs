@@ -21,6 +21,9 @@ pub const MAX_LEARNER_RESTARTS: u32 = 20;
 /// See [`MAX_ACTOR_RESTARTS`].
 pub const MAX_REPSERVER_RESTARTS: u32 = 20;
 
+/// How often `arcrl up` records every process's resident memory and open files.
+pub const RESOURCE_SAMPLE_PERIOD: Duration = Duration::from_secs(60);
+
 /// How long stopped processes get to exit on SIGTERM before SIGKILL.
 const STOP_GRACE: Duration = Duration::from_secs(10);
 
@@ -82,6 +85,11 @@ impl Proc {
     /// A process `name` running `arcrl <args>` (not started yet).
     pub fn new(name: impl Into<String>, args: Vec<String>) -> Self {
         Self { name: name.into(), args, child: None, incarnation: 0 }
+    }
+
+    /// Its process id while it runs.
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
     }
 
     /// Whether it is running (started and not seen to exit).
@@ -209,5 +217,35 @@ pub fn stop_all(procs: &mut [&mut Proc]) -> Result<()> {
             }
         }
     }
+    Ok(())
+}
+
+/// Resident memory (KiB) and open file descriptors of process `pid`, from `/proc`; None once it
+/// has gone.
+pub fn process_resources(pid: u32) -> Option<(u64, usize)> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let rss_kib = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())?;
+    let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count();
+    Some((rss_kib, fds))
+}
+
+/// A `resources` record: every running process's resident memory and open files, and how many
+/// shared-memory and iceoryx2 files the run's prefix holds, into the supervisor's metrics. Written
+/// once a minute over a run ([`RESOURCE_SAMPLE_PERIOD`]), so every long run is its own leak test.
+pub fn sample_resources(sup: &mut Supervisor, procs: &[&Proc], prefix: &str, step: u64) -> Result<()> {
+    let mut per_process = serde_json::Map::new();
+    let own = std::process::id();
+    for (name, pid) in
+        procs.iter().filter_map(|p| p.pid().map(|pid| (p.name.as_str(), pid))).chain([("up", own)])
+    {
+        if let Some((rss_kib, fds)) = process_resources(pid) {
+            per_process.insert(name.to_string(), json!({"rss_kib": rss_kib, "fds": fds}));
+        }
+    }
+    let shm_files = arcrl_shared::ipc::leftover_files(prefix).len();
+    sup.log.write("resources", step, fields(json!({"processes": per_process, "shm_files": shm_files})))?;
     Ok(())
 }

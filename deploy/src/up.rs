@@ -4,8 +4,8 @@
 
 use crate::shm::{self, unique_prefix};
 use crate::supervisor::{
-    role_args, stop_all, Health, Proc, Supervisor, MAX_ACTOR_RESTARTS, MAX_LEARNER_RESTARTS,
-    MAX_REPSERVER_RESTARTS,
+    role_args, sample_resources, stop_all, Health, Proc, Supervisor, MAX_ACTOR_RESTARTS,
+    MAX_LEARNER_RESTARTS, MAX_REPSERVER_RESTARTS, RESOURCE_SAMPLE_PERIOD,
 };
 use anyhow::{Context, Result};
 use arcrl_shared::config::{self, TrainConfig};
@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 /// Arguments of `arcrl up`.
 #[derive(Args, Debug, Clone)]
 pub struct UpArgs {
-    /// Preset name (nav2d-wall, nav2d-rooms, wheeled, wheeled-rooms, ant, pusher) or a TOML file.
+    /// Preset name (nav2d-wall, nav2d-rooms, wheeled, wheeled-rooms, ant, ant-5m, pusher, or a downstream preset such as shaping-wheeled) or a TOML file.
     #[arg(required_unless_present = "resume", conflicts_with = "resume")]
     pub preset: Option<String>,
     /// Continue a stopped or killed run in its directory: its config.toml (plus any `--set`, e.g.
@@ -94,18 +94,90 @@ pub fn resolve(args: &UpArgs) -> Result<TrainConfig> {
     Ok(cfg)
 }
 
-/// Status of the newest learner iteration, read incrementally from `metrics.jsonl`.
-#[derive(Default)]
+/// Status of the newest learner iteration and of every process's latest wait, read
+/// incrementally from `metrics.jsonl`: what the status line shows and the watchdog judges.
 struct Status {
     tail: Tail,
     last: Option<Record>,
+    /// When the newest iteration record was seen (or the run started).
+    progress_at: Instant,
+    /// Seconds between consecutive iteration records.
+    intervals: Vec<f64>,
+    /// Each process's newest `waiting` record, while it is newer than the process's other records.
+    waits: std::collections::BTreeMap<String, Record>,
 }
+
+impl Default for Status {
+    fn default() -> Self {
+        Self {
+            tail: Tail::default(),
+            last: None,
+            progress_at: Instant::now(),
+            intervals: Vec::new(),
+            waits: Default::default(),
+        }
+    }
+}
+
+/// Shortest time without an iteration before the status line says who waits on what.
+const STALL_WARNING_MIN: Duration = Duration::from_secs(60);
 
 impl Status {
     fn update(&mut self, path: &Path) {
-        if let Some(r) = self.tail.read(path).into_iter().rfind(|r| r.is("learner", "iteration")) {
-            self.last = Some(r);
+        for r in self.tail.read(path) {
+            if r.kind == "waiting" {
+                self.waits.insert(r.process.clone(), r);
+                continue;
+            }
+            self.waits.remove(&r.process);
+            if r.is("learner", "iteration") {
+                let now = Instant::now();
+                if self.last.is_some() {
+                    self.intervals.push((now - self.progress_at).as_secs_f64());
+                }
+                self.progress_at = now;
+                self.last = Some(r);
+            }
         }
+    }
+
+    /// How long no iteration has completed, when that is longer than 10 × the median time
+    /// between iterations (at least [`STALL_WARNING_MIN`]).
+    fn stalled(&self) -> Option<Duration> {
+        let mut sorted = self.intervals.clone();
+        sorted.sort_by(f64::total_cmp);
+        let median = sorted.get(sorted.len() / 2).copied().unwrap_or(0.0);
+        let bound = STALL_WARNING_MIN.max(Duration::from_secs_f64(10.0 * median));
+        let since = self.progress_at.elapsed();
+        (since > bound).then_some(since)
+    }
+
+    /// Who is waiting on what, from each process's newest `waiting` record.
+    fn waiting_on(&self) -> String {
+        if self.waits.is_empty() {
+            return "no process reports a wait".into();
+        }
+        let what = |r: &Record| match r.str("on") {
+            Some("batches") => format!(
+                "batches of policy version ≥ {} ({} of {} trajectories)",
+                r.u64("min_version").unwrap_or(0),
+                r.u64("have").unwrap_or(0),
+                r.u64("want").unwrap_or(0)
+            ),
+            Some("weights") => match r.u64("have_version") {
+                Some(v) => format!("weights newer than version {v}"),
+                None => "its first weights".into(),
+            },
+            Some("phi") => "φ from the representation server".into(),
+            Some(other) => other.to_string(),
+            None => "something".into(),
+        };
+        let parts: Vec<String> = self
+            .waits
+            .iter()
+            .map(|(p, r)| format!("{p} waits for {} ({:.0} s)", what(r), r.f64("waited_s").unwrap_or(0.0)))
+            .collect();
+        parts.join("; ")
     }
 
     fn line(&self, total: usize, alive: usize, actors: usize, restarts: u32, elapsed: f64) -> String {
@@ -269,6 +341,11 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
     let start = Instant::now();
     let mut status = Status::default();
     let mut last_print = Instant::now() - Duration::from_secs(60);
+    let mut last_sample: Option<Instant> = None;
+    let mut last_status = Instant::now();
+    let stall_limit =
+        (cfg.pipeline.stall_timeout_s > 0).then(|| Duration::from_secs(cfg.pipeline.stall_timeout_s));
+    let mut samples = 0u64;
     let log_of = |name: &str| dir.log(name).display().to_string();
     let outcome: Result<()> = loop {
         std::thread::sleep(Duration::from_millis(100));
@@ -336,11 +413,35 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
         if let Some(name) = gave_up {
             break Err(anyhow::anyhow!("{name} keeps dying; see {}", log_of(&name)));
         }
-        if !quiet && last_print.elapsed() > Duration::from_secs(if tty { 1 } else { 5 }) {
+        if last_sample.is_none_or(|t| t.elapsed() >= RESOURCE_SAMPLE_PERIOD) {
+            let mut watched: Vec<&Proc> = procs.iter().collect();
+            watched.push(&learner);
+            watched.extend(repserver.as_ref());
+            watched.extend(bridge.as_ref());
+            sample_resources(&mut sup, &watched, &prefix, samples)?;
+            samples += 1;
+            last_sample = Some(Instant::now());
+        }
+        if last_status.elapsed() >= Duration::from_secs(1) {
             status.update(&dir.metrics());
+            last_status = Instant::now();
+            let since = status.progress_at.elapsed();
+            if learner_done.is_none() && stall_limit.is_some_and(|limit| since > limit) {
+                break Err(Stalled {
+                    run_dir: run_dir.to_path_buf(),
+                    seconds: since.as_secs(),
+                    waiting: status.waiting_on(),
+                }
+                .into());
+            }
+        }
+        if !quiet && last_print.elapsed() > Duration::from_secs(if tty { 1 } else { 5 }) {
             let alive = procs.iter().filter(|p| p.is_running()).count();
-            let line =
+            let mut line =
                 status.line(cfg.iterations, alive, actors, sup.restarts, start.elapsed().as_secs_f64());
+            if let Some(s) = status.stalled().filter(|_| learner_done.is_none()) {
+                line = format!("{line} | no iteration for {} s: {}", s.as_secs(), status.waiting_on());
+            }
             if tty {
                 eprint!("\r\x1b[2K{line}");
                 let _ = std::io::stderr().flush();
@@ -414,6 +515,34 @@ impl std::fmt::Display for Interrupted {
 }
 
 impl std::error::Error for Interrupted {}
+
+/// No iteration completed within `pipeline.stall_timeout_s`: every process was stopped, its
+/// checkpoints are intact, and the error says who was waiting on what.
+#[derive(Debug)]
+pub struct Stalled {
+    /// The run directory.
+    pub run_dir: PathBuf,
+    /// Seconds without an iteration.
+    pub seconds: u64,
+    /// Who was waiting on what.
+    pub waiting: String,
+}
+
+impl std::fmt::Display for Stalled {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "no iteration completed for {} s (pipeline.stall_timeout_s): {}. Every process was \
+             stopped and the checkpoints are intact; after fixing the cause continue with \
+             `arcrl up --resume {}`",
+            self.seconds,
+            self.waiting,
+            self.run_dir.display()
+        )
+    }
+}
+
+impl std::error::Error for Stalled {}
 
 /// The learner or the representation server stopped because the file system refused its
 /// checkpoint (disk full, quota, read-only): the run stops rather than restart it into the same

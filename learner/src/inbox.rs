@@ -118,7 +118,12 @@ impl BatchInbox {
 
     /// Whether at least `trajectories` trajectories are held.
     pub fn has(&self, trajectories: usize) -> bool {
-        self.held.iter().map(|s| s.user_header().n_traj as usize).sum::<usize>() >= trajectories
+        self.held_trajectories() >= trajectories
+    }
+
+    /// Trajectories held, of versions recent enough to use.
+    pub fn held_trajectories(&self) -> usize {
+        self.held.iter().map(|s| s.user_header().n_traj as usize).sum()
     }
 
     /// Blocks until an actor announces a batch, `timeout`, or a termination request.

@@ -11,7 +11,7 @@ use anyhow::{Context, Result};
 use arcrl_shared::config::{PolicyInput, ProcessArgs, ShapingWith, TrainConfig};
 use arcrl_shared::env::make_env;
 use arcrl_shared::ipc::{self, Limits, RolloutHeader, Transport, Wake, WeightsHeader};
-use arcrl_shared::metrics::{fields, read_records, MetricsWriter};
+use arcrl_shared::metrics::{fields, read_records, MetricsWriter, Waiting};
 use arcrl_shared::nn::checkpoint::load_policy;
 use arcrl_shared::nn::checkpoint::save_policy;
 use arcrl_shared::rollout::RolloutView;
@@ -91,6 +91,10 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
     // the same, with the frozen φ the run's serve-only server publishes. A policy that sees φ(s)
     // keeps the first φ it gets (its actors do the same).
     let shape_with_phi = cfg.shaping.alpha > 0.0 && cfg.shaping.with == ShapingWith::Phi;
+    // The warm-up lets an interleaved run's GCP act before its own φ is trusted; a downstream
+    // run's φ is the source's, frozen, and it shapes from the first iteration (a warm-up there
+    // would wait for an update that cannot come before φ is taken).
+    let warmup = if cfg.downstream.is_downstream() { 0 } else { cfg.shaping.warmup_iterations };
     let sees_phi = cfg.policy_input == PolicyInput::Phi;
     let mut phi = if shape_with_phi || sees_phi {
         Some(arcrl_shared::phi::PhiClient::new(&t, learner.spec.state_dim, &cfg.repr)?)
@@ -117,6 +121,7 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
     let start = Instant::now() - Duration::from_secs_f64(counters.elapsed_s.max(0.0));
     let mut last_update = Instant::now();
     let mut last_publish = Instant::now();
+    let mut waiting = Waiting::default();
     while learner.version < total {
         metrics.beat();
         inbox.receive(learner.version, &mut metrics)?;
@@ -125,10 +130,21 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
         let phi_missing = cfg.downstream.is_downstream() && shape_with_phi && learner.shaping.is_none();
         if phi_missing {
             if let Some(client) = &mut phi {
-                follow_shaping_phi(client, &mut learner, cfg.shaping.warmup_iterations)?;
+                follow_shaping_phi(client, &mut learner, warmup)?;
             }
         }
         if !inbox.has(want) || (phi_missing && learner.shaping.is_none()) {
+            let (on, details) = if phi_missing && learner.shaping.is_none() {
+                ("phi", json!({"service": "arcrl/phi/weights"}))
+            } else {
+                let oldest = learner.version.saturating_sub(cfg.pipeline.max_policy_lag);
+                let have = inbox.held_trajectories();
+                (
+                    "batches",
+                    json!({"min_version": oldest, "have": have, "want": want, "discarded": inbox.discarded}),
+                )
+            };
+            waiting.still(&mut metrics, on, details)?;
             // An actor that connected after the last publish gets the newest weights (history 1)
             // only when the publisher updates its connections: do so while waiting, or it waits forever.
             weights.update_connections().map_err(|e| anyhow::anyhow!("policy update_connections: {e:?}"))?;
@@ -144,6 +160,7 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
             continue;
         }
 
+        waiting.over();
         let wait_ms = last_update.elapsed().as_secs_f64() * 1e3;
         let taken = inbox.take(want);
         let mut views = Vec::with_capacity(taken.len());
@@ -158,7 +175,7 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
             views.push(view);
         }
         if let (true, Some(client)) = (shape_with_phi, &mut phi) {
-            follow_shaping_phi(client, &mut learner, cfg.shaping.warmup_iterations)?;
+            follow_shaping_phi(client, &mut learner, warmup)?;
         }
         let rep = learner.update(&views);
         drop(views);

@@ -181,6 +181,17 @@ pub fn finish(running: Running) -> String {
     err
 }
 
+/// [`finish`], but a run still going after `limit` is stopped and the test fails: a run that
+/// waits on something that will never come must not hang the suite.
+pub fn finish_within(mut running: Running, limit: Duration, what: &str) -> String {
+    let deadline = Instant::now() + limit;
+    while matches!(running.try_wait(), Ok(None)) {
+        assert!(Instant::now() < deadline, "{what}: still running after {limit:?} (stopped)");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    finish(running)
+}
+
 /// The learner's iteration records, in the order written.
 pub fn learner_iterations(recs: &[Record]) -> Vec<&Record> {
     recs.iter().filter(|r| r.is("learner", "iteration")).collect()

@@ -4,7 +4,7 @@
 
 use arcrl_shared::phi::load_phi;
 use arcrl_shared::run_dir::RunDir;
-use arcrl_tests::{finish, learner_iterations, TestRun};
+use arcrl_tests::{finish, finish_within, learner_iterations, TestRun};
 use std::path::PathBuf;
 
 /// The pretrained nav2d-wall source shipped in the repository.
@@ -236,4 +236,24 @@ set = ["shaping.with=\"com\"", "shaping.alpha=4"]
         let steps: Vec<u64> = learner_iterations(&recs).iter().map(|r| r.step).collect();
         assert_eq!(steps, [0, 1, 2], "{name}");
     }
+}
+
+#[test]
+fn an_interleaved_shaping_preset_fed_a_source_shapes_from_its_first_iteration() {
+    // `nav2d-wall-shaped` warms up on sparse rewards before it trusts its own interleaved φ; fed
+    // a source's frozen φ it must shape at once (it used to wait for a warm-up that never came).
+    let source = shipped_source();
+    let (_, _, source_phi_version) = load_phi(&RunDir::new(&source).phi()).expect("the shipped φ");
+    let run = TestRun::new("shapedsrc");
+    let src = source.display().to_string();
+    let limit = std::time::Duration::from_secs(120);
+    let err =
+        finish_within(run.up("nav2d-wall-shaped", SMALL, &["--phi-from", &src]), limit, "nav2d-wall-shaped");
+    let recs = run.records();
+    let its = learner_iterations(&recs);
+    assert_eq!(its.iter().map(|r| r.step).collect::<Vec<_>>(), [0, 1, 2, 3], "{err}");
+    for r in &its[1..] {
+        assert_eq!(r.u64("shaping_phi_version"), Some(source_phi_version), "{r:?}");
+    }
+    run.assert_no_leftovers();
 }

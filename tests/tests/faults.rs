@@ -342,3 +342,39 @@ fn a_checkpoint_the_disk_refuses_stops_the_run_saying_how_to_resume_and_it_resum
     assert_iterations_continuous(&run.records(), done + 3);
     eprintln!("full disk: stopped after iteration {done} without a restart; resumed to {}", done + 3);
 }
+
+#[test]
+fn a_stalled_run_stops_saying_who_waits_on_what_and_it_resumes() {
+    let run = TestRun::new("stall");
+    let mut sets = NAV.to_vec();
+    sets.extend(["iterations=100000", "pipeline.actors=1", "pipeline.stall_timeout_s=20"]);
+    let mut child = run.up("nav2d-wall", &sets, &[]);
+    run.wait_for_iteration(3);
+    // A frozen actor: alive to the supervisor, but no batch ever comes.
+    let actor = run.pid_of("actor-0").expect("actor spawn record");
+    // SAFETY: SIGSTOP to an actor of the run this test started.
+    assert_eq!(unsafe { libc::kill(actor, libc::SIGSTOP) }, 0);
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while matches!(child.try_wait(), Ok(None)) {
+        assert!(Instant::now() < deadline, "the stalled run did not stop");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let status = child.wait().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(!status.success(), "a stalled run must fail: {err}");
+    assert!(err.contains("no iteration completed for"), "{err}");
+    assert!(err.contains("learner waits for batches of policy version"), "{err}");
+    assert!(err.contains(&format!("arcrl up --resume {}", run.path().display())), "{err}");
+    run.assert_no_leftovers();
+    // Its checkpoints are intact: it resumes and finishes.
+    let done = learner_iterations(&run.records()).len() as u64;
+    let out = arcrl()
+        .args(["up", "--quiet", "--resume"])
+        .arg(run.path())
+        .args(["--set", &format!("iterations={}", done + 3)])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "resume failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert_iterations_continuous(&run.records(), done + 3);
+}

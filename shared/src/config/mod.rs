@@ -230,6 +230,10 @@ pub struct PipelineConfig {
     /// Write the policy snapshot `checkpoints/policy.safetensors` (what consumers load) every this
     /// many iterations and at the end; the learner's whole state is checkpointed every iteration.
     pub checkpoint_every: usize,
+    /// `arcrl up` stops the run with an error when no iteration completes for this many seconds,
+    /// naming who waits on what (its status line says so from 10 × the median iteration time,
+    /// at least a minute); 0 = wait forever.
+    pub stall_timeout_s: u64,
     /// iceoryx2 file prefix of the run's services; empty = made unique per run by `arcrl up`.
     pub prefix: String,
     /// Zenoh endpoint (`tcp/<ip>:<port>`, or `tls/<ip>:<port>` with the TLS files below) on
@@ -302,6 +306,7 @@ impl Default for PipelineConfig {
             max_policy_lag: 1,
             batches_per_version: 2,
             checkpoint_every: 10,
+            stall_timeout_s: 600,
             prefix: String::new(),
             listen: String::new(),
             listen_beyond_loopback: false,

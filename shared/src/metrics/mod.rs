@@ -123,3 +123,46 @@ impl MetricsWriter {
         }
     }
 }
+
+/// Says in a process's metrics what it is waiting for once a wait has lasted
+/// [`Waiting::FIRST_REPORT`], then every [`Waiting::REPEAT`]: a `waiting` record with `on` (what it
+/// waits for), `waited_s` and the caller's details. `arcrl up` and `arcrl monitor` show the newest
+/// one of each process when a run stops making progress.
+#[derive(Debug, Default)]
+pub struct Waiting {
+    since: Option<Instant>,
+    reported: Option<Instant>,
+    reports: u64,
+}
+
+impl Waiting {
+    /// How long a wait lasts before it is first reported.
+    pub const FIRST_REPORT: Duration = Duration::from_secs(10);
+    /// How often a wait that goes on is reported again.
+    pub const REPEAT: Duration = Duration::from_secs(30);
+
+    /// One more moment of waiting `on` something; writes a record when one is due.
+    pub fn still(&mut self, metrics: &mut MetricsWriter, on: &str, details: Value) -> std::io::Result<()> {
+        let now = Instant::now();
+        let since = *self.since.get_or_insert(now);
+        let due = match self.reported {
+            None => now - since >= Self::FIRST_REPORT,
+            Some(t) => now - t >= Self::REPEAT,
+        };
+        if due {
+            let mut f = fields(details);
+            f.insert("on".into(), on.into());
+            f.insert("waited_s".into(), (now - since).as_secs_f64().into());
+            metrics.write("waiting", self.reports, f)?;
+            self.reports += 1;
+            self.reported = Some(now);
+        }
+        Ok(())
+    }
+
+    /// The wait is over.
+    pub fn over(&mut self) {
+        self.since = None;
+        self.reported = None;
+    }
+}
