@@ -83,11 +83,15 @@ pub fn prepare(mut cfg: TrainConfig, run_dir: &Path) -> Result<TrainConfig> {
     let base_config = EnvConfig { task: None, commander: None, ..cfg.env_config.clone() };
     let spec = make_env(&cfg.env, &base_config)?.spec().clone();
     let source_spec = make_env(&source_cfg.env, &source_cfg.env_config)?.spec().clone();
-    if (spec.state_dim, spec.action_dim) != (source_spec.state_dim, source_spec.action_dim) {
+    // Another environment of the same dimensions (nav2d-wall for nav2d-rooms, wheeled for
+    // wheeled-rooms) would run, with a φ and a GCP that never saw its walls.
+    let same_dims = (spec.state_dim, spec.action_dim) == (source_spec.state_dim, source_spec.action_dim);
+    if source_cfg.env != cfg.env || !same_dims {
         bail!(
-            "--phi-from {}: its GCP was trained on {} (state {}, action {}); this run's task {} has state {}, action {}",
+            "--phi-from {}: its GCP was trained on {} (state {}, action {}); this run's task {} has state {}, \
+             action {}: a source must come from the task's own environment",
             source_path.display(),
-            source_spec.name,
+            source_cfg.env,
             source_spec.state_dim,
             source_spec.action_dim,
             spec.name,

@@ -167,6 +167,19 @@ fn downstream_runs_refuse_sources_that_do_not_fit() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("nav2d-wall (state 2"), "{err}");
 
+    // A source of another environment with the same dimensions: the rooms' GCP for the wall task.
+    let rooms = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/pretrained/nav2d-rooms");
+    let run = TestRun::new("otherenv");
+    let out = run
+        .up_command("shaping-nav2d-wall", SMALL, &["--phi-from", &rooms.display().to_string()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("trained on nav2d-rooms") && err.contains("task nav2d-wall"),
+        "{err}"
+    );
+
     // Following a baseline that was fitted offline: it has no live versions.
     let run = TestRun::new("followvae");
     let sets = [SMALL, &["downstream.representation=\"vae\"", "downstream.follow=true"]].concat();
