@@ -21,23 +21,36 @@ use arcrl_shared::repr::{phi_network, Method, ReprConfig};
 use arcrl_shared::run_dir::RunDir;
 use std::path::{Path, PathBuf};
 
-/// The repository root this command was built from, where shipped pretrained sources live.
-fn repository_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+/// Where relative source paths (the presets' `deploy/pretrained/<name>`) are looked up after the
+/// working directory: `$ARCRL_ROOT`, then the nearest ancestor of the executable's directory that
+/// holds `deploy/pretrained` (a build's `target/<profile>/arcrl` finds its own checkout).
+pub fn source_roots() -> Vec<PathBuf> {
+    let mut roots: Vec<PathBuf> = std::env::var_os("ARCRL_ROOT").map(PathBuf::from).into_iter().collect();
+    if let Ok(exe) = std::env::current_exe() {
+        if let Some(root) = exe.ancestors().skip(1).find(|d| d.join("deploy/pretrained").is_dir()) {
+            roots.push(root.to_path_buf());
+        }
+    }
+    roots
 }
 
 /// `path` as given when it exists from the working directory; else, for a relative path, the
-/// same path under the repository root (so presets can name shipped sources).
+/// same path under the first of [`source_roots`] that has it (so presets can name shipped sources).
 pub fn locate_source(path: &str) -> Result<PathBuf> {
     let p = PathBuf::from(path);
     if p.is_dir() {
         return Ok(p);
     }
-    let shipped = repository_root().join(&p);
-    if p.is_relative() && shipped.is_dir() {
-        return Ok(shipped);
+    if p.is_relative() {
+        if let Some(shipped) = source_roots().into_iter().map(|r| r.join(&p)).find(|d| d.is_dir()) {
+            return Ok(shipped);
+        }
     }
-    bail!("--phi-from {path}: no such directory (a GCP run directory or a pretrained source)")
+    bail!(
+        "--phi-from {path}: no such directory (a GCP run directory or a pretrained source); relative \
+         paths are also looked up under $ARCRL_ROOT and the checkout the arcrl executable was built in \
+         (for an installed arcrl, set ARCRL_ROOT to the repository)"
+    )
 }
 
 /// Which φ file of `source` holds `method`: the server's own φ when the source fitted that
