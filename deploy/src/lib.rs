@@ -2,7 +2,7 @@
 //! process roles `arcrl up` starts. `main.rs` (and the system tests' copy of the command) call [`main`].
 
 use anyhow::Result;
-use arcrl_shared::nn::checkpoint::exit_if_refused_write;
+use arcrl_shared::exit::{exit_if_refused_write, INTERRUPTED};
 use clap::{Parser, Subcommand};
 
 pub mod bench;
@@ -77,7 +77,7 @@ pub fn main() -> Result<()> {
         Command::Up(args) => up::run(args).inspect_err(|e| {
             if let Some(stop) = e.downcast_ref::<up::Interrupted>() {
                 eprintln!("arcrl up: {stop}");
-                std::process::exit(130);
+                std::process::exit(INTERRUPTED);
             }
         }),
         Command::Actor(args) => arcrl_actor::run(args),

@@ -3,8 +3,8 @@
 //! limit per role), and stops them all (SIGTERM, a grace period, then SIGKILL).
 
 use anyhow::{Context, Result};
+use arcrl_shared::exit::CANNOT_CHECKPOINT;
 use arcrl_shared::metrics::{fields, MetricsWriter};
-use arcrl_shared::nn::checkpoint::EXIT_CANNOT_CHECKPOINT;
 use arcrl_shared::run_dir::RunDir;
 use serde_json::json;
 use std::fs::File;
@@ -58,7 +58,7 @@ pub enum Health {
     /// Died more often than its limit allows.
     GaveUp,
     /// Stopped because the file system refused its checkpoint
-    /// ([`EXIT_CANNOT_CHECKPOINT`]): not restarted, since it would only fail again.
+    /// ([`CANNOT_CHECKPOINT`]): not restarted, since it would only fail again.
     CannotCheckpoint,
 }
 
@@ -143,7 +143,7 @@ impl Proc {
             self.child = None;
             return Ok(Health::Finished);
         }
-        if status.code() == Some(EXIT_CANNOT_CHECKPOINT) {
+        if status.code() == Some(CANNOT_CHECKPOINT) {
             self.child = None;
             sup.log.write(
                 "cannot_checkpoint",

@@ -491,7 +491,7 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
 }
 
 /// `arcrl up` stopped by SIGINT or SIGTERM: every process was stopped cleanly and the run can
-/// continue. `arcrl` prints it without "Error:" and exits with status 130 (128 + SIGINT).
+/// continue. `arcrl` prints it without "Error:" and exits with [`arcrl_shared::exit::INTERRUPTED`].
 #[derive(Debug)]
 pub struct Interrupted {
     /// The run directory.

@@ -11,5 +11,5 @@ struct Cli {
 }
 
 fn main() -> anyhow::Result<()> {
-    arcrl_shared::nn::checkpoint::exit_if_refused_write(arcrl_repserver::server::run(Cli::parse().args))
+    arcrl_shared::exit::exit_if_refused_write(arcrl_repserver::server::run(Cli::parse().args))
 }

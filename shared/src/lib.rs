@@ -4,6 +4,7 @@
 
 pub mod config;
 pub mod env;
+pub mod exit;
 pub mod ipc;
 pub mod kmeans;
 pub mod metrics;

@@ -81,11 +81,6 @@ fn encode(tensors: &[(&str, &[f32])], metadata: &HashMap<String, String>) -> Vec
     out
 }
 
-/// Exit status of a process that stops because the file system refuses its checkpoint (full,
-/// over quota, read-only, not writable): restarting it would only fail the same way, so `arcrl up`
-/// stops the run instead and says how to resume it (`EX_IOERR` of sysexits.h).
-pub const EXIT_CANNOT_CHECKPOINT: i32 = 74;
-
 impl CheckpointError {
     /// Whether this is a write the file system refuses for lack of space or permission, which a
     /// restart cannot cure (as opposed to, say, an interrupted or transient I/O error).
@@ -107,23 +102,6 @@ pub fn refused_write_in(err: &(dyn std::error::Error + 'static)) -> bool {
         next = e.source();
     }
     false
-}
-
-/// `result` unchanged, unless it failed by a [refused checkpoint write](refused_write_in): then
-/// the error is printed on one line (its whole chain, for the supervisor to quote) and the
-/// process exits with
-/// [`EXIT_CANNOT_CHECKPOINT`]. For the `main` of a supervised process (learner, representation server).
-pub fn exit_if_refused_write<E>(result: Result<(), E>) -> Result<(), E>
-where
-    E: std::fmt::Display + AsRef<dyn std::error::Error + 'static>,
-{
-    if let Err(e) = &result {
-        if refused_write_in(e.as_ref()) {
-            eprintln!("Error: {e:#}");
-            std::process::exit(EXIT_CANNOT_CHECKPOINT);
-        }
-    }
-    result
 }
 
 /// Reads a checkpoint written by [`save`].
