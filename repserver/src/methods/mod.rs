@@ -32,9 +32,7 @@ use crate::arc::{latent_pair_distances, rank_correlation, upper_pairs};
 use crate::dact::dact;
 use crate::dataset::{Dataset, Split};
 use arcrl_shared::nn::{Adam, InferScratch, Mlp, Policy};
-use arcrl_shared::repr::{
-    identity_params, phi_network, Method, PredictiveObjective, ReprConfig, SlownessObjective,
-};
+use arcrl_shared::repr::{identity_params, phi_network, Method, ReprConfig, SlownessObjective};
 use arcrl_shared::rng::Rng;
 use std::collections::HashMap;
 
@@ -106,14 +104,7 @@ pub fn make(state_dim: usize, act_dim: usize, cfg: &ReprConfig, rng: &mut Rng) -
                 Box::new(Baseline::<slowness::SlownessHinge>::new(state_dim, act_dim, cfg, rng))
             }
         },
-        Method::Predictive => match cfg.predictive_objective {
-            PredictiveObjective::Paper => {
-                Box::new(Baseline::<predictive::Predictive>::new(state_dim, act_dim, cfg, rng))
-            }
-            PredictiveObjective::Latent => {
-                Box::new(Baseline::<predictive::PredictiveLatent>::new(state_dim, act_dim, cfg, rng))
-            }
-        },
+        Method::Predictive => Box::new(Baseline::<predictive::Predictive>::new(state_dim, act_dim, cfg, rng)),
         Method::Inverse => Box::new(Baseline::<inverse::Inverse>::new(state_dim, act_dim, cfg, rng)),
     }
 }
