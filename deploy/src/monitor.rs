@@ -71,6 +71,8 @@ struct ProcessRow {
     policy_version: Option<u64>,
     steps_per_sec: Option<f64>,
     batches: u64,
+    /// What it reported waiting for, until its next other record.
+    waiting: Option<String>,
 }
 
 /// The newest φ refit.
@@ -122,6 +124,7 @@ impl RunView {
         self.last_applied.insert(process.to_string(), time);
         self.first_time.get_or_insert(time);
         self.heard(process, time);
+        self.process(process).waiting = (r.kind == "waiting").then(|| wait_text(r));
         match (process, r.kind.as_str()) {
             ("learner", "iteration") => {
                 let elapsed = r.f64("elapsed_s").unwrap_or(f64::NAN);
@@ -192,11 +195,32 @@ impl RunView {
         }
         let quiet = now - p.last_heard;
         match (quiet < SILENT_AFTER, p.restarts) {
+            (true, _) if p.waiting.is_some() => ("waiting".into(), Color::Yellow),
             (true, 0) => ("alive".into(), Color::Green),
             (true, n) => (format!("alive, restarted {n}×"), Color::Yellow),
             (false, _) => (format!("silent {quiet:.0} s"), Color::Red),
         }
     }
+}
+
+/// What a `waiting` record says a process waits for, in words.
+pub fn wait_text(r: &Record) -> String {
+    let what = match r.str("on") {
+        Some("batches") => format!(
+            "batches of policy version ≥ {} ({} of {} trajectories)",
+            r.u64("min_version").unwrap_or(0),
+            r.u64("have").unwrap_or(0),
+            r.u64("want").unwrap_or(0)
+        ),
+        Some("weights") => match r.u64("have_version") {
+            Some(v) => format!("weights newer than version {v}"),
+            None => "its first weights".into(),
+        },
+        Some("phi") => "φ from the representation server".into(),
+        Some(other) => other.to_string(),
+        None => "something".into(),
+    };
+    format!("waits for {what} ({:.0} s)", r.f64("waited_s").unwrap_or(0.0))
 }
 
 fn now() -> f64 {
@@ -497,6 +521,14 @@ fn draw(frame: &mut Frame, view: &RunView, dir: &Path, live: bool, now: f64) {
         }
         _ => "ψ: none fitted yet".to_string(),
     };
+    // Who waits on what comes first: it is what a stalled run is about.
+    let waits: Vec<String> = view
+        .processes
+        .iter()
+        .filter(|_| view.exit.is_none())
+        .filter_map(|(name, p)| p.waiting.as_ref().map(|w| format!("{name} {w}")))
+        .collect();
+    let lag = if waits.is_empty() { lag } else { format!("{} | {lag}", waits.join("; ")) };
     frame.render_widget(
         Paragraph::new(vec![Line::from(lag), Line::from(phi), Line::from(psi)])
             .block(Block::bordered().title(" lag, φ and ψ ")),

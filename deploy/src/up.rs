@@ -157,26 +157,8 @@ impl Status {
         if self.waits.is_empty() {
             return "no process reports a wait".into();
         }
-        let what = |r: &Record| match r.str("on") {
-            Some("batches") => format!(
-                "batches of policy version ≥ {} ({} of {} trajectories)",
-                r.u64("min_version").unwrap_or(0),
-                r.u64("have").unwrap_or(0),
-                r.u64("want").unwrap_or(0)
-            ),
-            Some("weights") => match r.u64("have_version") {
-                Some(v) => format!("weights newer than version {v}"),
-                None => "its first weights".into(),
-            },
-            Some("phi") => "φ from the representation server".into(),
-            Some(other) => other.to_string(),
-            None => "something".into(),
-        };
-        let parts: Vec<String> = self
-            .waits
-            .iter()
-            .map(|(p, r)| format!("{p} waits for {} ({:.0} s)", what(r), r.f64("waited_s").unwrap_or(0.0)))
-            .collect();
+        let parts: Vec<String> =
+            self.waits.iter().map(|(p, r)| format!("{p} {}", crate::monitor::wait_text(r))).collect();
         parts.join("; ")
     }
 

@@ -355,10 +355,15 @@ fn a_stalled_run_stops_saying_who_waits_on_what_and_it_resumes() {
     // SAFETY: SIGSTOP to an actor of the run this test started.
     assert_eq!(unsafe { libc::kill(actor, libc::SIGSTOP) }, 0);
     let deadline = Instant::now() + Duration::from_secs(120);
+    let (mut dashboard_said, mut frame) = (false, String::new());
     while matches!(child.try_wait(), Ok(None)) {
         assert!(Instant::now() < deadline, "the stalled run did not stop");
-        std::thread::sleep(Duration::from_millis(200));
+        // While it waits, the dashboard says on what.
+        frame = run.monitor_snapshot();
+        dashboard_said |= frame.contains("waits for batches");
+        std::thread::sleep(Duration::from_millis(500));
     }
+    assert!(dashboard_said, "arcrl monitor never showed the learner's wait:\n{frame}");
     let status = child.wait().unwrap();
     let mut err = String::new();
     std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
