@@ -299,6 +299,7 @@ fn bench_up_run(preset: &str, actors: usize, overrides: &[String], dir: &std::pa
         run_dir: Some(dir.to_path_buf()),
         verify_zero_copy: false,
         quiet: true,
+        check: false,
     };
     let cfg_up = crate::up::resolve(&args)?;
     let t = Instant::now();

@@ -55,6 +55,11 @@ pub struct UpArgs {
     /// No status line.
     #[arg(long)]
     pub quiet: bool,
+    /// Check the config and, with a source (`--phi-from` or the preset's `downstream.phi_from`),
+    /// the source against the task, then exit without starting anything: prints what would run,
+    /// or the error naming the mismatch.
+    #[arg(long, conflicts_with = "resume")]
+    pub check: bool,
 }
 
 /// Longest wait for the representation server's final refit once the learner is done.
@@ -215,6 +220,9 @@ fn check_resumable(run: &RunDir, iterations: u64) -> Result<()> {
 /// Runs `arcrl up`: returns when training ends, a process fails for good, or on Ctrl-C.
 pub fn run(args: UpArgs) -> Result<()> {
     let cfg = resolve(&args)?;
+    if args.check {
+        return check(cfg);
+    }
     if cfg.mpc.enabled {
         return run_in_process(&args, &cfg, "mpc", "a model-based MPC", crate::mpc::run);
     }
@@ -235,6 +243,36 @@ pub fn run(args: UpArgs) -> Result<()> {
     }
     let cfg = if cfg.downstream.is_downstream() { crate::downstream::prepare(cfg, &run_dir)? } else { cfg };
     run_resolved(cfg, &run_dir, args.verify_zero_copy, args.quiet)
+}
+
+/// `arcrl up --check`: everything a start checks, with the source's files prepared in a
+/// temporary directory, and one line saying what would run.
+fn check(cfg: TrainConfig) -> Result<()> {
+    let tmp = tempfile::tempdir().context("a temporary directory for the check")?;
+    let source = cfg.downstream.phi_from.clone();
+    let cfg = if cfg.downstream.is_downstream() { crate::downstream::prepare(cfg, tmp.path())? } else { cfg };
+    let uses = if source.is_empty() {
+        "no source".to_string()
+    } else {
+        let mut parts = Vec::new();
+        if cfg.repr.serve_only {
+            parts.push(format!("serves its φ ({})", cfg.repr.method.name()));
+        }
+        if cfg.env_config.commander.is_some() {
+            parts.push(format!("commands its GCP through {:?} goals", cfg.hrl.scheme));
+        } else if cfg.downstream.init_policy {
+            parts.push("starts from its GCP".into());
+        }
+        format!(
+            "source {source}: {}",
+            if parts.is_empty() { "nothing used".into() } else { parts.join(", ") }
+        )
+    };
+    println!(
+        "arcrl up --check: ok: {} for {} iterations of {} trajectories, policy input {:?}, {uses}",
+        cfg.env, cfg.iterations, cfg.trajectories_per_iteration, cfg.policy_input
+    );
+    Ok(())
 }
 
 /// `runs/<name>-<unix time>`: where a run goes without `--run-dir`.

@@ -270,3 +270,82 @@ fn an_interleaved_shaping_preset_fed_a_source_shapes_from_its_first_iteration() 
     }
     run.assert_no_leftovers();
 }
+
+#[test]
+fn every_preset_against_every_shipped_source_is_accepted_or_refused_at_start_up() {
+    // `arcrl up --check` runs every check a start makes, the source's files prepared in a
+    // temporary directory; nothing is started.
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut sources: Vec<Option<String>> = std::fs::read_dir(root.join("deploy/pretrained"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.join("config.toml").exists())
+        .map(|p| Some(p.display().to_string()))
+        .collect();
+    sources.sort();
+    sources.insert(0, None);
+    let presets = arcrl_shared::config::preset_names();
+    let cases: Vec<(&str, Option<String>)> =
+        presets.iter().flat_map(|p| sources.iter().map(move |s| (*p, s.clone()))).collect();
+    let outcomes = std::sync::Mutex::new(Vec::new());
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    std::thread::scope(|scope| {
+        for _ in 0..2 {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some((preset, source)) = cases.get(i) else { break };
+                let mut cmd = arcrl_tests::arcrl();
+                cmd.args(["up", preset, "--check"]);
+                if let Some(s) = source {
+                    cmd.args(["--phi-from", s]);
+                }
+                let t = std::time::Instant::now();
+                let out = cmd.env("RUST_BACKTRACE", "0").output().unwrap();
+                let secs = t.elapsed().as_secs_f64();
+                let err = String::from_utf8_lossy(&out.stderr).into_owned();
+                let said = String::from_utf8_lossy(&out.stdout).into_owned();
+                outcomes.lock().unwrap().push((i, out.status.success(), said, err, secs));
+            });
+        }
+    });
+    let mut outcomes = outcomes.into_inner().unwrap();
+    outcomes.sort_by_key(|o| o.0);
+    let name = |s: &Option<String>| {
+        s.as_deref().map_or("(none)".to_string(), |p| p.rsplit('/').next().unwrap_or(p).to_string())
+    };
+    let mut accepted = 0;
+    for (i, ok, said, err, secs) in &outcomes {
+        let (preset, source) = &cases[*i];
+        let line = if *ok {
+            said.trim().to_string()
+        } else {
+            err.lines().rfind(|l| l.starts_with("Error:")).unwrap_or("").to_string()
+        };
+        eprintln!("{preset:<20} {:<14} {} {line}", name(source), if *ok { "ok     " } else { "refused" });
+        assert!(*secs < 60.0, "{preset} with {}: the check took {secs:.0} s", name(source));
+        assert!(!err.contains("panicked"), "{preset} with {}: {err}", name(source));
+        if *ok {
+            accepted += 1;
+            assert!(said.contains("arcrl up --check: ok"), "{said}");
+        } else {
+            // One error line that names the source it refuses.
+            let shown = source.as_deref().unwrap_or("deploy/pretrained");
+            let src_named = source.as_deref().map(|s| name(&Some(s.to_string())));
+            assert!(
+                line.contains(shown)
+                    || src_named.is_some_and(|n| line.contains(&n))
+                    || line.contains("source"),
+                "{preset} with {}: refused without naming the source: {err}",
+                name(source)
+            );
+        }
+    }
+    // Every preset runs on its own (its shipped source, for a downstream preset).
+    for p in &presets {
+        assert!(
+            outcomes.iter().any(|(i, ok, ..)| *ok && cases[*i].0 == *p && cases[*i].1.is_none()),
+            "{p} alone"
+        );
+    }
+    assert!(accepted > presets.len(), "only {accepted} combinations accepted");
+}

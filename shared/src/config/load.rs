@@ -28,6 +28,11 @@ const PRESETS: &[(&str, &str)] = &[
     ("hrl-ant", include_str!("../../presets/hrl-ant.toml")),
 ];
 
+/// Every shipped preset's name.
+pub fn preset_names() -> Vec<&'static str> {
+    PRESETS.iter().map(|(n, _)| *n).collect()
+}
+
 /// A configuration error naming the key and the reason.
 #[derive(Debug, thiserror::Error)]
 #[error("config: {0}")]

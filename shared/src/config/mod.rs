@@ -6,7 +6,7 @@
 mod load;
 mod process;
 
-pub use load::{load, ConfigError};
+pub use load::{load, preset_names, ConfigError};
 pub use process::ProcessArgs;
 
 use crate::env::EnvConfig;
