@@ -4,8 +4,7 @@
 //! Each baseline is an [`Objective`]: its auxiliary networks and its loss with hand-derived
 //! gradients.
 
-use super::net::{Minibatch, Net, Standardiser};
-use super::vae::LogVar;
+use super::net::{LogVar, Minibatch, Net, Standardiser};
 use super::{HeldOutDact, PolicyRef, RefitReport, Representation};
 use crate::dataset::{Dataset, Split};
 use arcrl_shared::nn::Mlp;

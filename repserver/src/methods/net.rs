@@ -214,3 +214,34 @@ pub(super) fn mse(pred: &[f32], target: &[f32], rows: usize, w: f32) -> (f32, Ve
     let loss = pred.iter().zip(target).map(|(p, t)| (p - t) * (p - t)).sum::<f32>() * scale;
     (loss, pred.iter().zip(target).map(|(p, t)| 2.0 * scale * (p - t)).collect())
 }
+
+/// log σ² of q(z|s), one value per latent dimension, with its optimiser.
+pub(super) struct LogVar {
+    /// log σ².
+    pub(super) values: Vec<f32>,
+    adam: Adam,
+    /// Gradient of the last loss evaluation.
+    pub(super) grad: Vec<f32>,
+}
+
+impl LogVar {
+    /// σ = 1 for `k` latent dimensions, Adam at `lr`.
+    pub(super) fn new(k: usize, lr: f32) -> Self {
+        Self { values: vec![0.0; k], adam: Adam::new(k, lr), grad: vec![0.0; k] }
+    }
+
+    /// One Adam step along the gradient of the last loss evaluation.
+    pub(super) fn step(&mut self) {
+        self.adam.step(&mut self.values, &self.grad);
+    }
+
+    /// As tensors `log_var`, `log_var.adam_*`.
+    pub(super) fn state(&self) -> Vec<(String, Vec<f32>)> {
+        params_state("log_var", &self.values, &self.adam)
+    }
+
+    /// Restores what [`LogVar::state`] wrote.
+    pub(super) fn restore(&mut self, t: &mut HashMap<String, Vec<f32>>) -> Result<(), String> {
+        restore_params(t, "log_var", &mut self.values, &mut self.adam)
+    }
+}

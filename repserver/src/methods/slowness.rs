@@ -5,8 +5,8 @@
 //!   random pairs (a, b), the hinge (margin `slowness_margin`) keeping random states apart.
 
 use super::baseline::Objective;
-use super::net::{Minibatch, Net, Standardiser};
-use super::vae::{LogVar, Vae};
+use super::net::{LogVar, Minibatch, Net, Standardiser};
+use super::vae::Vae;
 use arcrl_shared::repr::{Method, ReprConfig};
 use arcrl_shared::rng::Rng;
 
