@@ -7,77 +7,9 @@
 //! The model's inputs and its Δs targets are standardised with the statistics of the data it is
 //! fitted on (refreshed at every fit, as Nagabandi et al. do on their aggregated data).
 
+pub use crate::config::MpcConfig;
 use crate::nn::{Activation, Adam, InferScratch, Mlp, MlpWork};
 use crate::rng::Rng;
-use serde::{Deserialize, Serialize};
-
-/// Model-based MPC (`[mpc]`). With `enabled`, `arcrl up` runs it in one process instead of TRPO:
-/// fit the model on the source's dataset and `random_episodes` random-action episodes, then each
-/// iteration run `episodes_per_round` MPC episodes, add them to the data and refit (Nagabandi et
-/// al.'s aggregation). Their MuJoCo settings are 2 × 500 ReLU, Adam 1e-3, batch 512; the
-/// deviations are commented per field.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct MpcConfig {
-    /// Run model-based MPC instead of TRPO.
-    pub enabled: bool,
-    /// Random action sequences scored per control step (K).
-    pub candidates: usize,
-    /// Steps each sequence is rolled through the model (H).
-    pub horizon: usize,
-    /// Hidden widths of the dynamics MLP (ReLU). Nagabandi et al.: [500, 500]; [200, 200] here
-    /// plans ~6× faster on two cores, and the car's and the Ant's positional dynamics fit in it.
-    pub hidden: Vec<usize>,
-    /// Adam learning rate of the model fit.
-    pub lr: f32,
-    /// Transitions per Adam step.
-    pub batch: usize,
-    /// Passes over the aggregated data per fit.
-    pub epochs: usize,
-    /// Random-action episodes collected before the first fit (Nagabandi et al.'s D_rand).
-    pub random_episodes: usize,
-    /// MPC episodes added to the data every iteration (the on-policy aggregation).
-    pub episodes_per_round: usize,
-}
-
-impl Default for MpcConfig {
-    fn default() -> Self {
-        Self {
-            enabled: false,
-            candidates: 1000,
-            horizon: 10,
-            hidden: vec![200, 200],
-            lr: 1e-3,
-            batch: 512,
-            epochs: 20,
-            random_episodes: 20,
-            episodes_per_round: 10,
-        }
-    }
-}
-
-impl MpcConfig {
-    /// Why these settings cannot run, naming the key; None when they can.
-    pub fn problem(&self) -> Option<String> {
-        let positive = [
-            ("mpc.candidates", self.candidates),
-            ("mpc.horizon", self.horizon),
-            ("mpc.batch", self.batch),
-            ("mpc.epochs", self.epochs),
-            ("mpc.episodes_per_round", self.episodes_per_round),
-        ];
-        if let Some((key, _)) = positive.iter().find(|(_, v)| *v == 0) {
-            return Some(format!("`{key}` must be at least 1"));
-        }
-        if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return Some("`mpc.hidden` must list one or more non-zero widths".into());
-        }
-        if !(self.lr.is_finite() && self.lr > 0.0) {
-            return Some("`mpc.lr` must be a finite number > 0".into());
-        }
-        None
-    }
-}
 
 /// Transitions (s, a, s') in flat row-major buffers.
 #[derive(Debug, Clone, Default, PartialEq)]

@@ -21,102 +21,12 @@
 //! a training minibatch draws its own pre-activation noise (VIME draws one per minibatch; per row
 //! is the standard local reparameterisation and lowers the gradient's variance).
 
+pub use crate::config::VimeConfig;
 use crate::nn::Adam;
 use crate::rng::Rng;
 use crate::rollout::RolloutView;
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
-
-/// VIME's exploration bonus (`[vime]`), added to the rewards TRPO learns from (after any shaping).
-/// Defaults are VIME's (`run_trpo_expl.py` and `batch_polopt_expl.py` of its code) except where
-/// a field says otherwise.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct VimeConfig {
-    /// Add the bonus.
-    pub enabled: bool,
-    /// Weight η of the normalised information gain (VIME's experiments: 1e-4; the issue sweeps
-    /// {1e-4, 1e-3, 1e-2, 1e-1}).
-    pub eta: f32,
-    /// Hidden widths of the BNN (ReLU; VIME: one layer of 32).
-    pub hidden: Vec<usize>,
-    /// Samples of the local reparameterisation per likelihood (VIME: 10).
-    pub samples: usize,
-    /// Standard deviation of the Gaussian prior on every weight (VIME: 0.5); also the initial σ.
-    pub prior_std: f32,
-    /// Standard deviation of the Gaussian likelihood of a standardised next state (VIME: 5).
-    pub likelihood_std: f32,
-    /// λ of the second-order KL approximation (VIME: 0.01).
-    pub step_size: f32,
-    /// Transitions the FIFO replay pool keeps (VIME's default: 100 000).
-    pub pool_size: usize,
-    /// Pool size below which the model is not trained (VIME: 500).
-    pub min_pool: usize,
-    /// Adam steps on the model per iteration (VIME's default: 500).
-    pub updates_per_iteration: usize,
-    /// Transitions per Adam step (VIME: 10).
-    pub batch: usize,
-    /// Adam learning rate of the model (VIME: 1e-4).
-    pub lr: f32,
-    /// The ELBO's KL term is divided by this (VIME's hard-coded `n_batches` = 5).
-    pub kl_batches: f32,
-    /// Iterations whose median KL normalise the bonus (VIME's `kl_q_len`: 10).
-    pub median_window: usize,
-}
-
-impl Default for VimeConfig {
-    fn default() -> Self {
-        Self {
-            enabled: false,
-            eta: 1e-4,
-            hidden: vec![32],
-            samples: 10,
-            prior_std: 0.5,
-            likelihood_std: 5.0,
-            step_size: 0.01,
-            pool_size: 100_000,
-            min_pool: 500,
-            updates_per_iteration: 500,
-            batch: 10,
-            lr: 1e-4,
-            kl_batches: 5.0,
-            median_window: 10,
-        }
-    }
-}
-
-impl VimeConfig {
-    /// Why these settings cannot run, naming the key; None when they can.
-    pub fn problem(&self) -> Option<String> {
-        let positive = [
-            ("vime.samples", self.samples),
-            ("vime.pool_size", self.pool_size),
-            ("vime.batch", self.batch),
-            ("vime.median_window", self.median_window),
-        ];
-        if let Some((key, _)) = positive.iter().find(|(_, v)| *v == 0) {
-            return Some(format!("`{key}` must be at least 1"));
-        }
-        if self.hidden.contains(&0) {
-            return Some("`vime.hidden` widths must be at least 1".into());
-        }
-        let finite_positive = [
-            ("vime.prior_std", self.prior_std),
-            ("vime.likelihood_std", self.likelihood_std),
-            ("vime.step_size", self.step_size),
-            ("vime.lr", self.lr),
-            ("vime.kl_batches", self.kl_batches),
-        ];
-        if let Some((key, _)) = finite_positive.iter().find(|(_, v)| !(v.is_finite() && *v > 0.0)) {
-            return Some(format!("`{key}` must be a finite number > 0"));
-        }
-        if !(self.eta.is_finite() && self.eta >= 0.0) {
-            return Some("`vime.eta` must be a finite number ≥ 0".into());
-        }
-        None
-    }
-}
 
 fn softplus(x: f32) -> f32 {
     if x > 20.0 {

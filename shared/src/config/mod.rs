@@ -4,9 +4,11 @@
 //! overrides and validation that names the offending key.
 
 mod load;
+mod methods;
 mod process;
 
 pub use load::{load, preset_names, ConfigError};
+pub use methods::{MpcConfig, PpocConfig, VimeConfig};
 pub use process::ProcessArgs;
 
 use crate::env::EnvConfig;
@@ -81,14 +83,14 @@ pub struct TrainConfig {
     pub hrl: HrlConfig,
     /// Model-based MPC instead of TRPO (the paper's reach-while-avoid comparison, §6.6).
     #[serde(default)]
-    pub mpc: crate::mpc::MpcConfig,
+    pub mpc: MpcConfig,
     /// VIME's information-gain exploration bonus added to the rewards TRPO learns from (the
     /// paper's reward-shaping comparison, §6.5).
     #[serde(default)]
-    pub vime: crate::vime::VimeConfig,
+    pub vime: VimeConfig,
     /// Option-critic (PPOC) instead of TRPO (the paper's hierarchical comparison, §6.7).
     #[serde(default)]
-    pub ppoc: crate::ppoc::PpocConfig,
+    pub ppoc: PpocConfig,
 }
 
 /// Hierarchical control (the paper's §4.3, §6.7): the learner trains a high-level policy whose
