@@ -139,9 +139,9 @@ pub struct ReprConfig {
     /// Intermediate states s the D_act expectation averages over (M).
     pub dact_states: usize,
     /// States the held-out D_act matrix of the validation numbers averages over; 0 = `dact_states`.
-    /// Those numbers are only as exact as this Monte Carlo estimate: on nav2d-wall, two estimates
-    /// of 128 states rank the same held-out pairs alike only to 0.96–0.99, so one final φ read
-    /// 0.91–0.96 against them and 0.95–0.97 against 2048 states (issue 12).
+    /// Those numbers are only as exact as this Monte Carlo estimate: with 128 states, two
+    /// estimates rank the same held-out pairs differently enough to move ρ by a few hundredths
+    /// (`docs/results/nav2d-settings.md`).
     pub dact_val_states: usize,
     /// ARC: ‖φ_i − φ_j‖ is fitted to D_act (`"dact"`, the paper) or to √D_act (`"sqrt"`).
     pub dact_target: DactTarget,
@@ -155,13 +155,13 @@ pub struct ReprConfig {
     pub refit_max_steps: usize,
     /// ARC with `refit_max_steps`: chunks in a row that may fall short of the 1 % gain before the
     /// refit stops (1: the first one stops it). 2 measured within the seeds' spread of 1 on the
-    /// nav2d presets (`nav2d-wall.toml`, issue 12).
+    /// nav2d presets (`docs/results/nav2d-settings.md`).
     pub refit_patience: usize,
     /// Pairs (ARC) or samples (baselines) per Adam step.
     pub pairs_per_step: usize,
     /// ARC: states each Adam step draws from the refit's `dact_goals`, its pairs taken among
     /// them; 0 (or ≥ `dact_goals`) = all of them. A step costs φ's forward and backward pass on
-    /// these rows, so fewer make a refit cheaper at the same pairs per step (issue 16).
+    /// these rows, so fewer make a refit cheaper at the same pairs per step.
     pub states_per_step: usize,
     /// Refit after this many new policy versions …
     pub refit_every_versions: u64,
@@ -169,14 +169,13 @@ pub struct ReprConfig {
     pub refit_min_new_trajectories: usize,
     /// Scheduling niceness (0–19) of the refit thread and its rayon pool: 0 shares the cores
     /// equally with the actors and the learner; 19 lets a refit take only what they leave idle.
-    /// Request serving keeps normal priority either way. See the `bench pipeline` numbers in the
-    /// README for the choice of default.
+    /// Request serving keeps normal priority either way.
     pub refit_nice: i32,
     /// Largest fraction of the wall clock the refit worker may be busy, in (0, 1]: after a refit
     /// of t seconds the next one waits until t · (1 − share) / share more have passed (the final
     /// refit never waits). 1 refits back to back whenever one is due. On a machine whose cores the
     /// actors and the learner already fill, a refit takes its cores from them: a share of 0.1
-    /// bounds ARC's cost to about a tenth of the GCP's speed (issue 16; numbers in the README).
+    /// bounds ARC's cost to about a tenth of the GCP's speed (`docs/benchmarks.md`).
     pub refit_share: f32,
     /// Largest batch one φ(s) request may carry; larger requests get a `TooLarge` error.
     pub max_request_states: usize,

@@ -254,7 +254,7 @@ set = ["shaping.with=\"com\"", "shaping.alpha=4"]
 #[test]
 fn an_interleaved_shaping_preset_fed_a_source_shapes_from_its_first_iteration() {
     // `nav2d-wall-shaped` warms up on sparse rewards before it trusts its own interleaved φ; fed
-    // a source's frozen φ it must shape at once (it used to wait for a warm-up that never came).
+    // a source's frozen φ it must shape at once (a warm-up that never ends would stall it).
     let source = shipped_source();
     let (_, _, source_phi_version) = load_phi(&RunDir::new(&source).phi()).expect("the shipped φ");
     let run = TestRun::new("shapedsrc");

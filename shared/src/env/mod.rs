@@ -255,10 +255,10 @@ pub struct EnvConfig {
     /// uniform in the region square); `origin` = gym's fixed start at the origin.
     pub start: Option<Start>,
     /// ant only: rapier solver substeps per 10 ms physics step. Unset = 1
-    /// ([`ant::SOLVER_SUBSTEPS`]); 2 is the Ant before issue 16's speed-up.
+    /// ([`ant::SOLVER_SUBSTEPS`]); 2 steps the contacts more finely at twice the cost.
     pub solver_substeps: Option<usize>,
     /// ant only: whether the body's parts collide with each other. Unset = false, as in ant.xml
-    /// (`conaffinity="0"`: only the floor touches the body); true is the Ant before issue 16.
+    /// (`conaffinity="0"`: only the floor touches the body); true also collides its parts.
     pub self_contacts: Option<bool>,
     /// A downstream task on top of the environment (wheeled, ant); unset = the environment's
     /// own goal reaching.
