@@ -224,10 +224,10 @@ pub fn run(args: UpArgs) -> Result<()> {
         return check(cfg);
     }
     if cfg.mpc.enabled {
-        return run_in_process(&args, &cfg, "mpc", "a model-based MPC", crate::mpc::run);
+        return run_in_process(&args, &cfg, "mpc", "a model-based MPC", crate::methods::mpc::run);
     }
     if cfg.ppoc.enabled {
-        return run_in_process(&args, &cfg, "ppoc", "an option-critic", crate::ppoc::run);
+        return run_in_process(&args, &cfg, "ppoc", "an option-critic", crate::methods::ppoc::run);
     }
     if let Some(dir) = &args.resume {
         check_resumable(&RunDir::new(dir), cfg.iterations as u64)?;
@@ -283,7 +283,7 @@ pub(crate) fn default_run_dir(name: &str) -> PathBuf {
 }
 
 /// A comparison method that runs in this one process and keeps no checkpoint to resume from:
-/// model-based MPC ([`crate::mpc`]) or option-critic ([`crate::ppoc`]).
+/// model-based MPC ([`crate::methods::mpc`]) or option-critic ([`crate::methods::ppoc`]).
 fn run_in_process(
     args: &UpArgs,
     cfg: &TrainConfig,

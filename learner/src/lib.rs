@@ -1,5 +1,5 @@
 //! The TRPO learner for goal-conditioned policies: GAE, conjugate gradient, the TRPO step, the
-//! value baseline, and the in-process trainer.
+//! value baseline, VIME's exploration bonus, and the in-process trainer.
 
 pub mod cg;
 pub mod checkpoint;
@@ -10,3 +10,4 @@ pub mod trainer;
 pub mod trpo;
 pub mod update;
 pub mod value;
+pub mod vime;

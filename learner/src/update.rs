@@ -15,7 +15,7 @@ use arcrl_shared::rng::Rng;
 use arcrl_shared::rollout::{
     collect, CollectWork, InputMap, MappedInputs, PolicyInputs, RolloutLayout, RolloutView,
 };
-use arcrl_shared::vime::{Vime, VimeStats};
+use crate::vime::{Vime, VimeStats};
 use serde_json::{json, Map, Value};
 use std::time::Instant;
 

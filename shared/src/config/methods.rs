@@ -1,6 +1,7 @@
 //! The config tables of the comparison methods that are not the paper's TRPO-and-representation
 //! pipeline: model-based MPC (`[mpc]`), VIME's exploration bonus (`[vime]`) and option-critic
-//! (`[ppoc]`). The methods themselves live in `crate::mpc`, `crate::vime` and `crate::ppoc`.
+//! (`[ppoc]`). The methods themselves run
+//! in `arcrl-deploy` (`methods::mpc`, `methods::ppoc`) and `arcrl-learner` (`vime`).
 
 use serde::{Deserialize, Serialize};
 

@@ -21,10 +21,10 @@
 //! a training minibatch draws its own pre-activation noise (VIME draws one per minibatch; per row
 //! is the standard local reparameterisation and lowers the gradient's variance).
 
-pub use crate::config::VimeConfig;
-use crate::nn::Adam;
-use crate::rng::Rng;
-use crate::rollout::RolloutView;
+pub use arcrl_shared::config::VimeConfig;
+use arcrl_shared::nn::Adam;
+use arcrl_shared::rng::Rng;
+use arcrl_shared::rollout::RolloutView;
 use rayon::prelude::*;
 use std::collections::VecDeque;
 
@@ -570,7 +570,7 @@ impl Vime {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rollout::RolloutLayout;
+    use arcrl_shared::rollout::RolloutLayout;
 
     fn small_cfg() -> VimeConfig {
         VimeConfig { enabled: true, ..VimeConfig::default() }

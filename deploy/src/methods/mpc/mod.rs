@@ -1,4 +1,4 @@
-//! `arcrl up` with `mpc.enabled = true`: model-based MPC ([`arcrl_shared::mpc`]), the paper's
+//! `arcrl up` with `mpc.enabled = true`: model-based MPC ([`model`]), the paper's
 //! comparison on reach-while-avoid (§6.6: "does not perform well"), in one process.
 //!
 //! The dynamics model is fitted on the source's representation dataset (`repr/dataset.safetensors`
@@ -9,6 +9,8 @@
 //! evaluation episodes as a TRPO run of the config), so `arcrl experiment report` and
 //! `arcrl monitor` read it like any other run. There is no checkpoint: a stopped run starts over.
 
+pub mod model;
+
 use anyhow::{Context, Result};
 use arcrl_learner::trainer::insert_eval;
 use arcrl_learner::update::{evaluation_envs, Evaluation};
@@ -16,13 +18,14 @@ use arcrl_shared::config::TrainConfig;
 use arcrl_shared::env::reach_avoid::Geometry;
 use arcrl_shared::env::{make_env, EnvBatch, EnvSpec};
 use arcrl_shared::metrics::MetricsWriter;
-use arcrl_shared::mpc::{Dynamics, Planner, Transitions};
 use arcrl_shared::rng::Rng;
 use arcrl_shared::run_dir::RunDir;
 use rayon::prelude::*;
 use serde_json::{json, Map, Value};
 use std::path::Path;
 use std::time::Instant;
+
+use model::{Dynamics, Planner, Transitions};
 
 /// The planner's reward of an imagined state: reach-while-avoid's, at its centre of mass.
 type Reward = dyn Fn(&[f32]) -> f32 + Sync;

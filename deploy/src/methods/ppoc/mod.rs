@@ -1,5 +1,5 @@
 //! `arcrl up` with `ppoc.enabled = true`: option-critic for continuous actions
-//! ([`arcrl_shared::ppoc`], PPOC), the paper's hierarchical comparison (§6.7: option-critic
+//! ([`option_critic`], PPOC), the paper's hierarchical comparison (§6.7: option-critic
 //! "fails to make progress"), in one process.
 //!
 //! It learns on the task the flat-TRPO baseline learns on (`hrl.scheme = "flat"`): the task's
@@ -13,18 +13,21 @@
 //! report` and `arcrl monitor` read it like any other run. There is no checkpoint: a stopped run
 //! starts over.
 
+pub mod option_critic;
+
 use anyhow::Result;
 use arcrl_learner::trainer::insert_eval;
 use arcrl_learner::update::{evaluation_envs, Evaluation};
 use arcrl_shared::config::TrainConfig;
 use arcrl_shared::env::{make_env, EnvBatch};
 use arcrl_shared::metrics::MetricsWriter;
-use arcrl_shared::ppoc::{Ppoc, Rollout};
 use arcrl_shared::rng::Rng;
 use arcrl_shared::run_dir::RunDir;
 use serde_json::{json, Map, Value};
 use std::path::Path;
 use std::time::Instant;
+
+use option_critic::{Ppoc, Rollout};
 
 /// Seed streams of the run, apart from each other and from the evaluation episodes'.
 const INIT_STREAM: u64 = 0x90c1;

@@ -7,9 +7,9 @@
 //! The model's inputs and its Δs targets are standardised with the statistics of the data it is
 //! fitted on (refreshed at every fit, as Nagabandi et al. do on their aggregated data).
 
-pub use crate::config::MpcConfig;
-use crate::nn::{Activation, Adam, InferScratch, Mlp, MlpWork};
-use crate::rng::Rng;
+pub use arcrl_shared::config::MpcConfig;
+use arcrl_shared::nn::{Activation, Adam, InferScratch, Mlp, MlpWork};
+use arcrl_shared::rng::Rng;
 
 /// Transitions (s, a, s') in flat row-major buffers.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -318,7 +318,7 @@ impl Planner {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{make_env, EnvConfig};
+    use arcrl_shared::env::{make_env, EnvConfig};
 
     /// s' = s + 0.1·a on a plane: the model learns it from random transitions.
     #[test]

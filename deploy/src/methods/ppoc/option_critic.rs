@@ -26,11 +26,11 @@
 //! and β and one between π_ω and π_Ω, with the gradients of β and π_Ω stopped at the body: the
 //! same updates on fewer weights).
 
-pub use crate::config::PpocConfig;
-use crate::env::{EnvBatch, EnvError};
-use crate::nn::categorical;
-use crate::nn::{Activation, Adam, InferScratch, Mlp, MlpWork};
-use crate::rng::Rng;
+pub use arcrl_shared::config::PpocConfig;
+use arcrl_shared::env::{EnvBatch, EnvError};
+use arcrl_shared::nn::categorical;
+use arcrl_shared::nn::{Activation, Adam, InferScratch, Mlp, MlpWork};
+use arcrl_shared::rng::Rng;
 
 /// No option running yet (the first step of an episode).
 const NONE: u32 = u32::MAX;
@@ -430,7 +430,7 @@ impl Ppoc {
                     let noise = rng.as_deref_mut().map_or(0.0, |rng| rng.normal());
                     *a = m + ls.exp() * noise;
                 }
-                r.logp.push(crate::nn::gaussian::log_prob(a, mean, log_std));
+                r.logp.push(arcrl_shared::nn::gaussian::log_prob(a, mean, log_std));
                 r.logp_option.push(categorical::log_prob(logits, o));
                 r.options.push(o as u32);
                 r.prev.push(prev);
@@ -539,7 +539,7 @@ impl Ppoc {
             let mu = &y[(j * k + o) * ad..(j * k + o + 1) * ad];
             let ls = &self.log_std[o * ad..(o + 1) * ad];
             let a = &b.actions[row * ad..(row + 1) * ad];
-            let logp = crate::nn::gaussian::log_prob(a, mu, ls);
+            let logp = arcrl_shared::nn::gaussian::log_prob(a, mu, ls);
             let ratio = (logp - b.logp[row]).exp();
             let adv = (tg.adv[row] - mean_a) / (std_a + 1e-8);
             out.actor += surrogate(ratio, adv, clip) / m as f32;
@@ -682,7 +682,7 @@ impl Ppoc {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{Env, EnvSpec};
+    use arcrl_shared::env::{Env, EnvSpec};
 
     fn small_cfg() -> PpocConfig {
         PpocConfig { options: 3, hidden: vec![8, 8], ..PpocConfig::default() }
@@ -710,7 +710,7 @@ mod tests {
         for r in 0..rows {
             let o = b.options[r] as usize;
             let mu = &w.heads.mean[(r * k + o) * ad..(r * k + o + 1) * ad];
-            let lp = crate::nn::gaussian::log_prob(
+            let lp = arcrl_shared::nn::gaussian::log_prob(
                 &b.actions[r * ad..(r + 1) * ad],
                 mu,
                 &agent.log_std[o * ad..(o + 1) * ad],
