@@ -3,7 +3,7 @@
 //! and φ's wall separation / room purity for each target transform.
 //! `cargo run --release -p arcrl-deploy --example arc_probe -- <run-dir> [steps]`
 
-use arcrl_deploy::figures::fig4::wall_separation;
+use arcrl_deploy::analysis::figures::fig4::wall_separation;
 use arcrl_repserver::arc::{fit_score, latent_pair_distances, rank_correlation, upper_pairs, Phi, TargetMap};
 use arcrl_repserver::dact::dact;
 use arcrl_shared::config;

@@ -5,23 +5,18 @@ use anyhow::Result;
 use arcrl_shared::exit::{exit_if_refused_write, INTERRUPTED};
 use clap::{Parser, Subcommand};
 
+pub mod analysis;
 pub mod bench;
-pub mod bridge;
 pub mod downstream;
-pub mod draw;
-pub mod embed;
 pub mod experiment;
-pub mod figures;
-pub mod join;
+pub mod launch;
 pub mod methods;
-pub mod monitor;
-pub mod plot;
-pub mod render;
-pub mod shm;
-pub mod source;
-pub mod supervisor;
-pub mod train;
-pub mod up;
+pub mod multihost;
+
+use analysis::{figures, plot, render};
+use downstream::{embed, source};
+use launch::{monitor, train, up};
+use multihost::{bridge, join};
 
 /// arcrl: Actionable Representations for Control, as cooperating processes.
 #[derive(Parser)]

@@ -7,6 +7,7 @@
 use crate::gae::{gae, normalize};
 use crate::trpo::{PolicyBatch, Trpo, TrpoStats};
 use crate::value::ValueFunction;
+use crate::vime::{Vime, VimeStats};
 use arcrl_shared::config::{NetInit, TrainConfig};
 use arcrl_shared::env::nav2d::BLOCKED_DETOUR;
 use arcrl_shared::env::{make_env, EnvBatch, EnvConfig, EnvSpec};
@@ -15,7 +16,6 @@ use arcrl_shared::rng::Rng;
 use arcrl_shared::rollout::{
     collect, CollectWork, InputMap, MappedInputs, PolicyInputs, RolloutLayout, RolloutView,
 };
-use crate::vime::{Vime, VimeStats};
 use serde_json::{json, Map, Value};
 use std::time::Instant;
 

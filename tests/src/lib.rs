@@ -98,7 +98,7 @@ impl TestRun {
 
     /// Files of the run's prefix on disk (shared memory, iceoryx2's own state).
     pub fn leftover_files(&self) -> Vec<PathBuf> {
-        arcrl_deploy::shm::leftover_files(&self.prefix)
+        arcrl_deploy::launch::shm::leftover_files(&self.prefix)
     }
 
     /// Asserts that the run left no file of its prefix behind.

@@ -1,7 +1,8 @@
 //! One run across two "hosts": two process trees with different iceoryx2 prefixes (so they share
 //! no memory), connected only by Zenoh over loopback TCP (`arcrl up --listen` and `arcrl join`).
 
-use arcrl_deploy::bridge::{encode_rollout, open_session, ROLLOUT_HEADER_BYTES};
+use arcrl_deploy::multihost::security::open_session;
+use arcrl_deploy::multihost::wire::{encode_rollout, ROLLOUT_HEADER_BYTES};
 use arcrl_shared::metrics::{read_records, Record};
 use arcrl_shared::run_dir::RunDir;
 use arcrl_tests::{
@@ -231,7 +232,7 @@ fn losing_the_remote_host_or_its_bridge_leaves_the_learner_training_and_the_host
             .pipeline
             .prefix;
     assert!(first_prefix.starts_with("arcrl"), "{first_prefix}");
-    let left = arcrl_deploy::shm::leftover_files(&first_prefix);
+    let left = arcrl_deploy::launch::shm::leftover_files(&first_prefix);
     assert!(left.is_empty(), "the killed host's files are still there: {left:?}");
 }
 
@@ -386,7 +387,7 @@ fn tls_files(dir: &std::path::Path, name: &str) -> (String, String, String) {
 
 #[test]
 fn a_secured_hub_admits_only_hosts_with_its_ca_and_a_listed_password() {
-    use arcrl_deploy::bridge::LinkSecurity;
+    use arcrl_deploy::multihost::security::LinkSecurity;
     use std::path::PathBuf;
     let dir = tempfile::tempdir().unwrap();
     let (ca, cert, key) = tls_files(dir.path(), "a");

@@ -106,7 +106,7 @@ fn a_grid_runs_every_run_skips_them_on_a_rerun_and_reports_the_best_sweep_value(
     let prefixes: std::collections::HashSet<String> = names.iter().map(|n| prefix_of(&out.join(n))).collect();
     assert_eq!(prefixes.len(), 3, "runs shared a prefix: {prefixes:?}");
     for p in &prefixes {
-        let left = arcrl_deploy::shm::leftover_files(p);
+        let left = arcrl_deploy::launch::shm::leftover_files(p);
         assert!(left.is_empty(), "left behind: {left:?}");
     }
     assert_eq!(
@@ -188,7 +188,7 @@ fn a_grid_stopped_by_sigterm_resumes_where_it_stopped() {
     let stopped_at = steps(&dir).len();
     assert!(stopped_at < 30, "the run finished before it was stopped");
     assert!(RunDir::new(&dir).learner_state().exists());
-    let left = arcrl_deploy::shm::leftover_files(&prefix_of(&dir));
+    let left = arcrl_deploy::launch::shm::leftover_files(&prefix_of(&dir));
     assert!(left.is_empty(), "left behind: {left:?}");
 
     // The same command continues the run from its checkpoint: every iteration exactly once.

@@ -7,9 +7,9 @@
 //! disk), [`runner`] (`run`) and [`report`] (`report`). The file format is [`FORMAT`].
 
 pub mod report;
+pub mod run_state;
 pub mod runner;
 pub mod spec;
-pub mod state;
 
 use anyhow::Result;
 use clap::{Args, Subcommand};

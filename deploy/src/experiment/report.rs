@@ -7,9 +7,9 @@
 //! mean of every value after iteration 0 ([`RunData::curve_mean`]): "learns faster" is a claim
 //! about the whole curve, not its end.
 
+use super::run_state::{run_state, RunState};
 use super::spec::{short_key, ExperimentFile, GridRun, SweepValue};
-use super::state::{run_state, RunState};
-use crate::draw::{band_chart, Band, BandChart, BandPoint, PALETTE};
+use crate::analysis::draw::{band_chart, Band, BandChart, BandPoint, PALETTE};
 use anyhow::{Context, Result};
 use arcrl_shared::metrics::{read_records, Record};
 use arcrl_shared::run_dir::RunDir;
@@ -75,7 +75,7 @@ impl RunData {
         let root = out.join(&run.name);
         let dir = RunDir::new(&root);
         let state = run_state(&root).with_context(|| format!("run `{}`", run.name))?;
-        let iterations_of = super::state::configured_iterations(&dir)?;
+        let iterations_of = super::run_state::configured_iterations(&dir)?;
         let recs = read_records(&dir.metrics());
         let its = iterations(&recs);
         let fields = its.iter().flat_map(|r| r.fields.keys().cloned()).collect();

@@ -2,8 +2,8 @@
 //! child process, a bounded number at a time, skipping complete runs and resuming interrupted
 //! ones, so that the same command run again after a kill picks the grid up where it stopped.
 
+use super::run_state::{run_state, RunState};
 use super::spec::{ExperimentFile, GridRun, Shard};
-use super::state::{run_state, RunState};
 use anyhow::{bail, Context, Result};
 use arcrl_shared::config;
 use arcrl_shared::run_dir::RunDir;

@@ -24,8 +24,8 @@ mod baseline;
 mod inverse;
 mod net;
 mod predictive;
+mod raw_state;
 mod slowness;
-mod state;
 mod vae;
 
 use crate::arc::{latent_pair_distances, rank_correlation, upper_pairs};
@@ -91,7 +91,7 @@ pub fn make(state_dim: usize, act_dim: usize, cfg: &ReprConfig, rng: &mut Rng) -
     use baseline::Baseline;
     match cfg.method {
         Method::Arc => Box::new(arc::ArcRepr::new(state_dim, cfg, rng)),
-        Method::State => Box::new(state::StateRepr {
+        Method::State => Box::new(raw_state::StateRepr {
             mlp: phi_network(state_dim, cfg),
             params: identity_params(state_dim),
         }),

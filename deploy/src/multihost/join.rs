@@ -1,11 +1,12 @@
 //! `arcrl join <endpoint> --actors N`: adds this host's actors to a run whose `arcrl up` listens
 //! on `endpoint` (`pipeline.listen`). It asks the run's hub bridge for the config and a block of
 //! actor ids, then starts and supervises a spoke bridge and N actors on this host's own iceoryx2
-//! prefix (see [`crate::bridge`]); it ends when the run's learner finishes.
+//! prefix (see [`crate::multihost`]); it ends when the run's learner finishes.
 
-use crate::bridge::{open_session, JoinReply, JoinSecurity, LinkSecurity};
-use crate::shm::{self, unique_prefix};
-use crate::supervisor::{
+use super::bridge::JoinReply;
+use super::security::{open_session, JoinSecurity, LinkSecurity};
+use crate::launch::shm::{self, unique_prefix};
+use crate::launch::supervisor::{
     role_args, stop_all, Health, Proc, Supervisor, MAX_ACTOR_RESTARTS, MAX_REPSERVER_RESTARTS,
 };
 use anyhow::{anyhow, bail, Context, Result};
@@ -101,7 +102,7 @@ pub fn run(args: JoinArgs) -> Result<()> {
     cfg.pipeline.envs_per_actor = hub.envs_per_actor();
     cfg.pipeline.listen.clear();
 
-    let run_dir = args.run_dir.clone().unwrap_or_else(|| crate::up::default_run_dir("join"));
+    let run_dir = args.run_dir.clone().unwrap_or_else(|| crate::launch::up::default_run_dir("join"));
     let dir = RunDir::new(&run_dir);
     if dir.metrics().exists() {
         bail!("{} already holds a run; choose another --run-dir", run_dir.display());

@@ -9,6 +9,9 @@
 //! method, serve-only) and its policy widths. The run directory then holds everything it used, so
 //! it can be resumed or inspected without the source.
 
+pub mod embed;
+pub mod source;
+
 use anyhow::{bail, Context, Result};
 use arcrl_shared::config::{self, PolicyInput, ShapingWith, TrainConfig};
 use arcrl_shared::env::commanded::{CommanderSpec, Scheme, COMMANDER_GCP, COMMANDER_JSON, COMMANDER_PSI};

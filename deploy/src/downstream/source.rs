@@ -9,7 +9,7 @@
 //! `summary.json` (evaluation and fit numbers, the budget against the paper's) and `SOURCE.md`
 //! (the same in words, with the exact commands that made it).
 
-use crate::figures::{fit_offline, run_summary};
+use crate::analysis::figures::{fit_offline, run_summary};
 use anyhow::{bail, Context, Result};
 use arcrl_repserver::dataset::{load_run_dataset, Dataset, Split};
 use arcrl_repserver::methods::PolicyRef;

@@ -28,7 +28,7 @@ pub const BLACK_RGB: Rgb = [0, 0, 0];
 /// Mid grey: the region's border.
 pub const GREY: Rgb = [150, 150, 150];
 
-const FONT_BYTES: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
+const FONT_BYTES: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 /// The font family every figure's text uses (the bundled DejaVu Sans, see [`register_font`]).
 pub(crate) const FONT: &str = "sans-serif";
 const TITLE_SIZE: u32 = 22;
@@ -186,17 +186,35 @@ fn tick_format(range: &std::ops::Range<f64>) -> impl Fn(&f64) -> String {
     }
 }
 
-/// The smallest box holding `points`, widened by 5 % (and to a unit span if it is a point), so
-/// nothing sits on the frame.
-fn bounds(points: impl Iterator<Item = (f64, f64)>) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
+/// Tick labels with as many decimals as the spacing of about six ticks over `range` needs (at
+/// most 4, never scientific): metres on a map.
+pub(crate) fn decimal_ticks(range: &std::ops::Range<f64>) -> impl Fn(&f64) -> String {
+    let spacing = ((range.end - range.start) / 6.0).max(1e-9);
+    let decimals = (-spacing.log10()).ceil().clamp(0.0, 4.0) as usize;
+    move |&v| {
+        let s = format!("{v:.decimals$}");
+        if s.trim_start_matches('-').chars().all(|c| c == '0' || c == '.') {
+            "0".to_string()
+        } else {
+            s
+        }
+    }
+}
+
+/// The smallest box `(x0, x1, y0, y1)` holding the finite `points`; None when there are none.
+pub(crate) fn bounding_box(points: impl Iterator<Item = (f64, f64)>) -> Option<(f64, f64, f64, f64)> {
     let (mut x0, mut x1, mut y0, mut y1) =
         (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
     for (x, y) in points.filter(|(x, y)| x.is_finite() && y.is_finite()) {
         (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
     }
-    if x0 > x1 {
-        (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
-    }
+    (x0 <= x1).then_some((x0, x1, y0, y1))
+}
+
+/// The smallest box holding `points`, widened by 5 % (and to a unit span if it is a point), so
+/// nothing sits on the frame.
+fn bounds(points: impl Iterator<Item = (f64, f64)>) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
+    let (x0, x1, y0, y1) = bounding_box(points).unwrap_or((0.0, 1.0, 0.0, 1.0));
     let pad = |lo: f64, hi: f64| {
         let m = if hi - lo < 1e-12 { 0.5 } else { 0.05 * (hi - lo) };
         lo - m..hi + m
@@ -206,7 +224,7 @@ fn bounds(points: impl Iterator<Item = (f64, f64)>) -> (std::ops::Range<f64>, st
 
 /// Widens the shorter side of `(xs, ys)` so one unit is as many pixels on both axes of a plot
 /// area of `(w, h)` pixels: distances in the picture are then distances in the space drawn.
-fn equal_aspect(
+pub(crate) fn equal_aspect(
     (xs, ys): (std::ops::Range<f64>, std::ops::Range<f64>),
     (w, h): (u32, u32),
 ) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
@@ -218,13 +236,55 @@ fn equal_aspect(
     (widen(xs, w), widen(ys, h))
 }
 
+/// The frame around a chart's plotting area (px): margins and the room for tick labels and axis
+/// names below (`x_label_area`) and to the left (`y_label_area`).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Frame {
+    /// Margin on the top, left and bottom.
+    pub margin: u32,
+    /// Margin on the right.
+    pub margin_right: u32,
+    /// Height of the x axis's labels.
+    pub x_label_area: u32,
+    /// Width of the y axis's labels.
+    pub y_label_area: u32,
+}
+
+impl Frame {
+    /// A chart builder on `area` with this frame.
+    pub(crate) fn on<'a, 'b>(
+        self,
+        area: &'a DrawingArea<BitMapBackend<'b>, Shift>,
+    ) -> ChartBuilder<'a, 'b, BitMapBackend<'b>> {
+        let mut b = ChartBuilder::on(area);
+        b.margin(self.margin)
+            .margin_right(self.margin_right)
+            .x_label_area_size(self.x_label_area)
+            .y_label_area_size(self.y_label_area);
+        b
+    }
+}
+
+/// The frame every chart of this module shares.
+const CHART_FRAME: Frame = Frame { margin: 12, margin_right: 24, x_label_area: 46, y_label_area: 72 };
+
 /// The axes every chart shares: a margin, room for tick labels and axis names.
 fn chart_builder<'a, 'b>(
     area: &'a DrawingArea<BitMapBackend<'b>, Shift>,
 ) -> ChartBuilder<'a, 'b, BitMapBackend<'b>> {
-    let mut b = ChartBuilder::on(area);
-    b.margin(12).margin_right(24).x_label_area_size(46).y_label_area_size(72);
-    b
+    CHART_FRAME.on(area)
+}
+
+/// A chart on `area` in `frame` showing `extent` at equal aspect ([`equal_aspect`]).
+pub(crate) fn equal_aspect_chart<'a, 'b>(
+    area: &'a DrawingArea<BitMapBackend<'b>, Shift>,
+    frame: Frame,
+    extent: (std::ops::Range<f64>, std::ops::Range<f64>),
+) -> Result<ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>> {
+    // A chart built only to measure its plotting area: builders draw nothing without a caption.
+    let px = frame.on(area).build_cartesian_2d(0.0..1.0, 0.0..1.0)?.plotting_area().dim_in_pixel();
+    let (xs, ys) = equal_aspect(extent, px);
+    Ok(frame.on(area).build_cartesian_2d(xs, ys)?)
 }
 
 /// Draws the grid, ticks and axis names of `chart`.
@@ -252,16 +312,17 @@ fn draw_axes<'a, 'b>(
 }
 
 /// A white PNG canvas of `size` at `path` (the whole picture, to `present` when done) and the
-/// part of it under `title`.
-fn titled_canvas<'a>(
+/// part of it under `title`, in text of `title_size` px.
+pub(crate) fn titled_canvas<'a>(
     path: &'a Path,
     size: (u32, u32),
     title: &str,
+    title_size: u32,
 ) -> Result<(DrawingArea<BitMapBackend<'a>, Shift>, DrawingArea<BitMapBackend<'a>, Shift>)> {
     register_font()?;
     let root = BitMapBackend::new(path, size).into_drawing_area();
     root.fill(&WHITE)?;
-    let body = root.margin(6, 4, 4, 4).titled(title, text(TITLE_SIZE))?;
+    let body = root.margin(6, 4, 4, 4).titled(title, text(title_size))?;
     Ok((root, body))
 }
 
@@ -294,7 +355,7 @@ const LINE_CHART: (u32, u32) = (800, 480);
 
 /// Draws `chart` to the PNG `path`.
 pub fn line_chart(path: &Path, chart: &LineChart) -> Result<()> {
-    let (root, body) = titled_canvas(path, LINE_CHART, chart.title)?;
+    let (root, body) = titled_canvas(path, LINE_CHART, chart.title, TITLE_SIZE)?;
     let curves: Vec<&Curve> = chart.curves.iter().filter(|c| !c.points.is_empty()).collect();
     let entries: Vec<LegendEntry> =
         curves.iter().map(|c| LegendEntry::new(&c.name, c.colour, Mark::Line)).collect();
@@ -372,7 +433,7 @@ pub struct BandChart<'a> {
 /// Draws `chart` to the PNG `path`: every band's shading first, then every line over them, so
 /// no shading hides another method's line. A band of one point is drawn as a dot with an error bar.
 pub fn band_chart(path: &Path, chart: &BandChart) -> Result<()> {
-    let (root, body) = titled_canvas(path, LINE_CHART, chart.title)?;
+    let (root, body) = titled_canvas(path, LINE_CHART, chart.title, TITLE_SIZE)?;
     let finite = |p: &&BandPoint| [p.x, p.y, p.low, p.high].iter().all(|v| v.is_finite());
     let bands: Vec<(&Band, Vec<BandPoint>)> = chart
         .bands
@@ -455,16 +516,13 @@ pub fn scatter_panels(
     legend: &[LegendEntry],
 ) -> Result<()> {
     let size = (PANEL_SIDE * panels.len().max(1) as u32, PANEL_SIDE + 2 * LEGEND_STRIP + 10);
-    let (root, body) = titled_canvas(path, size, title)?;
+    let (root, body) = titled_canvas(path, size, title, TITLE_SIZE)?;
     let (plots, key) = body.split_vertically(body.dim_in_pixel().1 - LEGEND_STRIP);
     for (panel, area) in panels.iter().zip(plots.split_evenly((1, panels.len().max(1)))) {
         let area = area.titled(&panel.title, text(PANEL_TITLE_SIZE))?;
         let drawn =
             panel.points.iter().chain(panel.lines.iter().flat_map(|l| &l.points)).chain(&panel.marked);
-        // A chart built only to measure its plotting area: builders draw nothing without a caption.
-        let px = chart_builder(&area).build_cartesian_2d(0.0..1.0, 0.0..1.0)?.plotting_area().dim_in_pixel();
-        let (xs, ys) = equal_aspect(bounds(drawn.copied()), px);
-        let mut ctx = chart_builder(&area).build_cartesian_2d(xs, ys)?;
+        let mut ctx = equal_aspect_chart(&area, CHART_FRAME, bounds(drawn.copied()))?;
         draw_axes(&mut ctx, &panel.x_label, &panel.y_label)?;
         ctx.draw_series(
             panel.points.iter().zip(&panel.colours).map(|(&p, &c)| Circle::new(p, 2, colour(c).filled())),

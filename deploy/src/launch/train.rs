@@ -25,7 +25,7 @@ pub struct TrainArgs {
 /// Runs `arcrl train`.
 pub fn run(args: TrainArgs) -> Result<()> {
     let cfg = config::load(&args.preset, &args.overrides)?;
-    let run_dir = args.run_dir.unwrap_or_else(|| crate::up::default_run_dir(&cfg.env));
+    let run_dir = args.run_dir.unwrap_or_else(|| crate::launch::up::default_run_dir(&cfg.env));
     let total = cfg.iterations;
     let mut trainer = Trainer::new(cfg)?;
     eprintln!("training {} for {total} iterations into {}", trainer.learner.cfg.env, run_dir.display());

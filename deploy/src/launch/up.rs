@@ -2,8 +2,8 @@
 //! (an actor that dies is restarted), streams a status line, and stops everything cleanly on
 //! Ctrl-C or when training ends, leaving no shared-memory files behind.
 
-use crate::shm::{self, unique_prefix};
-use crate::supervisor::{
+use crate::launch::shm::{self, unique_prefix};
+use crate::launch::supervisor::{
     role_args, sample_resources, stop_all, Health, Proc, Supervisor, MAX_ACTOR_RESTARTS,
     MAX_LEARNER_RESTARTS, MAX_REPSERVER_RESTARTS, RESOURCE_SAMPLE_PERIOD,
 };
@@ -163,7 +163,7 @@ impl Status {
             return "no process reports a wait".into();
         }
         let parts: Vec<String> =
-            self.waits.iter().map(|(p, r)| format!("{p} {}", crate::monitor::wait_text(r))).collect();
+            self.waits.iter().map(|(p, r)| format!("{p} {}", crate::launch::monitor::wait_text(r))).collect();
         parts.join("; ")
     }
 

@@ -7,7 +7,7 @@
 //!   classical MDS ([`mds`]) and the secondary/important spread ratio of each;
 //!   `plots/perturbation_mds.png`, `plots/figure5.json`.
 //!
-//! Both are drawn by [`crate::draw::scatter_panels`], one titled panel per representation.
+//! Both are drawn by [`crate::analysis::draw::scatter_panels`], one titled panel per representation.
 
 use anyhow::{bail, Context, Result};
 use arcrl_repserver::dataset::{Dataset, Split};

@@ -1,8 +1,8 @@
 //! `arcrl plot <run-dir>…`: learning-curve PNGs from `metrics.jsonl` into each run's `plots/`:
 //! return, success (train, evaluation and evaluation on blocked pairs), KL, entropy, policy lag (min/mean/max) and φ's
-//! validation and training loss and its held-out fit, each drawn by [`crate::draw::line_chart`].
+//! validation and training loss and its held-out fit, each drawn by [`crate::analysis::draw::line_chart`].
 
-use crate::draw::{line_chart, Curve, LineChart, BLUE, GREEN, ORANGE};
+use crate::analysis::draw::{line_chart, Curve, LineChart, BLUE, GREEN, ORANGE};
 use anyhow::{bail, Context, Result};
 use arcrl_shared::metrics::{read_records, Record};
 use arcrl_shared::run_dir::RunDir;

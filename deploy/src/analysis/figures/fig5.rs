@@ -15,7 +15,7 @@
 
 use super::mds::classical_mds;
 use super::{plot_states, write_summary, FiguresArgs, Subjects};
-use crate::draw::{scatter_panels, LegendEntry, Mark, Rgb, ScatterPanel, BLACK_RGB, BLUE, ORANGE};
+use crate::analysis::draw::{scatter_panels, LegendEntry, Mark, Rgb, ScatterPanel, BLACK_RGB, BLUE, ORANGE};
 use anyhow::Result;
 use arcrl_shared::config::TrainConfig;
 use arcrl_shared::env::ant::joint_limits;

@@ -270,7 +270,7 @@ pub fn run(args: MonitorArgs) -> Result<()> {
     let finished = pending.iter().any(|r| r.is("up", "exit"));
     // Live only while the run's processes exist: attaching to a finished run's prefix would
     // create iceoryx2 files for nothing.
-    let live = !finished && !prefix.is_empty() && !crate::shm::leftover_files(&prefix).is_empty();
+    let live = !finished && !prefix.is_empty() && !crate::launch::shm::leftover_files(&prefix).is_empty();
     let feed = if live {
         let t = Transport::new(&prefix, "monitor", Limits { actors })?;
         Some(LiveFeed { subscriber: t.metrics_subscriber()?, _transport: t })

@@ -23,7 +23,9 @@
 
 use super::mds::Projection;
 use super::{plot_states, write_summary, Encoder, FiguresArgs, Subjects};
-use crate::draw::{scatter_panels, LegendEntry, Mark, Polyline, Rgb, ScatterPanel, BLACK_RGB, GREY};
+use crate::analysis::draw::{
+    scatter_panels, LegendEntry, Mark, Polyline, Rgb, ScatterPanel, BLACK_RGB, GREY,
+};
 use anyhow::{Context, Result};
 use arcrl_shared::config::TrainConfig;
 use arcrl_shared::env::nav2d::{Layout, Nav2d};
