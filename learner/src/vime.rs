@@ -712,8 +712,8 @@ mod tests {
 
     #[test]
     fn settings_are_checked_by_name() {
-        assert_eq!(VimeConfig::default().problem(), None);
-        let bad = |c: VimeConfig| c.problem().unwrap();
+        assert_eq!(VimeConfig::default().validate(), Ok(()));
+        let bad = |c: VimeConfig| c.validate().unwrap_err();
         assert!(bad(VimeConfig { eta: f32::NAN, ..Default::default() }).contains("vime.eta"));
         assert!(bad(VimeConfig { samples: 0, ..Default::default() }).contains("vime.samples"));
         assert!(bad(VimeConfig { likelihood_std: 0.0, ..Default::default() }).contains("vime.likelihood_std"));

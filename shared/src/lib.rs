@@ -2,6 +2,7 @@
 //! generator, the neural-network core, messages and services, run configuration and presets,
 //! metrics and representation settings.
 
+pub mod check;
 pub mod config;
 pub mod env;
 pub mod exit;

@@ -2,6 +2,7 @@
 //! how the representation server refits and serves it. Consumers rebuild the encoder network from
 //! this config ([`phi_network`]) and take its parameters from the `arcrl/phi/weights` service.
 
+use crate::check::{each, refuse};
 use crate::nn::{Activation, Mlp};
 use serde::{Deserialize, Serialize};
 
@@ -245,62 +246,57 @@ impl ReprConfig {
 
     /// Checks values that parse but cannot work; the error names the key.
     pub fn validate(&self) -> Result<(), String> {
-        let bad = |k: &str, why: &str| Err(format!("`repr.{k}` {why}"));
         if self.latent_dim == 0 {
-            return bad("latent_dim", "must be at least 1");
+            return refuse("repr.latent_dim", "must be at least 1");
         }
         if self.hidden.contains(&0) {
-            return bad("hidden", "layer widths must be ≥ 1");
+            return refuse("repr.hidden", "layer widths must be ≥ 1");
         }
         if !(self.lr.is_finite() && self.lr > 0.0) {
-            return bad("lr", "must be a finite number > 0");
+            return refuse("repr.lr", "must be a finite number > 0");
         }
         if self.dataset_trajectories < 5 {
-            return bad("dataset_trajectories", "must be at least 5");
+            return refuse("repr.dataset_trajectories", "must be at least 5");
         }
         if !(self.holdout > 0.0 && self.holdout < 0.5) {
-            return bad("holdout", "must be in (0, 0.5)");
+            return refuse("repr.holdout", "must be in (0, 0.5)");
         }
         if self.dact_goals < 2 || self.dact_states == 0 {
-            return bad("dact_goals/dact_states", "need at least 2 goals and 1 state");
+            return refuse("repr.dact_goals/dact_states", "need at least 2 goals and 1 state");
         }
         if self.steps_per_refit == 0 || self.pairs_per_step == 0 {
-            return bad("steps_per_refit/pairs_per_step", "must be at least 1");
+            return refuse("repr.steps_per_refit/pairs_per_step", "must be at least 1");
         }
         if self.states_per_step == 1 {
-            return bad("states_per_step", "must be 0 (all) or at least 2: a pair needs two states");
+            return refuse("repr.states_per_step", "must be 0 (all) or at least 2: a pair needs two states");
         }
         if self.refit_max_steps != 0 && self.refit_max_steps < self.steps_per_refit {
-            return bad("refit_max_steps", "must be 0 (off) or at least `repr.steps_per_refit`");
+            return refuse("repr.refit_max_steps", "must be 0 (off) or at least `repr.steps_per_refit`");
         }
         if self.refit_patience == 0 {
-            return bad(
-                "refit_patience",
+            return refuse(
+                "repr.refit_patience",
                 "must be at least 1 (the first chunk without gain stops the refit)",
             );
         }
         if !(0..=19).contains(&self.refit_nice) {
-            return bad("refit_nice", "must be a niceness in 0..=19");
+            return refuse("repr.refit_nice", "must be a niceness in 0..=19");
         }
         if !(self.refit_share > 0.0 && self.refit_share <= 1.0) {
-            return bad("refit_share", "must be a fraction in (0, 1]");
+            return refuse("repr.refit_share", "must be a fraction in (0, 1]");
         }
         if self.refit_every_versions == 0 {
-            return bad("refit_every_versions", "must be at least 1");
+            return refuse("repr.refit_every_versions", "must be at least 1");
         }
         if self.max_request_states == 0 || self.max_request_states > 1 << 24 {
-            return bad("max_request_states", "must be between 1 and 16777216");
+            return refuse("repr.max_request_states", "must be between 1 and 16777216");
         }
-        for (k, v) in [
-            ("vae_beta", self.vae_beta),
-            ("inverse_forward_beta", self.inverse_forward_beta),
-            ("slowness_margin", self.slowness_margin),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return bad(k, "must be a finite number ≥ 0");
-            }
-        }
-        Ok(())
+        let weights = [
+            ("repr.vae_beta", self.vae_beta),
+            ("repr.inverse_forward_beta", self.inverse_forward_beta),
+            ("repr.slowness_margin", self.slowness_margin),
+        ];
+        each(&weights, |v| v.is_finite() && v >= 0.0, "must be a finite number ≥ 0")
     }
 
     /// Every held-out trajectory index: of each `round(1 / holdout)` arrivals, the last.

@@ -1,6 +1,7 @@
 //! Loading a run configuration: presets, `extends`, `--set` overrides and validation.
 
 use super::TrainConfig;
+use crate::check::refuse;
 use crate::env::make_env;
 use serde::Deserialize;
 
@@ -102,70 +103,68 @@ pub fn load(preset_or_path: &str, overrides: &[String]) -> Result<TrainConfig, C
     }
     let cfg: TrainConfig =
         TrainConfig::deserialize(toml::Value::Table(table)).map_err(|e| ConfigError(e.to_string()))?;
-    validate(&cfg)?;
+    validate(&cfg).map_err(ConfigError)?;
     Ok(cfg)
 }
 
 /// Checks values that parse but are impossible.
-fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
-    let bad = |k: &str, why: &str| Err(ConfigError(format!("`{k}` {why}")));
-    let env =
-        make_env(&cfg.env, &cfg.env_config).map_err(|e| ConfigError(format!("`env`/`env_config`: {e}")))?;
-    cfg.repr.validate().map_err(ConfigError)?;
-    cfg.pipeline.listen_address().map_err(ConfigError)?;
+fn validate(cfg: &TrainConfig) -> Result<(), String> {
+    let env = make_env(&cfg.env, &cfg.env_config).map_err(|e| format!("`env`/`env_config`: {e}"))?;
+    cfg.repr.validate()?;
+    cfg.pipeline.listen_address()?;
     let spec = env.spec();
     let needs_goals = cfg.repr.enabled || cfg.shaping.alpha != 0.0;
     if needs_goals && cfg.repr.method == crate::repr::Method::Arc && spec.goal_dim != spec.state_dim {
-        return bad(
+        return refuse(
             "repr.method",
-            &format!(
+            format!(
                 "`arc` needs goals in state space; {} has state {} and goal {}",
                 spec.name, spec.state_dim, spec.goal_dim
             ),
         );
     }
     if !(cfg.shaping.alpha.is_finite() && cfg.shaping.alpha >= 0.0) {
-        return bad("shaping.alpha", "must be a finite number ≥ 0");
+        return refuse("shaping.alpha", "must be a finite number ≥ 0");
     }
     let shaping_with_phi = cfg.shaping.alpha > 0.0 && cfg.shaping.with == super::ShapingWith::Phi;
     if shaping_with_phi && !cfg.repr.enabled {
-        return bad("shaping.alpha", "> 0 needs the representation server (`repr.enabled = true`)");
+        return refuse("shaping.alpha", "> 0 needs the representation server (`repr.enabled = true`)");
     }
     if cfg.shaping.alpha > 0.0 && cfg.shaping.with == super::ShapingWith::Com && env.com_dims().is_none() {
-        return bad("shaping.with", &format!("`com`: {} has no centre-of-mass position", spec.name));
+        return refuse("shaping.with", format!("`com`: {} has no centre-of-mass position", spec.name));
     }
     if cfg.downstream.follow && !cfg.downstream.is_downstream() {
-        return bad(
+        return refuse(
             "downstream.follow",
             "needs a live source to follow (`downstream.phi_from`, `--phi-from`)",
         );
     }
     if cfg.repr.serve_only && !cfg.downstream.is_downstream() {
-        return bad(
+        return refuse(
             "repr.serve_only",
             "is for downstream runs (`downstream.phi_from`), which bring a φ to serve",
         );
     }
     if cfg.shaping.alpha > 0.0 && spec.goal_dim != spec.state_dim {
-        return bad("shaping.alpha", "> 0 needs goals in state space (φ(g) is evaluated on the goal)");
+        return refuse("shaping.alpha", "> 0 needs goals in state space (φ(g) is evaluated on the goal)");
     }
     let evaluates_a_source_gcp = cfg.downstream.is_downstream() && cfg.downstream.init_policy;
     if cfg.iterations == 0 && !evaluates_a_source_gcp {
-        return bad(
+        return refuse(
             "iterations",
             "must be at least 1 (0 is for evaluating a source GCP as it is: a downstream run with \
              `downstream.init_policy = true`)",
         );
     }
     if cfg.policy_input == super::PolicyInput::Phi && !cfg.repr.enabled {
-        return bad(
+        return refuse(
             "policy_input",
             "`phi` needs the representation server (`repr.enabled = true`, and for a frozen φ a \
              downstream run: `--phi-from <source>`)",
         );
     }
     if cfg.policy_input != super::PolicyInput::StateGoal && evaluates_a_source_gcp {
-        return bad(
+        return refuse(
             "downstream.init_policy",
             "the source GCP sees concat(s, g): a policy with `policy_input` other than \
              `state_goal` starts fresh (`downstream.init_policy = false`)",
@@ -176,78 +175,72 @@ fn validate(cfg: &TrainConfig) -> Result<(), ConfigError> {
     validate_vime(cfg)?;
     validate_ppoc(cfg)?;
     if cfg.trajectories_per_iteration == 0 {
-        return bad("trajectories_per_iteration", "must be at least 1");
+        return refuse("trajectories_per_iteration", "must be at least 1");
     }
     if !(cfg.gamma > 0.0 && cfg.gamma <= 1.0) {
-        return bad("gamma", "must be in (0, 1]");
+        return refuse("gamma", "must be in (0, 1]");
     }
     if !(0.0..=1.0).contains(&cfg.lambda) {
-        return bad("lambda", "must be in [0, 1]");
+        return refuse("lambda", "must be in [0, 1]");
     }
     if !(cfg.trpo.max_kl.is_finite() && cfg.trpo.max_kl > 0.0) {
-        return bad("trpo.max_kl", "must be a finite number > 0");
+        return refuse("trpo.max_kl", "must be a finite number > 0");
     }
     if !(cfg.trpo.entropy_coef.is_finite() && cfg.trpo.entropy_coef >= 0.0) {
-        return bad("trpo.entropy_coef", "must be a finite number ≥ 0");
+        return refuse("trpo.entropy_coef", "must be a finite number ≥ 0");
     }
     if cfg.trpo.min_log_std.is_some_and(|m| m.is_nan() || m == f32::INFINITY) {
-        return bad("trpo.min_log_std", "must be a number, or -inf for no floor");
+        return refuse("trpo.min_log_std", "must be a number, or -inf for no floor");
     }
     if cfg.policy_hidden.contains(&0) || cfg.value.hidden.contains(&0) {
-        return bad("policy_hidden/value.hidden", "layer widths must be ≥ 1");
+        return refuse("policy_hidden/value.hidden", "layer widths must be ≥ 1");
     }
     if cfg.value.minibatch == 0 {
-        return bad("value.minibatch", "must be at least 1");
+        return refuse("value.minibatch", "must be at least 1");
     }
     if cfg.pipeline.actors == 0 || cfg.pipeline.actors > 64 {
-        return bad("pipeline.actors", "must be between 1 and 64");
+        return refuse("pipeline.actors", "must be between 1 and 64");
     }
     if cfg.pipeline.batches_per_version == 0 {
-        return bad("pipeline.batches_per_version", "must be at least 1");
+        return refuse("pipeline.batches_per_version", "must be at least 1");
     }
     if !cfg.pipeline.prefix.is_empty() {
-        crate::ipc::check_prefix(&cfg.pipeline.prefix)
-            .map_err(|e| ConfigError(format!("`pipeline.prefix`: {e}")))?;
+        crate::ipc::check_prefix(&cfg.pipeline.prefix).map_err(|e| format!("`pipeline.prefix`: {e}"))?;
     }
     if cfg.trpo.max_importance_weight.is_nan() || cfg.trpo.max_importance_weight < 1.0 {
-        return bad("trpo.max_importance_weight", "must be ≥ 1");
+        return refuse("trpo.max_importance_weight", "must be ≥ 1");
     }
     Ok(())
 }
 
 /// VIME: settings that can run, on a TRPO learner (MPC has no rewards to add a bonus to).
-fn validate_vime(cfg: &TrainConfig) -> Result<(), ConfigError> {
-    if let Some(problem) = cfg.vime.problem() {
-        return Err(ConfigError(problem));
-    }
+fn validate_vime(cfg: &TrainConfig) -> Result<(), String> {
+    cfg.vime.validate()?;
     if cfg.vime.enabled && cfg.mpc.enabled {
-        return Err(ConfigError(
-            "`vime.enabled` adds a bonus to TRPO's rewards; a model-based MPC run (`mpc.enabled`) has none"
-                .into(),
-        ));
+        return refuse(
+            "vime.enabled",
+            "adds a bonus to TRPO's rewards; a model-based MPC run (`mpc.enabled`) has none",
+        );
     }
     Ok(())
 }
 
 /// Model-based MPC: settings that can run, the one task whose reward the planner knows, and none
 /// of the processes a TRPO run would start.
-fn validate_mpc(cfg: &TrainConfig) -> Result<(), ConfigError> {
+fn validate_mpc(cfg: &TrainConfig) -> Result<(), String> {
     let m = &cfg.mpc;
-    if let Some(problem) = m.problem() {
-        return Err(ConfigError(problem));
-    }
+    m.validate()?;
     if !m.enabled {
         return Ok(());
     }
-    let bad = |k: &str, why: &str| Err(ConfigError(format!("`{k}` {why}")));
     if cfg.env_config.task != Some(crate::env::Task::ReachAvoid) {
-        return bad(
+        return refuse(
             "mpc.enabled",
             "plans with the known reward of reach-while-avoid: set `env_config.task = \"reach-avoid\"`",
         );
     }
     if cfg.repr.enabled || cfg.hrl.scheme != crate::env::commanded::Scheme::Flat {
-        return bad(
+        return refuse(
             "mpc.enabled",
             "runs in one process with no representation server and no hierarchy: set \
              `repr.enabled = false` and leave `hrl.scheme` flat",
@@ -258,49 +251,48 @@ fn validate_mpc(cfg: &TrainConfig) -> Result<(), ConfigError> {
 
 /// Option-critic (PPOC): settings that can run, on the task's own actions (the flat scheme), in
 /// one process with no representation server and no other method's machinery beside it.
-fn validate_ppoc(cfg: &TrainConfig) -> Result<(), ConfigError> {
-    if let Some(problem) = cfg.ppoc.problem() {
-        return Err(ConfigError(problem));
-    }
+fn validate_ppoc(cfg: &TrainConfig) -> Result<(), String> {
+    cfg.ppoc.validate()?;
     if !cfg.ppoc.enabled {
         return Ok(());
     }
-    let bad = |k: &str, why: &str| Err(ConfigError(format!("`{k}` {why}")));
     if cfg.hrl.scheme != crate::env::commanded::Scheme::Flat {
-        return bad(
+        return refuse(
             "ppoc.enabled",
             "learns its own options on the task's actions: set `hrl.scheme = \"flat\"`",
         );
     }
     if cfg.repr.enabled {
-        return bad(
+        return refuse(
             "ppoc.enabled",
             "runs in one process with no representation server: set `repr.enabled = false`",
         );
     }
     if cfg.mpc.enabled || cfg.vime.enabled {
-        return bad("ppoc.enabled", "is a method of its own: leave `mpc.enabled` and `vime.enabled` false");
+        return refuse(
+            "ppoc.enabled",
+            "is a method of its own: leave `mpc.enabled` and `vime.enabled` false",
+        );
     }
     Ok(())
 }
 
 /// The hierarchical settings: a sequence task, a source to command through, whole meta-steps.
-fn validate_hrl(cfg: &TrainConfig, spec: &crate::env::EnvSpec) -> Result<(), ConfigError> {
+fn validate_hrl(cfg: &TrainConfig, spec: &crate::env::EnvSpec) -> Result<(), String> {
     use crate::env::Task;
-    let bad = |k: &str, why: String| Err(ConfigError(format!("`{k}` {why}")));
     let h = &cfg.hrl;
     if h.clusters == 0 {
-        return bad("hrl.clusters", "must be at least 1 (the paper sweeps 4–8)".into());
+        return refuse("hrl.clusters", "must be at least 1 (the paper sweeps 4–8)");
     }
     if h.meta_step == 0 {
-        return bad("hrl.meta_step", "must be at least 1 step".into());
+        return refuse("hrl.meta_step", "must be at least 1 step");
     }
     let scheme = h.scheme;
     if scheme == crate::env::commanded::Scheme::Flat {
         return Ok(());
     }
     if !matches!(cfg.env_config.task, Some(Task::Waypoints | Task::RoomSequence)) {
-        return bad(
+        return refuse(
             "hrl.scheme",
             format!(
                 "`{}` commands a GCP on a `waypoints` or `room-sequence` task (`env_config.task`)",
@@ -309,17 +301,17 @@ fn validate_hrl(cfg: &TrainConfig, spec: &crate::env::EnvSpec) -> Result<(), Con
         );
     }
     if !cfg.downstream.is_downstream() {
-        return bad("hrl.scheme", "needs a source GCP to command (`--phi-from <source>`)".into());
+        return refuse("hrl.scheme", "needs a source GCP to command (`--phi-from <source>`)");
     }
     if cfg.downstream.init_policy {
-        return bad(
+        return refuse(
             "downstream.init_policy",
-            "a high-level policy starts fresh: the source's GCP is the frozen low level".into(),
+            "a high-level policy starts fresh: the source's GCP is the frozen low level",
         );
     }
     // Before `arcrl up` writes the commander, the horizon is still in low-level steps.
     if cfg.env_config.commander.is_none() && !spec.horizon.is_multiple_of(h.meta_step) {
-        return bad(
+        return refuse(
             "hrl.meta_step",
             format!("{} does not divide the task's horizon of {} steps", h.meta_step, spec.horizon),
         );

@@ -3,12 +3,8 @@
 //! (`[ppoc]`). The methods themselves run
 //! in `arcrl-deploy` (`methods::mpc`, `methods::ppoc`) and `arcrl-learner` (`vime`).
 
+use crate::check::{at_least_one, each, refuse};
 use serde::{Deserialize, Serialize};
-
-/// The first of `keys` whose value is 0, as the error a config check gives.
-fn first_zero(keys: &[(&str, usize)]) -> Option<String> {
-    keys.iter().find(|(_, v)| *v == 0).map(|(key, _)| format!("`{key}` must be at least 1"))
-}
 
 /// VIME's exploration bonus (`[vime]`), added to the rewards TRPO learns from (after any shaping).
 /// Defaults are VIME's (`run_trpo_expl.py` and `batch_polopt_expl.py` of its code) except where
@@ -69,19 +65,16 @@ impl Default for VimeConfig {
 }
 
 impl VimeConfig {
-    /// Why these settings cannot run, naming the key; None when they can.
-    pub fn problem(&self) -> Option<String> {
-        let counts = [
+    /// Checks values that parse but cannot run; the error names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        at_least_one(&[
             ("vime.samples", self.samples),
             ("vime.pool_size", self.pool_size),
             ("vime.batch", self.batch),
             ("vime.median_window", self.median_window),
-        ];
-        if let Some(problem) = first_zero(&counts) {
-            return Some(problem);
-        }
+        ])?;
         if self.hidden.contains(&0) {
-            return Some("`vime.hidden` widths must be at least 1".into());
+            return refuse("vime.hidden", "widths must be at least 1");
         }
         let finite_positive = [
             ("vime.prior_std", self.prior_std),
@@ -90,13 +83,11 @@ impl VimeConfig {
             ("vime.lr", self.lr),
             ("vime.kl_batches", self.kl_batches),
         ];
-        if let Some((key, _)) = finite_positive.iter().find(|(_, v)| !(v.is_finite() && *v > 0.0)) {
-            return Some(format!("`{key}` must be a finite number > 0"));
-        }
+        each(&finite_positive, |v| v.is_finite() && v > 0.0, "must be a finite number > 0")?;
         if !(self.eta.is_finite() && self.eta >= 0.0) {
-            return Some("`vime.eta` must be a finite number ≥ 0".into());
+            return refuse("vime.eta", "must be a finite number ≥ 0");
         }
-        None
+        Ok(())
     }
 }
 
@@ -146,25 +137,22 @@ impl Default for MpcConfig {
 }
 
 impl MpcConfig {
-    /// Why these settings cannot run, naming the key; None when they can.
-    pub fn problem(&self) -> Option<String> {
-        let counts = [
+    /// Checks values that parse but cannot run; the error names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        at_least_one(&[
             ("mpc.candidates", self.candidates),
             ("mpc.horizon", self.horizon),
             ("mpc.batch", self.batch),
             ("mpc.epochs", self.epochs),
             ("mpc.episodes_per_round", self.episodes_per_round),
-        ];
-        if let Some(problem) = first_zero(&counts) {
-            return Some(problem);
-        }
+        ])?;
         if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return Some("`mpc.hidden` must list one or more non-zero widths".into());
+            return refuse("mpc.hidden", "must list one or more non-zero widths");
         }
         if !(self.lr.is_finite() && self.lr > 0.0) {
-            return Some("`mpc.lr` must be a finite number > 0".into());
+            return refuse("mpc.lr", "must be a finite number > 0");
         }
-        None
+        Ok(())
     }
 }
 
@@ -239,47 +227,40 @@ impl Default for PpocConfig {
 }
 
 impl PpocConfig {
-    /// Why these settings cannot run, naming the key; None when they can.
-    pub fn problem(&self) -> Option<String> {
-        let counts = [
+    /// Checks values that parse but cannot run; the error names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        at_least_one(&[
             ("ppoc.options", self.options),
             ("ppoc.epochs", self.epochs),
             ("ppoc.minibatches", self.minibatches),
-        ];
-        if let Some(problem) = first_zero(&counts) {
-            return Some(problem);
-        }
+        ])?;
         if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return Some("`ppoc.hidden` must list one or more non-zero widths".into());
+            return refuse("ppoc.hidden", "must list one or more non-zero widths");
         }
         // A zero rate is allowed: it is how a test shows that learning, not luck, solves a task.
         let rates = [("ppoc.lr", self.lr), ("ppoc.termination_lr", self.termination_lr)];
-        if let Some((key, _)) = rates.iter().find(|(_, v)| !(v.is_finite() && *v >= 0.0)) {
-            return Some(format!("`{key}` must be a finite number ≥ 0"));
-        }
+        each(&rates, |v| v.is_finite() && v >= 0.0, "must be a finite number ≥ 0")?;
         if !(self.clip.is_finite() && self.clip > 0.0 && self.clip < 1.0) {
-            return Some("`ppoc.clip` must be in (0, 1)".into());
+            return refuse("ppoc.clip", "must be in (0, 1)");
         }
         if !(self.gamma > 0.0 && self.gamma <= 1.0) {
-            return Some("`ppoc.gamma` must be in (0, 1]".into());
+            return refuse("ppoc.gamma", "must be in (0, 1]");
         }
         if !(0.0..=1.0).contains(&self.lambda) {
-            return Some("`ppoc.lambda` must be in [0, 1]".into());
+            return refuse("ppoc.lambda", "must be in [0, 1]");
         }
         let finite = [
             ("ppoc.deliberation_cost", self.deliberation_cost),
             ("ppoc.option_entropy_coef", self.option_entropy_coef),
             ("ppoc.init_log_std", self.init_log_std),
         ];
-        if let Some((key, _)) = finite.iter().find(|(_, v)| !v.is_finite()) {
-            return Some(format!("`{key}` must be a finite number"));
-        }
+        each(&finite, f32::is_finite, "must be a finite number")?;
         if self.option_entropy_coef < 0.0 {
-            return Some("`ppoc.option_entropy_coef` must be ≥ 0".into());
+            return refuse("ppoc.option_entropy_coef", "must be ≥ 0");
         }
         if self.max_grad_norm.is_nan() || self.max_grad_norm <= 0.0 {
-            return Some("`ppoc.max_grad_norm` must be > 0 (inf for no clip)".into());
+            return refuse("ppoc.max_grad_norm", "must be > 0 (inf for no clip)");
         }
-        None
+        Ok(())
     }
 }

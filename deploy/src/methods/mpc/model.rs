@@ -389,9 +389,9 @@ mod tests {
     #[test]
     fn settings_that_cannot_run_are_named() {
         let bad = MpcConfig { horizon: 0, ..MpcConfig::default() };
-        assert!(bad.problem().unwrap().contains("`mpc.horizon`"));
+        assert!(bad.validate().unwrap_err().contains("`mpc.horizon`"));
         let bad = MpcConfig { lr: f32::NAN, ..MpcConfig::default() };
-        assert!(bad.problem().unwrap().contains("`mpc.lr`"));
-        assert!(MpcConfig::default().problem().is_none());
+        assert!(bad.validate().unwrap_err().contains("`mpc.lr`"));
+        assert!(MpcConfig::default().validate().is_ok());
     }
 }

@@ -900,7 +900,7 @@ mod tests {
 
     #[test]
     fn settings_that_cannot_run_are_named() {
-        assert!(PpocConfig::default().problem().is_none());
+        assert!(PpocConfig::default().validate().is_ok());
         for (bad, key) in [
             (PpocConfig { options: 0, ..PpocConfig::default() }, "`ppoc.options`"),
             (PpocConfig { minibatches: 0, ..PpocConfig::default() }, "`ppoc.minibatches`"),
@@ -911,7 +911,7 @@ mod tests {
             (PpocConfig { lambda: 1.5, ..PpocConfig::default() }, "`ppoc.lambda`"),
             (PpocConfig { max_grad_norm: 0.0, ..PpocConfig::default() }, "`ppoc.max_grad_norm`"),
         ] {
-            let p = bad.problem().expect("refused");
+            let p = bad.validate().expect_err("refused");
             assert!(p.contains(key), "{p}");
         }
     }
