@@ -480,10 +480,7 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
     all.extend(repserver.as_mut());
     all.extend(bridge.as_mut());
     stop_all(&mut all)?;
-    let how = match &outcome {
-        Ok(()) => "finished".to_string(),
-        Err(e) => e.to_string(),
-    };
+    let (outcome, how) = stopped_at(outcome, &dir);
     sup.log.write("exit", sup.restarts as u64, fields(json!({"outcome": how})))?;
     let restarts = sup.restarts;
     drop(sup); // its metrics publisher goes before the node
@@ -495,8 +492,18 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
     if !quiet {
         eprintln!("{}", status.line(cfg.iterations, 0, actors, restarts, start.elapsed().as_secs_f64()));
     }
-    // Where an interrupted run stopped: the newest iteration its checkpoint and metrics both hold.
-    let last = arcrl_learner::pipeline::last_logged_iteration(&dir);
+    if !quiet && outcome.is_ok() {
+        eprintln!("arcrl up: done, {}", run_dir.display());
+    }
+    outcome
+}
+
+/// The run's outcome once every process has stopped, with the iteration an interruption or a
+/// refused checkpoint stopped it at: the newest one its checkpoint and metrics both hold, i.e. the
+/// learner's (a resumed run's count goes on from where it was resumed), and the `exit` record's
+/// text for it.
+fn stopped_at(outcome: Result<()>, run: &RunDir) -> (Result<()>, String) {
+    let last = arcrl_learner::pipeline::last_logged_iteration(run);
     let outcome = outcome.map_err(|e| match e.downcast::<Interrupted>() {
         Ok(i) => Interrupted { iteration: last, ..i }.into(),
         Err(e) => match e.downcast::<CannotCheckpoint>() {
@@ -504,10 +511,11 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
             Err(e) => e,
         },
     });
-    if !quiet && outcome.is_ok() {
-        eprintln!("arcrl up: done, {}", run_dir.display());
-    }
-    outcome
+    let how = match &outcome {
+        Ok(()) => "finished".to_string(),
+        Err(e) => e.to_string(),
+    };
+    (outcome, how)
 }
 
 /// `arcrl up` stopped by SIGINT or SIGTERM: every process was stopped cleanly and the run can
@@ -635,5 +643,23 @@ mod tests {
         assert!(e.contains("already completed 3 of its 3"), "{e}");
         // More iterations asked for: resumable again.
         check_resumable(&run, 5).unwrap();
+    }
+
+    #[test]
+    fn an_interrupted_resumed_run_reports_the_learners_iteration() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = RunDir::new(dir.path());
+        // A run resumed at 380 that logged two more iterations before the interruption.
+        let mut metrics = MetricsWriter::open(run.root(), "learner").unwrap();
+        for it in 1..=382 {
+            metrics.write("iteration", it, serde_json::Map::new()).unwrap();
+        }
+        let stop = Interrupted { run_dir: dir.path().into(), iteration: 0, total: 2000 };
+        let (outcome, how) = stopped_at(Err(stop.into()), &run);
+        assert!(how.starts_with("interrupted after iteration 382 of 2000"), "{how}");
+        assert_eq!(outcome.unwrap_err().to_string(), how);
+        let (outcome, how) = stopped_at(Ok(()), &run);
+        assert!(outcome.is_ok());
+        assert_eq!(how, "finished");
     }
 }
