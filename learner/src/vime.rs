@@ -22,6 +22,7 @@
 //! is the standard local reparameterisation and lowers the gradient's variance).
 
 pub use arcrl_shared::config::VimeConfig;
+use arcrl_shared::nn::moments::column_moments;
 use arcrl_shared::nn::Adam;
 use arcrl_shared::rng::Rng;
 use arcrl_shared::rollout::RolloutView;
@@ -271,24 +272,12 @@ struct Standardise {
     a_std: Vec<f32>,
 }
 
+/// Per-column mean and standard deviation of `rows`.
 fn moments(rows: &[f32], width: usize) -> (Vec<f32>, Vec<f32>) {
-    let n = (rows.len() / width.max(1)).max(1) as f64;
-    let mut mean = vec![0.0f64; width];
-    let mut sq = vec![0.0f64; width];
-    for row in rows.chunks_exact(width) {
-        for (j, &x) in row.iter().enumerate() {
-            mean[j] += x as f64;
-            sq[j] += (x as f64) * (x as f64);
-        }
-    }
-    let m: Vec<f32> = mean.iter().map(|s| (s / n) as f32).collect();
+    let (mean, var) = column_moments(rows, width);
     // VIME adds 1e-8 to the deviation; a constant dimension (a one-hot entry) stays finite.
-    let sd = sq
-        .iter()
-        .zip(&mean)
-        .map(|(q, s)| ((q / n - (s / n).powi(2)).max(0.0).sqrt() + 1e-8) as f32)
-        .collect();
-    (m, sd)
+    let sd = var.iter().map(|v| (v.sqrt() + 1e-8) as f32).collect();
+    (mean.into_iter().map(|m| m as f32).collect(), sd)
 }
 
 /// The FIFO replay pool of transitions (s, a, s').

@@ -287,6 +287,54 @@ pub(crate) fn equal_aspect_chart<'a, 'b>(
     Ok(frame.on(area).build_cartesian_2d(xs, ys)?)
 }
 
+/// How a chart's grid, ticks and axis names look.
+pub(crate) struct Mesh<'a> {
+    /// Name of the horizontal axis.
+    pub x_label: &'a str,
+    /// Name of the vertical axis.
+    pub y_label: &'a str,
+    /// About how many ticks each axis has.
+    pub ticks: usize,
+    /// Text size of the tick labels and of the axis names (px).
+    pub font: (u32, u32),
+    /// Grey level of the grid's lines at the ticks and, if drawn, of the light lines between.
+    pub grey: (u8, Option<u8>),
+}
+
+impl Mesh<'_> {
+    /// The mesh of this module's charts, with `x_label` and `y_label`.
+    fn of<'a>(x_label: &'a str, y_label: &'a str) -> Mesh<'a> {
+        Mesh { x_label, y_label, ticks: 6, font: (TICK_SIZE, AXIS_SIZE), grey: (225, None) }
+    }
+
+    /// Draws the grid, ticks and axis names of `chart`, the tick labels by `x_tick` and `y_tick`.
+    pub(crate) fn draw(
+        &self,
+        chart: &mut ChartContext<'_, BitMapBackend<'_>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+        x_tick: &dyn Fn(&f64) -> String,
+        y_tick: &dyn Fn(&f64) -> String,
+    ) -> Result<()> {
+        let grey = |g: u8| RGBColor(g, g, g);
+        let mut mesh = chart.configure_mesh();
+        mesh.x_desc(self.x_label)
+            .y_desc(self.y_label)
+            .x_label_formatter(x_tick)
+            .y_label_formatter(y_tick)
+            .x_labels(self.ticks)
+            .y_labels(self.ticks)
+            .max_light_lines(1)
+            .bold_line_style(grey(self.grey.0));
+        if let Some(light) = self.grey.1 {
+            mesh.light_line_style(grey(light));
+        }
+        mesh.axis_style(grey(60))
+            .label_style(text(self.font.0).color(&grey(70)))
+            .axis_desc_style(text(self.font.1))
+            .draw()?;
+        Ok(())
+    }
+}
+
 /// Draws the grid, ticks and axis names of `chart`.
 fn draw_axes<'a, 'b>(
     chart: &mut ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
@@ -294,21 +342,7 @@ fn draw_axes<'a, 'b>(
     y_label: &str,
 ) -> Result<()> {
     let (x_tick, y_tick) = (tick_format(&chart.x_range()), tick_format(&chart.y_range()));
-    chart
-        .configure_mesh()
-        .x_desc(x_label)
-        .y_desc(y_label)
-        .x_label_formatter(&x_tick)
-        .y_label_formatter(&y_tick)
-        .x_labels(6)
-        .y_labels(6)
-        .max_light_lines(1)
-        .bold_line_style(RGBColor(225, 225, 225))
-        .axis_style(RGBColor(60, 60, 60))
-        .label_style(text(TICK_SIZE).color(&RGBColor(70, 70, 70)))
-        .axis_desc_style(text(AXIS_SIZE))
-        .draw()?;
-    Ok(())
+    Mesh::of(x_label, y_label).draw(chart, &x_tick, &y_tick)
 }
 
 /// A white PNG canvas of `size` at `path` (the whole picture, to `present` when done) and the
@@ -326,29 +360,35 @@ pub(crate) fn titled_canvas<'a>(
     Ok((root, body))
 }
 
-/// One learning curve: a name (for the legend), a colour and its (x, y) points.
+/// One line of a chart: a name (for the legend), a colour and its points.
 #[derive(Debug, Clone)]
-pub struct Curve {
+pub struct Series<P> {
     /// Legend name.
     pub name: String,
-    /// Line colour.
+    /// Line colour (of a [`Band`], the shading is a light tint of it).
     pub colour: Rgb,
     /// Points in drawing order.
-    pub points: Vec<(f64, f64)>,
+    pub points: Vec<P>,
 }
 
-/// A line chart: titled, axes named, one legend entry per curve.
+/// One learning curve: its (x, y) points.
+pub type Curve = Series<(f64, f64)>;
+
+/// A chart of lines: titled, axes named, one legend entry per line that has points.
 #[derive(Debug, Clone)]
-pub struct LineChart<'a> {
-    /// Title above the chart.
+pub struct Chart<'a, L> {
+    /// Title above the chart (of a [`BandChart`], say what the band is, e.g. "± 1 sd over 3 seeds").
     pub title: &'a str,
     /// Name of the horizontal axis.
     pub x_label: &'a str,
     /// Name of the vertical axis (with its unit).
     pub y_label: &'a str,
-    /// The curves; empty ones are left out of the legend.
-    pub curves: &'a [Curve],
+    /// The lines; empty ones are left out of the legend.
+    pub lines: &'a [L],
 }
+
+/// A line chart of [`Curve`]s.
+pub type LineChart<'a> = Chart<'a, Curve>;
 
 /// Size of a line chart (px).
 const LINE_CHART: (u32, u32) = (800, 480);
@@ -356,7 +396,7 @@ const LINE_CHART: (u32, u32) = (800, 480);
 /// Draws `chart` to the PNG `path`.
 pub fn line_chart(path: &Path, chart: &LineChart) -> Result<()> {
     let (root, body) = titled_canvas(path, LINE_CHART, chart.title, TITLE_SIZE)?;
-    let curves: Vec<&Curve> = chart.curves.iter().filter(|c| !c.points.is_empty()).collect();
+    let curves: Vec<&Curve> = chart.lines.iter().filter(|c| !c.points.is_empty()).collect();
     let entries: Vec<LegendEntry> =
         curves.iter().map(|c| LegendEntry::new(&c.name, c.colour, Mark::Line)).collect();
     let (legend, plot) = body.split_vertically(legend_height(&body, &entries)?);
@@ -407,28 +447,10 @@ pub struct BandPoint {
 
 /// A curve with a shaded band around it: a mean over seeds and its spread, so that a reader sees
 /// whether two methods differ by more than their seeds do.
-#[derive(Debug, Clone)]
-pub struct Band {
-    /// Legend name.
-    pub name: String,
-    /// Line colour; the shading is a light tint of it.
-    pub colour: Rgb,
-    /// Points in drawing order.
-    pub points: Vec<BandPoint>,
-}
+pub type Band = Series<BandPoint>;
 
-/// A line chart of [`Band`]s: titled, axes named, one legend entry per band.
-#[derive(Debug, Clone)]
-pub struct BandChart<'a> {
-    /// Title above the chart (say what the band is, e.g. "± 1 sd over 3 seeds").
-    pub title: &'a str,
-    /// Name of the horizontal axis.
-    pub x_label: &'a str,
-    /// Name of the vertical axis (with its unit).
-    pub y_label: &'a str,
-    /// The bands; empty ones are left out of the legend.
-    pub bands: &'a [Band],
-}
+/// A line chart of [`Band`]s.
+pub type BandChart<'a> = Chart<'a, Band>;
 
 /// Draws `chart` to the PNG `path`: every band's shading first, then every line over them, so
 /// no shading hides another method's line. A band of one point is drawn as a dot with an error bar.
@@ -436,7 +458,7 @@ pub fn band_chart(path: &Path, chart: &BandChart) -> Result<()> {
     let (root, body) = titled_canvas(path, LINE_CHART, chart.title, TITLE_SIZE)?;
     let finite = |p: &&BandPoint| [p.x, p.y, p.low, p.high].iter().all(|v| v.is_finite());
     let bands: Vec<(&Band, Vec<BandPoint>)> = chart
-        .bands
+        .lines
         .iter()
         .map(|b| (b, b.points.iter().filter(finite).copied().collect::<Vec<_>>()))
         .filter(|(_, p)| !p.is_empty())
@@ -567,7 +589,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let curve = Curve { name: "φ loss".into(), colour: BLUE, points: vec![(0.0, 1.0), (1.0, 0.5)] };
         let path = dir.path().join("c.png");
-        line_chart(&path, &LineChart { title: "t", x_label: "x", y_label: "y", curves: &[curve] }).unwrap();
+        line_chart(&path, &LineChart { title: "t", x_label: "x", y_label: "y", lines: &[curve] }).unwrap();
         let panel = ScatterPanel {
             title: "ARC".into(),
             points: vec![(0.0, 0.0), (1.0, 2.0)],
@@ -593,7 +615,7 @@ mod tests {
         ];
         let path = dir.path().join("b.png");
         let chart =
-            BandChart { title: "success, mean ± 1 sd", x_label: "iteration", y_label: "s", bands: &bands };
+            BandChart { title: "success, mean ± 1 sd", x_label: "iteration", y_label: "s", lines: &bands };
         band_chart(&path, &chart).unwrap();
         assert!(std::fs::metadata(&path).unwrap().len() > 1000);
     }

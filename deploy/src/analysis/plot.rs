@@ -125,7 +125,7 @@ pub fn plot_run(dir: &Path) -> Result<Vec<String>> {
     std::fs::create_dir_all(run.plots())?;
     let mut written = vec![];
     for f in figures.iter().filter(|f| f.curves.iter().any(|c| !c.points.is_empty())) {
-        let chart = LineChart { title: f.title, x_label: f.x_label, y_label: f.y_label, curves: &f.curves };
+        let chart = LineChart { title: f.title, x_label: f.x_label, y_label: f.y_label, lines: &f.curves };
         line_chart(&run.plot(f.file), &chart).with_context(|| format!("drawing {}", f.file))?;
         written.push(f.file.to_string());
     }

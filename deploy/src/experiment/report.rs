@@ -173,13 +173,9 @@ pub struct RunSummary {
     pub final_extras: BTreeMap<String, Option<f64>>,
 }
 
-/// One sweep value of a method (the only "value" of a method without a sweep).
+/// The scores of one sweep value over its seeds (of a method: at its best value).
 #[derive(Debug, Clone, Serialize)]
-pub struct ValueSummary {
-    /// The value as written in the experiment file (None for a method without a sweep).
-    pub value: Option<serde_json::Value>,
-    /// The value for people (`alpha = 4`; `–` without a sweep).
-    pub label: String,
+pub struct Scores {
     /// Seeds in the grid.
     pub seeds_expected: usize,
     /// Seeds with at least one value of the metric.
@@ -192,6 +188,18 @@ pub struct ValueSummary {
     pub speed: Stat,
     /// Final score on each extra metric over the seeds that have it.
     pub extras: BTreeMap<String, Stat>,
+}
+
+/// One sweep value of a method (the only "value" of a method without a sweep).
+#[derive(Debug, Clone, Serialize)]
+pub struct ValueSummary {
+    /// The value as written in the experiment file (None for a method without a sweep).
+    pub value: Option<serde_json::Value>,
+    /// The value for people (`alpha = 4`; `–` without a sweep).
+    pub label: String,
+    /// Its scores over the seeds.
+    #[serde(flatten)]
+    pub scores: Scores,
     /// Its runs, one per seed.
     pub runs: Vec<RunSummary>,
 }
@@ -225,18 +233,9 @@ pub struct MethodSummary {
     pub best_value: Option<serde_json::Value>,
     /// That value for people.
     pub best_label: Option<String>,
-    /// Seeds in the grid at the best value.
-    pub seeds_expected: usize,
-    /// Seeds found at the best value.
-    pub seeds_found: usize,
-    /// Complete seeds at the best value.
-    pub seeds_complete: usize,
-    /// Final score on the metric at the best value.
-    pub metric: Stat,
-    /// Learning speed on the metric at the best value ([`RunData::curve_mean`]).
-    pub speed: Stat,
-    /// Final score on each extra metric at the best value.
-    pub extras: BTreeMap<String, Stat>,
+    /// The scores at the best value (without data: none, of the grid's seeds).
+    #[serde(flatten)]
+    pub scores: Scores,
     /// Every sweep value, in file order.
     pub values: Vec<ValueSummary>,
     /// Mean curve over seeds at the best value, per metric (the main one and the extras).
@@ -370,12 +369,14 @@ pub fn summarise(file: &ExperimentFile, runs: &[RunData]) -> Report {
             status: if best.is_some() { "ok" } else { "missing" },
             best_value: at_best.and_then(|v| v.value.clone()),
             best_label: at_best.filter(|v| v.value.is_some()).map(|v| v.label.clone()),
-            seeds_expected: at_best.map(|v| v.seeds_expected).unwrap_or(file.seeds.len()),
-            seeds_found: at_best.map(|v| v.seeds_found).unwrap_or(0),
-            seeds_complete: at_best.map(|v| v.seeds_complete).unwrap_or(0),
-            metric: at_best.map(|v| v.metric).unwrap_or(Stat::of(&[])),
-            speed: at_best.map(|v| v.speed).unwrap_or(Stat::of(&[])),
-            extras: at_best.map(|v| v.extras.clone()).unwrap_or_default(),
+            scores: at_best.map(|v| v.scores.clone()).unwrap_or_else(|| Scores {
+                seeds_expected: file.seeds.len(),
+                seeds_found: 0,
+                seeds_complete: 0,
+                metric: Stat::of(&[]),
+                speed: Stat::of(&[]),
+                extras: BTreeMap::new(),
+            }),
             values,
             curves,
             best,
@@ -412,12 +413,14 @@ fn value_summary(file: &ExperimentFile, v: Option<&SweepValue>, group: &[&RunDat
     ValueSummary {
         value: v.map(|v| serde_json::to_value(&v.value).unwrap_or(serde_json::Value::Null)),
         label: v.map(|v| format!("{} = {}", short_key(&v.key), v.label())).unwrap_or_else(|| "–".into()),
-        seeds_expected: group.len(),
-        seeds_found: found.len(),
-        seeds_complete: group.iter().filter(|r| r.complete).count(),
-        metric: stat_of(&found, metric),
-        speed: Stat::of(&found.iter().filter_map(|r| r.curve_mean(metric)).collect::<Vec<_>>()),
-        extras: file.extra_metrics.iter().map(|e| (e.clone(), stat_of(&found, e))).collect(),
+        scores: Scores {
+            seeds_expected: group.len(),
+            seeds_found: found.len(),
+            seeds_complete: group.iter().filter(|r| r.complete).count(),
+            metric: stat_of(&found, metric),
+            speed: Stat::of(&found.iter().filter_map(|r| r.curve_mean(metric)).collect::<Vec<_>>()),
+            extras: file.extra_metrics.iter().map(|e| (e.clone(), stat_of(&found, e))).collect(),
+        },
         runs,
     }
 }
@@ -427,8 +430,8 @@ fn value_summary(file: &ExperimentFile, v: Option<&SweepValue>, group: &[&RunDat
 fn best_value(values: &[ValueSummary]) -> Option<usize> {
     let mut best: Option<usize> = None;
     for (i, v) in values.iter().enumerate() {
-        if let Some(score) = v.metric.mean {
-            if best.and_then(|b| values[b].metric.mean).is_none_or(|b| score > b) {
+        if let Some(score) = v.scores.metric.mean {
+            if best.and_then(|b| values[b].scores.metric.mean).is_none_or(|b| score > b) {
                 best = Some(i);
             }
         }
@@ -442,8 +445,9 @@ fn no_run_has(runs: &[&RunData], metric: &str) -> bool {
 }
 
 /// `found/complete`, with `*` when a run counted is incomplete.
-fn seeds_text(found: usize, complete: usize, expected: usize, runs: &[RunSummary]) -> String {
+fn seeds_text(scores: &Scores, runs: &[RunSummary]) -> String {
     let incomplete = runs.iter().any(|r| r.final_metric.is_some() && !r.complete);
+    let Scores { seeds_found: found, seeds_complete: complete, seeds_expected: expected, .. } = scores;
     format!("{found}/{complete} of {expected}{}", if incomplete { " *" } else { "" })
 }
 
@@ -471,14 +475,14 @@ impl Report {
             let mut row = format!(
                 "| {} | {best} | {} | {} | {} |",
                 m.name,
-                m.metric.text(),
-                m.speed.text(),
-                seeds_text(m.seeds_found, m.seeds_complete, m.seeds_expected, runs)
+                m.scores.metric.text(),
+                m.scores.speed.text(),
+                seeds_text(&m.scores, runs)
             );
             for e in &self.extra_metrics {
                 row.push_str(&format!(
                     " {} |",
-                    m.extras.get(e).map(Stat::text).unwrap_or_else(|| "–".into())
+                    m.scores.extras.get(e).map(Stat::text).unwrap_or_else(|| "–".into())
                 ));
             }
             let _ = writeln!(s, "{row}");
@@ -500,8 +504,8 @@ impl Report {
                     "| {} | {} | {} | {} | {} |",
                     m.name,
                     v.label,
-                    v.metric.text(),
-                    seeds_text(v.seeds_found, v.seeds_complete, v.seeds_expected, &v.runs),
+                    v.scores.metric.text(),
+                    seeds_text(&v.scores, &v.runs),
                     if m.best == Some(i) { "yes" } else { "" }
                 );
             }
@@ -563,7 +567,11 @@ fn chart_bands(report: &Report, metric: &str) -> Vec<Band> {
         .filter_map(|(i, m)| {
             let curve = m.curves.get(metric)?;
             let points: Vec<BandPoint> = if m.final_only {
-                let stat = if metric == report.metric.as_str() { m.metric } else { *m.extras.get(metric)? };
+                let stat = if metric == report.metric.as_str() {
+                    m.scores.metric
+                } else {
+                    *m.scores.extras.get(metric)?
+                };
                 let (y, sd) = (stat.mean?, stat.sd.unwrap_or(0.0));
                 let end = curves_end.or(curve.last().map(|p| p.iteration))? as f64;
                 [0.0, end].map(|x| BandPoint { x, y, low: y - sd, high: y + sd }).to_vec()
@@ -603,7 +611,7 @@ fn draw(report: &Report, dir: &Path) -> Result<Vec<PathBuf>> {
         let title =
             if title.chars().count() <= 60 { title } else { format!("{metric}: mean ± 1 sd over seeds") };
         let path = dir.join(chart_file(metric));
-        band_chart(&path, &BandChart { title: &title, x_label: "iteration", y_label: metric, bands: &bands })
+        band_chart(&path, &BandChart { title: &title, x_label: "iteration", y_label: metric, lines: &bands })
             .with_context(|| format!("drawing {}", path.display()))?;
         written.push(path);
     }
@@ -753,12 +761,13 @@ name = "never"
         assert_eq!(arc.best_value, Some(serde_json::json!(4)));
         assert_eq!(arc.best_label.as_deref(), Some("alpha = 4"));
         assert!(
-            (arc.metric.mean.unwrap() - 0.9).abs() < 1e-12 && (arc.metric.sd.unwrap() - 0.1).abs() < 1e-12
+            (arc.scores.metric.mean.unwrap() - 0.9).abs() < 1e-12
+                && (arc.scores.metric.sd.unwrap() - 0.1).abs() < 1e-12
         );
-        assert_eq!((arc.seeds_found, arc.seeds_complete, arc.seeds_expected), (3, 3, 3));
-        assert!((arc.extras["eval_return_mean"].mean.unwrap() - 9.0).abs() < 1e-9);
-        assert_eq!(arc.values.iter().map(|v| v.metric.mean.unwrap()).collect::<Vec<_>>().len(), 3);
-        assert_eq!((arc.values[2].seeds_found, arc.values[2].seeds_complete), (2, 2));
+        assert_eq!((arc.scores.seeds_found, arc.scores.seeds_complete, arc.scores.seeds_expected), (3, 3, 3));
+        assert!((arc.scores.extras["eval_return_mean"].mean.unwrap() - 9.0).abs() < 1e-9);
+        assert_eq!(arc.values.iter().map(|v| v.scores.metric.mean.unwrap()).collect::<Vec<_>>().len(), 3);
+        assert_eq!((arc.values[2].scores.seeds_found, arc.values[2].scores.seeds_complete), (2, 2));
         // The mean curve over the best value's seeds.
         let c = &arc.curves["eval_success_rate"];
         assert_eq!(c.len(), 4);
@@ -767,8 +776,8 @@ name = "never"
 
         let sparse = &report.methods[1];
         assert_eq!((sparse.best_value.clone(), sparse.best_label.clone()), (None, None));
-        assert!((sparse.metric.mean.unwrap() - 0.3).abs() < 1e-12);
-        assert_eq!((sparse.seeds_found, sparse.seeds_complete), (2, 1));
+        assert!((sparse.scores.metric.mean.unwrap() - 0.3).abs() < 1e-12);
+        assert_eq!((sparse.scores.seeds_found, sparse.scores.seeds_complete), (2, 1));
         assert_eq!(report.missing, ["never"]);
         assert_eq!(report.methods[2].status, "missing");
 

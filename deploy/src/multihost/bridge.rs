@@ -14,6 +14,9 @@ use arcrl_shared::repr::{phi_network, psi_network};
 use arcrl_shared::rollout::RolloutLayout;
 use clap::Args;
 use serde_json::json;
+use std::time::{Duration, Instant};
+use zenoh::qos::CongestionControl;
+use zenoh::Wait;
 
 /// Arguments of `arcrl bridge`.
 #[derive(Args, Debug, Clone)]
@@ -119,6 +122,33 @@ impl Stream {
     }
 }
 
+/// This host's part of the run, what either role carries: its config, environment, services and
+/// batch layout.
+pub(super) struct Side<'a> {
+    pub(super) cfg: &'a TrainConfig,
+    pub(super) spec: &'a EnvSpec,
+    pub(super) t: &'a Transport,
+    pub(super) layout: &'a RolloutLayout,
+}
+
+/// What opening a weights stream needs: the run's Zenoh session and its name there, this host's
+/// services, and the run's config and environment (for the networks and their sizes).
+pub(super) struct Link<'a> {
+    pub(super) session: &'a zenoh::Session,
+    pub(super) t: &'a Transport,
+    pub(super) run: &'a str,
+    pub(super) cfg: &'a TrainConfig,
+    pub(super) spec: &'a EnvSpec,
+}
+
+impl Link<'_> {
+    /// A publisher of `key` with blocking congestion control: a slow link slows the sender
+    /// instead of dropping what it sends.
+    pub(super) fn publisher(&self, key: String) -> Result<zenoh::pubsub::Publisher<'static>> {
+        self.session.declare_publisher(key).congestion_control(CongestionControl::Block).wait().map_err(zerr)
+    }
+}
+
 /// A Zenoh error as this crate's error.
 pub(super) fn zerr(e: zenoh::Error) -> anyhow::Error {
     anyhow!("zenoh: {e}")
@@ -133,13 +163,44 @@ pub fn run(args: BridgeArgs) -> Result<()> {
     let mut metrics = MetricsWriter::open(&args.run.run_dir, "bridge")?;
     metrics.go_live(&t)?;
     match &args.connect {
-        None => hub::run(&cfg, &spec, &t, &mut metrics, &layout),
+        None => hub::run(&Side { cfg: &cfg, spec: &spec, t: &t, layout: &layout }, &mut metrics),
         Some(endpoint) => {
             let name = args.run_name.as_deref().expect("clap requires --run with --connect");
             let security = args.security.link(endpoint)?;
             let session = security::open_session(None, Some(endpoint), &security)?;
-            spoke::run(&session, name, &args.host_name, &cfg, &spec, &t, &mut metrics, &layout)
+            let side = Side { cfg: &cfg, spec: &spec, t: &t, layout: &layout };
+            spoke::run(&session, name, &args.host_name, &side, &mut metrics)
         }
+    }
+}
+
+/// When a bridge's loop reports and ends: a `bridge` record every 5 s, and the end 2 s after the
+/// run's final policy went by (so that what was sent last still crosses).
+pub(super) struct Pace {
+    /// When the run's final policy went by.
+    pub(super) finished_at: Option<Instant>,
+    last_report: Instant,
+}
+
+impl Pace {
+    /// A loop's pace; `finished` if the final policy has gone by already.
+    pub(super) fn new(finished: bool) -> Self {
+        Self { finished_at: finished.then(Instant::now), last_report: Instant::now() }
+    }
+
+    /// Beats, and says whether the loop is over: a termination signal, or 2 s after the final policy.
+    pub(super) fn over(&self, t: &Transport, metrics: &mut MetricsWriter) -> bool {
+        metrics.beat();
+        t.terminating() || self.finished_at.is_some_and(|f| f.elapsed() > Duration::from_secs(2))
+    }
+
+    /// Writes a `bridge` record if 5 s have passed since the last one.
+    pub(super) fn report(&mut self, metrics: &mut MetricsWriter, c: &Carried) -> Result<()> {
+        if self.last_report.elapsed() > Duration::from_secs(5) {
+            report(metrics, c)?;
+            self.last_report = Instant::now();
+        }
+        Ok(())
     }
 }
 

@@ -2,19 +2,15 @@
 //! version to the spokes, answers late joiners and join requests, and publishes the batches
 //! spokes forward into the local rollout service.
 
-use super::bridge::{report, run_name, zerr, Carried, JoinReply, Stream};
+use super::bridge::{report, run_name, zerr, Carried, JoinReply, Link, Pace, Side, Stream};
 use super::security::{open_session, LinkSecurity};
 use super::wire::{decode_rollout, encode_weights};
 use anyhow::{anyhow, bail, Result};
-use arcrl_shared::config::TrainConfig;
-use arcrl_shared::env::EnvSpec;
-use arcrl_shared::ipc::{self, MetricsHeader, Transport, WeightsHeader, WeightsSubscriber};
+use arcrl_shared::ipc::{self, MetricsHeader, WeightsHeader, WeightsSubscriber};
 use arcrl_shared::metrics::{fields, MetricsWriter, Record};
-use arcrl_shared::rollout::RolloutLayout;
 use serde_json::json;
 use std::time::{Duration, Instant};
 use zenoh::handlers::FifoChannelHandler;
-use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
 /// Hub side of a [`Stream`]: each new local version goes out on the stream's key, and the newest
@@ -29,25 +25,14 @@ struct WeightsOut {
 }
 
 impl WeightsOut {
-    fn open(
-        session: &zenoh::Session,
-        t: &Transport,
-        run: &str,
-        stream: Stream,
-        cfg: &TrainConfig,
-        spec: &EnvSpec,
-    ) -> Result<Self> {
-        let key = stream.key(run);
+    fn open(link: &Link, stream: Stream) -> Result<Self> {
+        let key = stream.key(link.run);
         Ok(Self {
             stream,
-            local: t.weights_subscriber(stream.service())?,
-            n_params: stream.n_params(cfg, spec),
-            out: session
-                .declare_publisher(key.clone())
-                .congestion_control(CongestionControl::Block)
-                .wait()
-                .map_err(zerr)?,
-            latest_q: session.declare_queryable(format!("{key}/latest")).wait().map_err(zerr)?,
+            local: link.t.weights_subscriber(stream.service())?,
+            n_params: stream.n_params(link.cfg, link.spec),
+            out: link.publisher(key.clone())?,
+            latest_q: link.session.declare_queryable(format!("{key}/latest")).wait().map_err(zerr)?,
             latest: None,
         })
     }
@@ -77,22 +62,15 @@ impl WeightsOut {
 }
 
 /// The hub: until the run's final policy has gone out (or a termination signal).
-pub(super) fn run(
-    cfg: &TrainConfig,
-    spec: &EnvSpec,
-    t: &Transport,
-    metrics: &mut MetricsWriter,
-    layout: &RolloutLayout,
-) -> Result<()> {
+pub(super) fn run(side: &Side, metrics: &mut MetricsWriter) -> Result<()> {
+    let &Side { cfg, spec, t, layout } = side;
     if cfg.pipeline.listen_address().map_err(|e| anyhow!(e))?.is_none() {
         bail!("the hub bridge needs `pipeline.listen` (the endpoint joining hosts connect to)");
     }
     let name = run_name(cfg);
     let session = open_session(Some(&cfg.pipeline.listen), None, &LinkSecurity::of_hub(&cfg.pipeline))?;
-    let mut streams = Stream::ALL
-        .iter()
-        .map(|&s| WeightsOut::open(&session, t, &name, s, cfg, spec))
-        .collect::<Result<Vec<_>>>()?;
+    let link = Link { session: &session, t, run: &name, cfg, spec };
+    let mut streams = Stream::ALL.iter().map(|&s| WeightsOut::open(&link, s)).collect::<Result<Vec<_>>>()?;
     let join_q = session.declare_queryable(format!("arcrl/{name}/join")).wait().map_err(zerr)?;
     let rollouts_in = session
         .declare_subscriber(format!("arcrl/{name}/rollouts"))
@@ -116,11 +94,9 @@ pub(super) fn run(
     let mut next_actor_id = cfg.pipeline.actors as u32;
     let mut newest_version = 0u64;
     let mut carried = Carried::default();
-    let mut finished_at: Option<Instant> = None;
-    let mut last_report = Instant::now();
+    let mut pace = Pace::new(false);
     loop {
-        metrics.beat();
-        if t.terminating() || finished_at.is_some_and(|f| f.elapsed() > Duration::from_secs(2)) {
+        if pace.over(t, metrics) {
             break;
         }
         for stream in &mut streams {
@@ -128,7 +104,7 @@ pub(super) fn run(
                 if stream.stream == Stream::Policy {
                     newest_version = h.version;
                     if h.flags & WeightsHeader::FINISHED != 0 {
-                        finished_at = Some(Instant::now());
+                        pace.finished_at = Some(Instant::now());
                     }
                 }
             }
@@ -185,10 +161,7 @@ pub(super) fn run(
                 }
             }
         }
-        if last_report.elapsed() > Duration::from_secs(5) {
-            report(metrics, &carried)?;
-            last_report = Instant::now();
-        }
+        pace.report(metrics, &carried)?;
     }
     report(metrics, &carried)
 }

@@ -2,19 +2,15 @@
 //! into this host's services (serving φ and ψ requests from a local replica) and forwards this
 //! host's batches and metrics to the hub.
 
-use super::bridge::{report, zerr, Carried, Stream};
+use super::bridge::{report, zerr, Carried, Link, Pace, Side, Stream};
 use super::wire::{decode_weights, encode_rollout};
 use anyhow::{anyhow, Context, Result};
 use arcrl_repserver::service::{PhiModel, PhiService};
-use arcrl_shared::config::TrainConfig;
-use arcrl_shared::env::EnvSpec;
-use arcrl_shared::ipc::{self, Limits, Transport, WeightsHeader, WeightsPublisher};
+use arcrl_shared::ipc::{self, Limits, WeightsHeader, WeightsPublisher};
 use arcrl_shared::metrics::MetricsWriter;
 use arcrl_shared::nn::Mlp;
-use arcrl_shared::rollout::RolloutLayout;
 use std::time::{Duration, Instant};
 use zenoh::handlers::FifoChannelHandler;
-use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
 /// Spoke side of a [`Stream`]: versions from the hub, newest first, republished into this host's
@@ -31,21 +27,14 @@ struct WeightsIn {
 }
 
 impl WeightsIn {
-    fn open(
-        session: &zenoh::Session,
-        t: &Transport,
-        run: &str,
-        stream: Stream,
-        cfg: &TrainConfig,
-        spec: &EnvSpec,
-    ) -> Result<Self> {
-        let n_params = stream.n_params(cfg, spec);
+    fn open(link: &Link, stream: Stream) -> Result<Self> {
+        let n_params = stream.n_params(link.cfg, link.spec);
         Ok(Self {
             stream,
-            from: session.declare_subscriber(stream.key(run)).wait().map_err(zerr)?,
-            local: t.weights_publisher(stream.service(), n_params)?,
+            from: link.session.declare_subscriber(stream.key(link.run)).wait().map_err(zerr)?,
+            local: link.t.weights_publisher(stream.service(), n_params)?,
             n_params,
-            net: stream.network(cfg, spec),
+            net: stream.network(link.cfg, link.spec),
             newest: None,
             replica: None,
         })
@@ -122,26 +111,17 @@ struct Local {
 }
 
 /// A spoke: until the run's final policy has arrived (or a termination signal).
-#[allow(clippy::too_many_arguments)]
 pub(super) fn run(
     session: &zenoh::Session,
     name: &str,
     host: &str,
-    cfg: &TrainConfig,
-    spec: &EnvSpec,
-    t: &Transport,
+    side: &Side,
     metrics: &mut MetricsWriter,
-    layout: &RolloutLayout,
 ) -> Result<()> {
-    let rollouts_out = session
-        .declare_publisher(format!("arcrl/{name}/rollouts"))
-        .congestion_control(CongestionControl::Block)
-        .wait()
-        .map_err(zerr)?;
-    let mut streams = Stream::ALL
-        .iter()
-        .map(|&s| WeightsIn::open(session, t, name, s, cfg, spec))
-        .collect::<Result<Vec<_>>>()?;
+    let &Side { cfg, spec, t, layout } = side;
+    let link = Link { session, t, run: name, cfg, spec };
+    let rollouts_out = link.publisher(format!("arcrl/{name}/rollouts"))?;
+    let mut streams = Stream::ALL.iter().map(|&s| WeightsIn::open(&link, s)).collect::<Result<Vec<_>>>()?;
     let policy_ready = t.notifier("arcrl/policy/ready")?;
     let local = Local {
         prefix: cfg.pipeline.prefix.clone(),
@@ -151,11 +131,7 @@ pub(super) fn run(
     };
     // This host's records and heartbeats, for the run's metrics.jsonl and monitor.
     let metrics_in = t.metrics_subscriber()?;
-    let metrics_out = session
-        .declare_publisher(format!("arcrl/{name}/metrics/{host}"))
-        .congestion_control(CongestionControl::Block)
-        .wait()
-        .map_err(zerr)?;
+    let metrics_out = link.publisher(format!("arcrl/{name}/metrics/{host}"))?;
     let rollouts = t.rollout_subscriber()?;
     let waiter = ipc::Waiter::new(t.listener("arcrl/rollouts/ready")?)?;
     let mut carried = Carried::default();
@@ -164,16 +140,14 @@ pub(super) fn run(
     for stream in &mut streams {
         finished |= stream.fetch_latest(session, name, &local, &mut carried)?;
     }
-    let mut finished_at = finished.then(Instant::now);
-    let mut last_report = Instant::now();
+    let mut pace = Pace::new(finished);
     loop {
-        metrics.beat();
-        if t.terminating() || finished_at.is_some_and(|f| f.elapsed() > Duration::from_secs(2)) {
+        if pace.over(t, metrics) {
             break;
         }
         for stream in &mut streams {
-            if stream.receive(&local, &mut carried)? && finished_at.is_none() {
-                finished_at = Some(Instant::now());
+            if stream.receive(&local, &mut carried)? && pace.finished_at.is_none() {
+                pace.finished_at = Some(Instant::now());
             }
         }
         while let Some(m) = metrics_in.receive().map_err(|e| anyhow!("metrics receive: {e:?}"))? {
@@ -197,10 +171,7 @@ pub(super) fn run(
                 break;
             }
         }
-        if last_report.elapsed() > Duration::from_secs(5) {
-            report(metrics, &carried)?;
-            last_report = Instant::now();
-        }
+        pace.report(metrics, &carried)?;
     }
     report(metrics, &carried).context("bridge report")
 }

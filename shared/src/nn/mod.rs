@@ -8,6 +8,7 @@ pub mod dense;
 pub mod gaussian;
 pub mod gemm;
 pub mod mlp;
+pub mod moments;
 pub mod policy;
 pub mod rows;
 

@@ -5,8 +5,8 @@ use super::episodes::BODY_FRAMES;
 use super::scene::Shape;
 use super::{frame_steps, Scene, FRAME_DELAY_MS};
 use crate::analysis::draw::{
-    bounding_box, colour, decimal_ticks, equal_aspect_chart, register_font, text, titled_canvas, Frame, Rgb,
-    BLACK_RGB, GREY, PALETTE,
+    bounding_box, colour, decimal_ticks, equal_aspect_chart, register_font, text, titled_canvas, Frame, Mesh,
+    Rgb, BLACK_RGB, GREY, PALETTE,
 };
 use anyhow::Result;
 use plotters::coord::types::RangedCoordf64;
@@ -217,21 +217,14 @@ fn draw_mesh(
     sizes: &Sizes,
 ) -> Result<()> {
     let (x_tick, y_tick) = (decimal_ticks(&ctx.x_range()), decimal_ticks(&ctx.y_range()));
-    ctx.configure_mesh()
-        .x_desc("x (m)")
-        .y_desc("y (m)")
-        .x_label_formatter(&x_tick)
-        .y_label_formatter(&y_tick)
-        .x_labels(7)
-        .y_labels(7)
-        .max_light_lines(1)
-        .bold_line_style(RGBColor(230, 230, 230))
-        .light_line_style(RGBColor(245, 245, 245))
-        .axis_style(RGBColor(60, 60, 60))
-        .label_style(text(sizes.tick_font).color(&RGBColor(70, 70, 70)))
-        .axis_desc_style(text(sizes.axis_font))
-        .draw()?;
-    Ok(())
+    let mesh = Mesh {
+        x_label: "x (m)",
+        y_label: "y (m)",
+        ticks: 7,
+        font: (sizes.tick_font, sizes.axis_font),
+        grey: (230, Some(245)),
+    };
+    mesh.draw(ctx, &x_tick, &y_tick)
 }
 
 /// How a legend row is marked.

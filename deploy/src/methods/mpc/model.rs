@@ -8,6 +8,7 @@
 //! fitted on (refreshed at every fit, as Nagabandi et al. do on their aggregated data).
 
 pub use arcrl_shared::config::MpcConfig;
+use arcrl_shared::nn::moments::column_moments;
 use arcrl_shared::nn::{Activation, Adam, InferScratch, Mlp, MlpWork};
 use arcrl_shared::rng::Rng;
 
@@ -73,17 +74,8 @@ impl Transitions {
 
 /// Per-column mean and standard deviation (floored so that constant columns stay finite).
 fn column_stats(rows: &[f32], width: usize) -> (Vec<f32>, Vec<f32>) {
-    let n = (rows.len() / width.max(1)).max(1) as f64;
-    let mut mean = vec![0.0f64; width];
-    let mut sq = vec![0.0f64; width];
-    for row in rows.chunks_exact(width) {
-        for (j, &x) in row.iter().enumerate() {
-            mean[j] += x as f64;
-            sq[j] += (x as f64) * (x as f64);
-        }
-    }
-    let mean: Vec<f64> = mean.iter().map(|m| m / n).collect();
-    let std = sq.iter().zip(&mean).map(|(s, m)| ((s / n - m * m).max(0.0).sqrt().max(1e-6)) as f32).collect();
+    let (mean, var) = column_moments(rows, width);
+    let std = var.iter().map(|v| v.sqrt().max(1e-6) as f32).collect();
     (mean.into_iter().map(|m| m as f32).collect(), std)
 }
 
