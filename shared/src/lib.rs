@@ -11,6 +11,7 @@ pub mod kmeans;
 pub mod metrics;
 pub mod nn;
 pub mod phi;
+pub mod phi_files;
 pub mod repr;
 pub mod rng;
 pub mod rollout;

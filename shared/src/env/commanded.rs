@@ -105,7 +105,7 @@ impl Commander {
             load_policy(&dir.join(COMMANDER_GCP)).map_err(|e| config_error(e.to_string()))?;
         let psi = match spec.scheme {
             Scheme::Latent => {
-                let (net, params, _) = crate::phi::load_psi(&dir.join(COMMANDER_PSI))
+                let (net, params, _) = crate::phi_files::load_psi(&dir.join(COMMANDER_PSI))
                     .map_err(|e| config_error(e.to_string()))?;
                 Some((net, params))
             }

@@ -17,7 +17,6 @@ use arcrl_learner::update::{evaluation_envs, Evaluation};
 use arcrl_shared::config::TrainConfig;
 use arcrl_shared::env::reach_avoid::Geometry;
 use arcrl_shared::env::{make_env, EnvBatch, EnvSpec};
-use arcrl_shared::metrics::MetricsWriter;
 use arcrl_shared::rng::Rng;
 use arcrl_shared::run_dir::RunDir;
 use rayon::prelude::*;
@@ -142,13 +141,8 @@ fn source_transitions(cfg: &TrainConfig, spec: &EnvSpec) -> Result<Option<Transi
 
 /// Runs model-based MPC for `cfg.iterations` rounds into `run_dir`.
 pub fn run(cfg: &TrainConfig, run_dir: &Path, quiet: bool) -> Result<()> {
-    let dir = RunDir::new(run_dir);
-    std::fs::create_dir_all(dir.logs())?;
-    std::fs::write(dir.config(), toml::to_string(cfg)?)?;
-    let mut log = MetricsWriter::open(run_dir, "learner")?;
+    let (mut log, probe) = super::open_run(cfg, run_dir)?;
     let m = &cfg.mpc;
-
-    let probe = make_env(&cfg.env, &cfg.env_config)?;
     let spec = probe.spec().clone();
     let com = probe.com_dims().context("mpc: the task has no centre-of-mass position")?;
     let geometry = Geometry::for_env(&cfg.env, cfg.env_config.region)?;

@@ -20,9 +20,7 @@ use arcrl_learner::trainer::insert_eval;
 use arcrl_learner::update::{evaluation_envs, Evaluation};
 use arcrl_shared::config::TrainConfig;
 use arcrl_shared::env::{make_env, EnvBatch};
-use arcrl_shared::metrics::MetricsWriter;
 use arcrl_shared::rng::Rng;
-use arcrl_shared::run_dir::RunDir;
 use serde_json::{json, Map, Value};
 use std::path::Path;
 use std::time::Instant;
@@ -63,13 +61,8 @@ fn evaluation(r: &Rollout, state_dim: usize, goal_dim: usize, com: Option<[usize
 
 /// Runs PPOC for `cfg.iterations` iterations into `run_dir`.
 pub fn run(cfg: &TrainConfig, run_dir: &Path, quiet: bool) -> Result<()> {
-    let dir = RunDir::new(run_dir);
-    std::fs::create_dir_all(dir.logs())?;
-    std::fs::write(dir.config(), toml::to_string(cfg)?)?;
-    let mut log = MetricsWriter::open(run_dir, "learner")?;
+    let (mut log, probe) = super::open_run(cfg, run_dir)?;
     let p = &cfg.ppoc;
-
-    let probe = make_env(&cfg.env, &cfg.env_config)?;
     let spec = probe.spec().clone();
     let (sd, gd, ad) = (spec.state_dim, spec.goal_dim, spec.action_dim);
     anyhow::ensure!(
