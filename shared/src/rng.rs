@@ -32,7 +32,7 @@ impl Rng {
         Self::new(seed ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03).rotate_left(17))
     }
 
-    /// A generator continuing from a [`Rng::state`]; `None` for the all-zero state, which
+    /// A generator continuing from a `Rng::state`; `None` for the all-zero state, which
     /// xoshiro cannot leave.
     pub fn from_state(s: [u64; 4]) -> Option<Self> {
         (s != [0; 4]).then_some(Self { s })

@@ -3,7 +3,7 @@
 //! and reported as the paper's comparisons are: the best sweep value per method, its mean ± sd
 //! over seeds, and learning curves with a band over seeds.
 //!
-//! The parts: [`spec`] (the file and the grid it expands to), [`state`] (where a run stands on
+//! The parts: [`spec`] (the file and the grid it expands to), [`run_state`] (where a run stands on
 //! disk), [`runner`] (`run`) and [`report`] (`report`). The file format is [`FORMAT`].
 
 pub mod report;

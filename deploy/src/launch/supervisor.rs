@@ -200,7 +200,7 @@ impl Proc {
     }
 }
 
-/// Stops every process: SIGTERM to all, [`STOP_GRACE`] to exit, then SIGKILL.
+/// Stops every process: SIGTERM to all, `STOP_GRACE` to exit, then SIGKILL.
 pub fn stop_all(procs: &mut [&mut Proc]) -> Result<()> {
     for p in procs.iter() {
         p.signal(libc::SIGTERM);

@@ -5,19 +5,19 @@
 //!
 //! Objectives (means over a minibatch of `repr.pairs_per_step` samples; ‖·‖ is Euclidean), one
 //! file each:
-//! - [`arc`]: E[(‖φ(s_i) − φ(s_j)‖ − T_ij)²] over pairs of the D_act matrix of `dact_goals`
+//! - `arc`: E[(‖φ(s_i) − φ(s_j)‖ − T_ij)²] over pairs of the D_act matrix of `dact_goals`
 //!   states averaged over `dact_states` states, recomputed with the newest policy; T is D_act (the
 //!   paper) or √D_act, optionally divided by its mean (`repr.dact_target`, `repr.dact_normalise`).
-//! - [`vae`]: ‖dec(z) − ŝ‖² + β KL(q(z|s) ‖ N(0, I)), z = μ(s) + σ ⊙ ε, ŝ the standardised state.
-//! - [`slowness`]: the VAE objective on s_t + α‖μ(s_{t+1}) − μ(s_t)‖ (the paper), or a contrastive
+//! - `vae`: ‖dec(z) − ŝ‖² + β KL(q(z|s) ‖ N(0, I)), z = μ(s) + σ ⊙ ε, ŝ the standardised state.
+//! - `slowness`: the VAE objective on s_t + α‖μ(s_{t+1}) − μ(s_t)‖ (the paper), or a contrastive
 //!   hinge (`repr.slowness_objective = "hinge"`).
-//! - [`predictive`]: ‖ŝ_{t+1} − dec(f(φ(s_t), a_t))‖² (the paper), or a latent forward model with
+//! - `predictive`: ‖ŝ_{t+1} − dec(f(φ(s_t), a_t))‖² (the paper), or a latent forward model with
 //!   a reconstruction (`repr.predictive_objective = "latent"`).
-//! - [`inverse`]: ‖g(φ(s_t), φ(s_{t+1})) − a_t‖² + β ‖f(φ(s_t), a_t) − φ(s_{t+1})‖².
-//! - [`state`]: φ(s) = s; nothing to fit.
+//! - `inverse`: ‖g(φ(s_t), φ(s_{t+1})) − a_t‖² + β ‖f(φ(s_t), a_t) − φ(s_{t+1})‖².
+//! - `raw_state`: φ(s) = s; nothing to fit.
 //!
-//! The four learned baselines share their refit loop and checkpoint layout ([`baseline`]) and
-//! their network pieces ([`net`]).
+//! The four learned baselines share their refit loop and checkpoint layout (`baseline`) and
+//! their network pieces (`net`).
 
 mod arc;
 mod baseline;

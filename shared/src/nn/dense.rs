@@ -4,7 +4,7 @@
 //! kernel; for φ's shapes (15 → 128 → 128 → 2) that left ~0.77 of the GEMM peak on one core. This
 //! kernel packs only W, once per call, into 16-column panels, reads X in place, and keeps a 6×16
 //! tile in twelve accumulators (enough to hide the FMA latency). Each output is summed in `k` order
-//! by FMA from zero in blocks of [`MATRIXMULTIPLY_KC`] terms, each block then added to the running
+//! by FMA from zero in blocks of `MATRIXMULTIPLY_KC` terms, each block then added to the running
 //! value that starts at the bias: exactly `matrixmultiply`'s arithmetic with C pre-filled with the
 //! bias, so the results are bitwise those of the GEMM path (tested), and no learning run changes.
 

@@ -95,7 +95,7 @@ pub fn room_silhouette(states: &[f32], z: &[f32], k: usize) -> f32 {
 /// k-means restarts of [`room_purity`]: enough that an unlucky seeding does not decide the number.
 const PURITY_RESTARTS: usize = 10;
 
-/// The purity against the true rooms of a k-means clustering (k = 4, [`PURITY_RESTARTS`]
+/// The purity against the true rooms of a k-means clustering (k = 4, `PURITY_RESTARTS`
 /// restarts seeded with `seed`) of a latent map `z` (`n × k`) of 2-D `states`.
 pub fn room_purity(states: &[f32], z: &[f32], k: usize, seed: u64) -> f32 {
     let rooms: Vec<usize> = states.chunks_exact(2).map(|s| quadrant(s[0], s[1])).collect();

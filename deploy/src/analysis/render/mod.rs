@@ -26,8 +26,8 @@
 //! so with the run's seed episode i is episode i of the run's first evaluation, and a rendering is
 //! reproducible byte for byte.
 //!
-//! [`scene`] is what the environment looks like from above (walls, discs, border), [`episodes`]
-//! rolls the policy out and records what each episode did, [`drawing`] draws the panel, the legend
+//! `scene` is what the environment looks like from above (walls, discs, border), `episodes`
+//! rolls the policy out and records what each episode did, `drawing` draws the panel, the legend
 //! and the frames on the chart helpers of [`crate::analysis::draw`].
 
 mod drawing;

@@ -301,7 +301,7 @@ fn clip_norm(g: &mut [f32], max: f32) {
 
 impl Ppoc {
     /// A fresh agent for inputs of `input_dim` and actions of `action_dim` (settings checked by
-    /// [`PpocConfig::problem`]). Output layers start small (means and π_Ω near uniform, β near
+    /// [`PpocConfig::validate`]). Output layers start small (means and π_Ω near uniform, β near
     /// 0.5), as baselines and PPOC initialise them.
     pub fn new(cfg: &PpocConfig, input_dim: usize, action_dim: usize, rng: &mut Rng) -> Self {
         let k = cfg.options;
