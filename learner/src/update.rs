@@ -346,7 +346,9 @@ impl Evaluator {
         inputs: InputMap,
     ) -> anyhow::Result<Evaluation> {
         let mut episodes = |envs: &mut EnvBatch, deterministic: bool| {
-            run_episodes(
+            let layout = RolloutLayout::for_spec(envs.spec(), envs.len());
+            self.buf.resize(layout.len(), 0.0);
+            collect(
                 envs,
                 policy,
                 params,
@@ -355,7 +357,8 @@ impl Evaluator {
                 &mut self.rng,
                 &mut self.work,
                 &mut self.buf,
-            )
+            )?;
+            episode_stats(envs, layout, &self.buf)
         };
         let uniform = episodes(&mut self.envs, true)?;
         let blocked_success_rate = match &mut self.blocked {
@@ -383,22 +386,9 @@ struct EpisodeStats {
     clean_success: Option<f32>,
 }
 
-/// One episode in each of `envs`, of the mean action or (`deterministic` false) sampled actions.
-#[allow(clippy::too_many_arguments)]
-fn run_episodes(
-    envs: &mut EnvBatch,
-    policy: &Policy,
-    params: &[f32],
-    inputs: InputMap,
-    deterministic: bool,
-    rng: &mut Rng,
-    work: &mut CollectWork,
-    buf: &mut Vec<f32>,
-) -> anyhow::Result<EpisodeStats> {
-    let n = envs.len();
-    let layout = RolloutLayout::for_spec(envs.spec(), n);
-    buf.resize(layout.len(), 0.0);
-    collect(envs, policy, params, inputs, deterministic, rng, work, buf)?;
+/// What the episodes `buf` holds (one in each of `envs`, laid out as `layout`) measured.
+fn episode_stats(envs: &mut EnvBatch, layout: RolloutLayout, buf: &[f32]) -> anyhow::Result<EpisodeStats> {
+    let n = layout.n_traj;
     let view = RolloutView::new(layout, 0, buf).map_err(anyhow::Error::msg)?;
     let return_mean = view.rewards().iter().sum::<f32>() / n as f32;
     let has_goal = layout.goal_dim > 0;
