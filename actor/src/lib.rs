@@ -46,7 +46,10 @@ pub fn run(args: ActorArgs) -> Result<()> {
 /// [`run`] on an already loaded config.
 pub fn run_with(cfg: TrainConfig, actor_id: u32, incarnation: u32, run_dir: &std::path::Path) -> Result<()> {
     let n = cfg.envs_per_actor();
-    let seed = actor_seed(cfg.seed, actor_id, incarnation);
+    let deterministic = cfg.pipeline.deterministic;
+    // A deterministic run redraws every batch's streams from (seed, actor, version), so a
+    // restarted actor repeats what its earlier life would have sent.
+    let seed = actor_seed(cfg.seed, actor_id, if deterministic { 0 } else { incarnation });
     let mut envs = EnvBatch::new(n, seed, || make_env(&cfg.env, &cfg.env_config))?;
     let spec = envs.spec().clone();
     let policy = cfg.policy(&spec);
@@ -118,6 +121,12 @@ pub fn run_with(cfg: TrainConfig, actor_id: u32, incarnation: u32, run_dir: &std
         let mut sample = sample.write_from_fn(|_| 0.0f32);
         let inputs = InputMap::of(cfg.policy_input, phi.as_ref().and_then(InputPhi::phi))
             .expect("φ arrived before acting");
+        if deterministic {
+            let batch_seed = Rng::stream(seed, header.version).next_u64();
+            envs.set_rngs((0..n as u64).map(|i| Rng::stream(batch_seed, i)).collect())
+                .map_err(anyhow::Error::msg)?;
+            rng = Rng::stream(batch_seed, u64::MAX);
+        }
         collect(&mut envs, &policy, theta, inputs, false, &mut rng, &mut work, sample.payload_mut())
             .context("rollout")?;
         let sum = checksum(sample.payload());

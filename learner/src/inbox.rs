@@ -131,6 +131,46 @@ impl BatchInbox {
         Ok(self.ready.wait(timeout)?)
     }
 
+    /// Whether a batch of `version` from every actor `0..actors` is held (the deterministic
+    /// mode's iteration).
+    pub fn has_every_actor(&self, version: u64, actors: u32) -> bool {
+        (0..actors).all(|a| {
+            self.held.iter().any(|s| {
+                let h = s.user_header();
+                h.policy_version == version && h.actor_id == a
+            })
+        })
+    }
+
+    /// The deterministic mode's iteration (call after [`Self::has_every_actor`]): the first batch
+    /// of `version` of every actor `0..actors` by (incarnation, seq), in actor order; every other
+    /// batch of that version or older (a restarted actor's repeat, an actor beyond the count) is
+    /// discarded and counted.
+    pub fn take_every_actor(&mut self, version: u64, actors: u32) -> Vec<RolloutSample> {
+        let key = |s: &RolloutSample| {
+            let h = s.user_header();
+            (h.actor_id, h.incarnation, h.seq)
+        };
+        let mut mine: Vec<RolloutSample> = Vec::new();
+        let mut rest = VecDeque::new();
+        for s in self.held.drain(..) {
+            let h = *s.user_header();
+            if h.policy_version > version {
+                rest.push_back(s);
+            } else if h.policy_version == version && h.actor_id < actors {
+                mine.push(s);
+            } else {
+                self.discarded += 1;
+            }
+        }
+        mine.sort_by_key(key);
+        let before = mine.len();
+        mine.dedup_by_key(|s| s.user_header().actor_id);
+        self.discarded += (before - mine.len()) as u64;
+        self.held = rest;
+        mine
+    }
+
     /// Whole batches, oldest first, until they hold at least `trajectories` trajectories (call
     /// after [`Self::has`]); sorted by (version, actor, incarnation, seq) so that the update does
     /// not depend on arrival order (float sums).

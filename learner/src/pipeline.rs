@@ -86,6 +86,8 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
     let weights_ready = t.notifier("arcrl/policy/ready")?;
     let want = cfg.trajectories_per_iteration;
     let total = cfg.iterations as u64;
+    let deterministic = cfg.pipeline.deterministic;
+    let actors = cfg.pipeline.actors as u32;
 
     // Interleaved GCP/ARC: follow the newest φ and shape with it after the warm-up. Downstream:
     // the same, with the frozen φ the run's serve-only server publishes. A policy that sees φ(s)
@@ -102,8 +104,19 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
         None
     };
     if let (true, Some(client)) = (sees_phi, &mut phi) {
-        if !wait_for_input_phi(&t, client, &mut learner, &mut metrics)? {
+        if !wait_for_first_phi(&t, client, &mut metrics)? {
             return Ok(()); // terminated while waiting
+        }
+        let (net, params) = client.network();
+        let (version, params) = (client.local_version().unwrap_or(0), params.unwrap_or_default().to_vec());
+        learner.input_phi = Some(PhiSnapshot { net: net.clone(), params, version });
+        eprintln!("learner: the policy sees φ(s) of φ version {version}");
+    }
+    // A deterministic run's server must see every batch: its first φ says it subscribed.
+    if deterministic && cfg.refits_live() && !sees_phi {
+        let mut client = arcrl_shared::phi::PhiClient::new(&t, learner.spec.state_dim, &cfg.repr)?;
+        if !wait_for_first_phi(&t, &mut client, &mut metrics)? {
+            return Ok(());
         }
     }
     if !resume && cfg.downstream.is_downstream() && cfg.eval_every > 0 {
@@ -126,16 +139,20 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
         metrics.beat();
         inbox.receive(learner.version, &mut metrics)?;
         inbox.drop_stale(learner.version, cfg.pipeline.max_policy_lag);
-        // A downstream run shapes from its first iteration: no update before its φ arrived.
-        let phi_missing = cfg.downstream.is_downstream() && shape_with_phi && learner.shaping.is_none();
-        if phi_missing {
-            if let Some(client) = &mut phi {
-                follow_shaping_phi(client, &mut learner, warmup)?;
-            }
+        // A downstream run shapes from its first iteration: no update before its φ arrived. A
+        // deterministic run shapes at version v with the φ of the refit at the last refit point.
+        let phi_wanted = shaping_phi_wanted(&cfg, learner.version, warmup);
+        let mut phi_missing = cfg.downstream.is_downstream() && shape_with_phi && learner.shaping.is_none();
+        if let (true, Some(client)) = (phi_missing || phi_wanted.is_some(), &mut phi) {
+            follow_shaping_phi(client, &mut learner, warmup, phi_wanted)?;
         }
-        if !inbox.has(want) || (phi_missing && learner.shaping.is_none()) {
-            let (on, details) = if phi_missing && learner.shaping.is_none() {
-                ("phi", json!({"service": "arcrl/phi/weights"}))
+        phi_missing &= learner.shaping.is_none();
+        let phi_late = phi_wanted.is_some_and(|v| learner.shaping.as_ref().map(|s| s.version) != Some(v));
+        let batches_ready =
+            if deterministic { inbox.has_every_actor(learner.version, actors) } else { inbox.has(want) };
+        if !batches_ready || phi_missing || phi_late {
+            let (on, details) = if phi_missing || phi_late {
+                ("phi", json!({"service": "arcrl/phi/weights", "version": phi_wanted}))
             } else {
                 let oldest = learner.version.saturating_sub(cfg.pipeline.max_policy_lag);
                 let have = inbox.held_trajectories();
@@ -150,7 +167,8 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
             weights.update_connections().map_err(|e| anyhow::anyhow!("policy update_connections: {e:?}"))?;
             // Starved (an actor or a whole host of them is gone): republishing the version asks
             // the remaining actors for `batches_per_version` more batches of it.
-            if last_publish.elapsed() > STARVED_REPUBLISH && !phi_missing {
+            // A deterministic run never does: it would change which batches an iteration takes.
+            if last_publish.elapsed() > STARVED_REPUBLISH && !phi_missing && !deterministic {
                 publish(&learner, 0)?;
                 last_publish = Instant::now();
             }
@@ -162,7 +180,8 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
 
         waiting.over();
         let wait_ms = last_update.elapsed().as_secs_f64() * 1e3;
-        let taken = inbox.take(want);
+        let taken =
+            if deterministic { inbox.take_every_actor(learner.version, actors) } else { inbox.take(want) };
         let mut views = Vec::with_capacity(taken.len());
         let mut used = Vec::new();
         for s in &taken {
@@ -174,8 +193,8 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
             }
             views.push(view);
         }
-        if let (true, Some(client)) = (shape_with_phi, &mut phi) {
-            follow_shaping_phi(client, &mut learner, warmup)?;
+        if let (true, false, Some(client)) = (shape_with_phi, deterministic, &mut phi) {
+            follow_shaping_phi(client, &mut learner, warmup, None)?;
         }
         let rep = learner.update(&views);
         drop(views);
@@ -205,6 +224,13 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
         let state_path = dir.learner_state();
         // The error names the file; a refused write ends the process (see `exit_if_refused_write`).
         checkpoint::save_learner(&state_path, &learner, &evaluator, &counters)?;
+        if deterministic && cfg.refits_live() && learner.version.is_multiple_of(cfg.repr.refit_every_versions)
+        {
+            // The representation server refits with exactly this version (it may see only a newer one).
+            let path = dir.refit_policy(learner.version);
+            save_policy(&path, &learner.policy, &learner.params, learner.version)
+                .with_context(|| format!("checkpoint {}", path.display()))?;
+        }
         publish(&learner, if finished { WeightsHeader::FINISHED } else { 0 })?;
         last_update = Instant::now();
         last_publish = last_update;
@@ -292,12 +318,11 @@ fn evaluate_starting_policy(
     Ok(())
 }
 
-/// Waits for the first φ the run's server publishes and keeps it as the policy's input map;
-/// false if the run was told to stop first. Says every 10 s what it is waiting for.
-fn wait_for_input_phi(
+/// Waits for the first φ the run's server publishes; false if the run was told to stop first.
+/// Says every 10 s what it is waiting for.
+fn wait_for_first_phi(
     t: &Transport,
     client: &mut arcrl_shared::phi::PhiClient,
-    learner: &mut Learner,
     metrics: &mut MetricsWriter,
 ) -> Result<bool> {
     let since = Instant::now();
@@ -308,9 +333,7 @@ fn wait_for_input_phi(
             return Ok(false);
         }
         client.follow()?;
-        if let (Some(version), (net, Some(params))) = (client.local_version(), client.network()) {
-            learner.input_phi = Some(PhiSnapshot { net: net.clone(), params: params.to_vec(), version });
-            eprintln!("learner: the policy sees φ(s) of φ version {version}");
+        if let (Some(_), (_, Some(_))) = (client.local_version(), client.network()) {
             return Ok(true);
         }
         if said.elapsed() > Duration::from_secs(10) {
@@ -331,15 +354,28 @@ fn zero_copy_evidence(h: &RolloutHeader, view: &RolloutView) -> Value {
     })
 }
 
-/// Takes a newer published φ for reward shaping once the warm-up is over.
+/// The φ version a deterministic run that shapes with its own φ uses at learner version
+/// `version`: the refit made at the last multiple of `repr.refit_every_versions` (φ version k is
+/// the refit at version k · refit_every_versions); None before the warm-up or when not shaping so.
+fn shaping_phi_wanted(cfg: &TrainConfig, version: u64, warmup_iterations: u64) -> Option<u64> {
+    let own =
+        cfg.shaping.alpha > 0.0 && cfg.shaping.with == ShapingWith::Phi && !cfg.downstream.is_downstream();
+    (cfg.pipeline.deterministic && own && version >= warmup_iterations)
+        .then(|| version / cfg.repr.refit_every_versions)
+}
+
+/// Takes a newer published φ for reward shaping once the warm-up is over; with `exactly`, only
+/// that φ version.
 fn follow_shaping_phi(
     client: &mut arcrl_shared::phi::PhiClient,
     learner: &mut Learner,
     warmup_iterations: u64,
+    exactly: Option<u64>,
 ) -> Result<()> {
     client.follow()?;
     let newer = client.local_version() != learner.shaping.as_ref().map(|s| s.version);
-    if newer && learner.version >= warmup_iterations {
+    let wanted = exactly.is_none_or(|v| client.local_version() == Some(v));
+    if newer && wanted && learner.version >= warmup_iterations {
         let (net, params) = client.network();
         if let Some(params) = params {
             learner.shaping = Some(PhiSnapshot {

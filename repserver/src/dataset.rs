@@ -69,22 +69,37 @@ impl Dataset {
 
     /// Copies every trajectory of `view` in; returns how many went to the training part.
     pub fn ingest(&mut self, view: &RolloutView) -> usize {
+        let trajectories = self.trajectories_of(view);
+        self.push(trajectories)
+    }
+
+    /// The trajectories of `view`, copied out of the sample.
+    pub fn trajectories_of(&self, view: &RolloutView) -> Vec<Arc<Trajectory>> {
         let l = view.layout;
         let (sd, ad, n) = (l.state_dim, l.act_dim, l.n_traj);
         assert_eq!((sd, ad), (self.state_dim, self.act_dim), "rollout shape checked by the caller");
+        (0..n)
+            .map(|i| {
+                let mut states = Vec::with_capacity((l.n_steps + 1) * sd);
+                for t in 0..=l.n_steps {
+                    states.extend_from_slice(&view.states_at(t)[i * sd..(i + 1) * sd]);
+                }
+                let mut actions = Vec::with_capacity(l.n_steps * ad);
+                for t in 0..l.n_steps {
+                    let row = (t * n + i) * ad;
+                    actions.extend_from_slice(&view.actions()[row..row + ad]);
+                }
+                Arc::new(Trajectory { states, actions })
+            })
+            .collect()
+    }
+
+    /// Adds `trajectories` in order, every `round(1 / holdout)`-th arrival to the held-out part;
+    /// returns how many went to the training part.
+    pub fn push(&mut self, trajectories: Vec<Arc<Trajectory>>) -> usize {
         let (cap_train, cap_held) = self.capacity();
         let mut to_train = 0;
-        for i in 0..n {
-            let mut states = Vec::with_capacity((l.n_steps + 1) * sd);
-            for t in 0..=l.n_steps {
-                states.extend_from_slice(&view.states_at(t)[i * sd..(i + 1) * sd]);
-            }
-            let mut actions = Vec::with_capacity(l.n_steps * ad);
-            for t in 0..l.n_steps {
-                let row = (t * n + i) * ad;
-                actions.extend_from_slice(&view.actions()[row..row + ad]);
-            }
-            let traj = Arc::new(Trajectory { states, actions });
+        for traj in trajectories {
             let (ring, cap) = if self.cfg.is_held_out(self.arrived) {
                 (&mut self.held_out, cap_held)
             } else {

@@ -13,9 +13,10 @@
 //! last one, and the last refit's rest is over (`repr.refit_share`: the worker is busy at most
 //! that fraction of the wall clock). When the learner publishes its final policy, one last refit
 //! runs on whatever is new, the dataset is saved to `repr/dataset.safetensors`, and the process
-//! exits.
+//! exits. A deterministic run (`pipeline.deterministic`) refits at fixed policy versions instead
+//! ([`FixedRefits`]).
 
-use crate::dataset::{self, Dataset};
+use crate::dataset::{self, Dataset, Trajectory};
 use crate::methods::{self, Representation};
 use crate::psi::PsiReport;
 use crate::refit::{Done, Job, PolicySnapshot, PsiJob, RefitWorker};
@@ -38,6 +39,7 @@ use arcrl_shared::run_dir::RunDir;
 use clap::Args;
 use iceoryx2::port::update_connections::UpdateConnections;
 use serde_json::json;
+use std::collections::{BTreeMap, VecDeque};
 use std::path::Path;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -93,6 +95,8 @@ struct Server {
     psi: Decoder,
     /// The run's seed (ψ's minibatch streams derive from it).
     seed: u64,
+    /// The deterministic mode's refits at fixed policy versions (None: refits as they come due).
+    fixed: Option<FixedRefits>,
 }
 
 /// The decoder ψ beside φ: published on `arcrl/psi/weights` and served on `arcrl/psi` from the
@@ -240,7 +244,14 @@ impl Server {
             repr.encoder().output_dim(),
             if rc.serve_only { ", serve-only (frozen, no refits)" } else { "" }
         );
+        let fixed = (cfg.pipeline.deterministic && cfg.refits_live()).then(|| FixedRefits {
+            every: rc.refit_every_versions,
+            actors: cfg.pipeline.actors as u32,
+            next_point: (version + 1) * rc.refit_every_versions,
+            ..FixedRefits::default()
+        });
         Ok(Self {
+            fixed,
             parked: Some((repr, rng)),
             policy: None,
             schedule: RefitSchedule::default(),
@@ -273,37 +284,100 @@ impl Server {
             .update_connections()
             .map_err(|e| anyhow::anyhow!("ψ update_connections: {e:?}"))?;
         self.relay()?;
-        self.schedule.new_train += self.inbox.ingest_rollouts(&mut self.data)?;
+        // The policy before the rollouts: every batch of a version older than the newest policy
+        // is then in (the learner used it before publishing), which the fixed refits rely on.
         if let Some((policy, finished)) = self.inbox.newest_policy() {
             self.schedule.finished |= finished;
             self.policy = Some(policy);
         }
+        self.schedule.new_train += self.inbox.ingest_rollouts(&mut self.data, self.fixed.as_mut())?;
         if let Some(done) = self.worker.try_done() {
             if let Some(outcome) = self.publish(done)? {
                 return Ok(Some(outcome));
             }
+        }
+        if self.fixed.is_some() {
+            return self.step_fixed();
         }
         if let Some((repr, rng)) = self.parked.take() {
             let policy_version = self.policy.as_ref().map(|p| p.version);
             match self.schedule.decide(&self.rc, policy_version, self.data.train.len(), Instant::now()) {
                 Decision::Finish => return Ok(Some(Ok(()))),
                 Decision::Refit => {
-                    let psi = (self.rc.psi_steps > 0).then(|| PsiJob {
-                        cfg: self.rc.clone(),
-                        steps: self.rc.psi_steps,
-                        init: self.psi.params.clone(),
-                        rng: Rng::stream(self.seed ^ PSI_SEED_SALT, self.version + 1),
-                    });
-                    let job = Job { repr, data: self.data.snapshot(), policy: self.policy.clone(), rng, psi };
-                    self.worker.submit(job)?;
+                    let (data, policy) = (self.data.snapshot(), self.policy.clone());
+                    self.submit(repr, rng, data, policy)?;
                 }
                 Decision::Wait => self.parked = Some((repr, rng)),
             }
         }
+        self.wait_for_rollouts()
+    }
+
+    /// Hands a refit of `repr` on `data` with `policy` to the worker (ψ's fit after it).
+    fn submit(
+        &mut self,
+        repr: Box<dyn Representation>,
+        rng: Rng,
+        data: Dataset,
+        policy: Option<Arc<PolicySnapshot>>,
+    ) -> Result<()> {
+        let psi = (self.rc.psi_steps > 0).then(|| PsiJob {
+            cfg: self.rc.clone(),
+            steps: self.rc.psi_steps,
+            init: self.psi.params.clone(),
+            rng: Rng::stream(self.seed ^ PSI_SEED_SALT, self.version + 1),
+        });
+        self.worker.submit(Job { repr, data, policy, rng, psi })
+    }
+
+    /// `Some` when the server should stop; else sleeps until rollouts arrive or 50 ms pass.
+    fn wait_for_rollouts(&mut self) -> Result<Option<Result<()>>> {
         if self.ready.wait(Duration::from_millis(50))? == Wake::Terminate {
             return Ok(Some(Ok(())));
         }
         Ok(None)
+    }
+
+    /// [`Server::step`] of a deterministic run: the refit points the newest policy has passed are
+    /// queued, each on the batches of the versions before it, and run one after another.
+    fn step_fixed(&mut self) -> Result<Option<Result<()>>> {
+        let fixed = self.fixed.as_mut().expect("a deterministic run's server");
+        if let Some(p) = &self.policy {
+            fixed.advance(&mut self.data, p.version, self.schedule.finished);
+        }
+        if self.parked.is_some() {
+            if let Some(q) = fixed.queued.pop_front() {
+                let (repr, rng) = self.parked.take().expect("checked above");
+                if q.data.train.len() < 2 {
+                    bail!(
+                        "deterministic refit at policy version {}: {} training trajectories (at least 2 needed)",
+                        q.basis,
+                        q.data.train.len()
+                    );
+                }
+                let policy = self.policy_at(q.basis)?;
+                self.schedule.final_started = q.last;
+                self.submit(repr, rng, q.data, Some(policy))?;
+            } else if fixed.nothing_left {
+                return Ok(Some(Ok(())));
+            }
+        }
+        self.wait_for_rollouts()
+    }
+
+    /// The policy of `version`: the newest one if it is that, else the copy the learner wrote at
+    /// that refit point.
+    fn policy_at(&self, version: u64) -> Result<Arc<PolicySnapshot>> {
+        if let Some(p) = self.policy.as_ref().filter(|p| p.version == version) {
+            return Ok(p.clone());
+        }
+        let path = self.run.refit_policy(version);
+        let (shape, params, v) = arcrl_shared::nn::checkpoint::load_policy(&path)
+            .with_context(|| format!("the policy of refit point {version}"))?;
+        if shape != self.inbox.policy_shape || v != version {
+            bail!("{}: policy version {v} of another shape, expected version {version}", path.display());
+        }
+        Ok(Arc::new(PolicySnapshot { shape, params, version }))
     }
 
     /// Publishes a finished refit as the next φ version: to subscribers, to the checkpoints, to
@@ -337,6 +411,15 @@ impl Server {
             self.psi.serve(p.params, version)?;
         }
         self.record(&done, psi_report)?;
+        if self.fixed.is_some() {
+            // Kept in the checkpoint now: the learner's copy of its policy is not needed any more.
+            let copy = self.run.refit_policy(done.policy_version);
+            if let Err(e) = std::fs::remove_file(&copy) {
+                if e.kind() != std::io::ErrorKind::NotFound {
+                    eprintln!("repserver: could not remove {}: {e}", copy.display());
+                }
+            }
+        }
         self.schedule.rest_after(done.seconds, self.rc.refit_share, Instant::now());
         self.parked = Some((done.repr, done.rng));
         Ok(final_refit.then_some(Ok(())))
@@ -480,9 +563,10 @@ struct Inbox {
 }
 
 impl Inbox {
-    /// Copies every rollout batch that arrived into `data`, releasing every sample at once (the
-    /// actors wait for it); returns how many trajectories went to the training part.
-    fn ingest_rollouts(&mut self, data: &mut Dataset) -> Result<usize> {
+    /// Copies every rollout batch that arrived into `data` (or, for fixed refits, into their
+    /// pending batches), releasing every sample at once (the actors wait for it); returns how
+    /// many trajectories went to the training part.
+    fn ingest_rollouts(&mut self, data: &mut Dataset, mut fixed: Option<&mut FixedRefits>) -> Result<usize> {
         let mut new_train = 0;
         while let Some(s) = self.rollouts.receive().map_err(|e| anyhow::anyhow!("rollout receive: {e:?}"))? {
             let h = *s.user_header();
@@ -494,9 +578,13 @@ impl Inbox {
                     Err(format!("batch of shape {l:?} does not match environment {}", self.spec.name))
                 }
             });
-            match checked {
-                Ok(view) => new_train += data.ingest(&view),
-                Err(why) => {
+            match (checked, fixed.as_deref_mut()) {
+                (Ok(view), Some(f)) => {
+                    let key = (h.policy_version, h.actor_id, h.incarnation, h.seq);
+                    f.pending.insert(key, data.trajectories_of(&view));
+                }
+                (Ok(view), None) => new_train += data.ingest(&view),
+                (Err(why), _) => {
                     self.rejected += 1;
                     eprintln!("repserver: rejected a rollout: {why}");
                 }
@@ -519,6 +607,97 @@ impl Inbox {
                 None
             }
         }
+    }
+}
+
+/// The deterministic mode's refits: batches wait until their policy version is complete (the
+/// learner published a newer one), then join the dataset in (version, actor) order, one per actor
+/// and version as the learner took them; a refit is queued at every `every`-th policy version on
+/// the batches of the versions before it, and the queue runs in order (the main loop never
+/// waits for the worker). φ version k is then the refit at policy version k · `every`.
+#[derive(Debug, Default)]
+struct FixedRefits {
+    every: u64,
+    actors: u32,
+    /// Batches of versions not yet added, by (version, actor, incarnation, seq).
+    pending: BTreeMap<(u64, u32, u32, u64), Vec<Arc<Trajectory>>>,
+    /// The next policy version to refit at.
+    next_point: u64,
+    /// Versions below this are in the dataset (from the first policy seen: a resumed server's
+    /// batches before it are in its saved dataset).
+    added_below: Option<u64>,
+    /// Refits waiting for the worker, oldest first.
+    queued: VecDeque<QueuedRefit>,
+    /// Training trajectories added since the last queued refit.
+    new_since_queued: usize,
+    /// The final refit is queued (or none is needed).
+    final_queued: bool,
+    /// The learner is done and no refit is left to queue: stop once the queue is empty.
+    nothing_left: bool,
+}
+
+/// A refit waiting for the worker.
+#[derive(Debug)]
+struct QueuedRefit {
+    /// The policy version it refits with.
+    basis: u64,
+    /// The batches of every version before it.
+    data: Dataset,
+    /// The final refit (after the learner's last policy).
+    last: bool,
+}
+
+impl FixedRefits {
+    /// With the newest policy at `seen` (the last, if `finished`): adds every complete version's
+    /// batches to `data` and queues the refits that are due.
+    fn advance(&mut self, data: &mut Dataset, seen: u64, finished: bool) {
+        self.added_below.get_or_insert(seen);
+        while self.next_point <= seen {
+            let point = self.next_point;
+            self.add_below(point, data);
+            let last = finished && point == seen;
+            self.queued.push_back(QueuedRefit { basis: point, data: data.snapshot(), last });
+            self.new_since_queued = 0;
+            self.final_queued |= last;
+            self.next_point += self.every;
+        }
+        if finished && !self.final_queued {
+            self.add_below(seen, data);
+            if self.new_since_queued > 0 {
+                self.queued.push_back(QueuedRefit { basis: seen, data: data.snapshot(), last: true });
+            } else {
+                self.nothing_left = true;
+            }
+            self.final_queued = true;
+        }
+    }
+
+    /// Adds the pending batches of versions below `version` to `data`: per version and actor
+    /// `0..actors` the first by (incarnation, seq); says so when an actor's batch is missing.
+    fn add_below(&mut self, version: u64, data: &mut Dataset) {
+        let rest = self.pending.split_off(&(version, 0, 0, 0));
+        let done = std::mem::replace(&mut self.pending, rest);
+        let mut last: Option<(u64, u32)> = None;
+        let mut per_version: BTreeMap<u64, u32> = BTreeMap::new();
+        for ((v, actor, _, _), trajectories) in done {
+            if actor >= self.actors || last == Some((v, actor)) {
+                continue;
+            }
+            last = Some((v, actor));
+            *per_version.entry(v).or_default() += 1;
+            self.new_since_queued += data.push(trajectories);
+        }
+        let from = self.added_below.unwrap_or(version);
+        for v in from..version {
+            let n = per_version.get(&v).copied().unwrap_or(0);
+            if n < self.actors {
+                eprintln!(
+                    "repserver: the dataset has {n} of {} actors' batches of policy version {v}",
+                    self.actors
+                );
+            }
+        }
+        self.added_below = Some(from.max(version));
     }
 }
 
@@ -599,6 +778,77 @@ mod tests {
             refit_every_versions: 3,
             ..ReprConfig::default()
         }
+    }
+
+    /// One trajectory of one step whose first state is `tag`.
+    fn traj(tag: f32) -> Arc<Trajectory> {
+        Arc::new(Trajectory { states: vec![tag, 0.0], actions: vec![0.0] })
+    }
+
+    /// The first states of a dataset's training and held-out trajectories, in order.
+    fn tags(d: &Dataset) -> (Vec<f32>, Vec<f32>) {
+        let first = |p: &VecDeque<Arc<Trajectory>>| p.iter().map(|t| t.states[0]).collect();
+        (first(&d.train), first(&d.held_out))
+    }
+
+    #[test]
+    fn fixed_refits_take_complete_versions_in_actor_order_whatever_the_arrival() {
+        let rc = ReprConfig { holdout: 0.5, dataset_trajectories: 100, ..cfg(Method::Arc) };
+        let run = |arrivals: &[(u64, u32, u32, u64)]| {
+            let mut f = FixedRefits { every: 2, actors: 2, next_point: 2, ..FixedRefits::default() };
+            let mut data = Dataset::new(1, 1, &rc);
+            f.advance(&mut data, 0, false);
+            for &(v, a, inc, seq) in arrivals {
+                // The tag says which batch it is; a restarted actor's repeat has another one.
+                let tag = (v * 10 + a as u64) as f32 + inc as f32 * 0.5;
+                f.pending.insert((v, a, inc, seq), vec![traj(tag), traj(tag + 100.0)]);
+            }
+            f.advance(&mut data, 3, false);
+            (f, data)
+        };
+        // Versions 0–2 from two actors, the second arrival order reversed, with a repeat of
+        // actor 1's version-1 batch by its restarted life and a batch of an actor beyond the count.
+        let a = [(0, 0, 0, 0), (0, 1, 0, 0), (1, 0, 0, 1), (1, 1, 0, 1), (2, 0, 0, 2), (2, 1, 0, 2)];
+        let mut b: Vec<_> = a.iter().rev().copied().collect();
+        b.extend([(1, 1, 1, 0), (1, 2, 0, 0)]);
+        let ((fa, da), (fb, db)) = (run(&a), run(&b));
+        assert_eq!(tags(&da), tags(&db), "the same dataset whatever the arrival");
+        assert_eq!(
+            tags(&da).0,
+            vec![0.0, 1.0, 10.0, 11.0],
+            "versions 0 and 1, one batch per actor, in order"
+        );
+        assert_eq!(tags(&da).1, vec![100.0, 101.0, 110.0, 111.0], "every second arrival held out");
+        // One refit queued at version 2, on versions 0 and 1; version 2 waits for policy 3's successor.
+        let basis: Vec<u64> = fb.queued.iter().map(|q| q.basis).collect();
+        assert_eq!(basis, vec![2]);
+        assert_eq!(tags(&fb.queued[0].data), tags(&fa.queued[0].data));
+        assert_eq!(fb.pending.len(), 2, "version 2's batches wait");
+        assert_eq!(fb.next_point, 4);
+    }
+
+    #[test]
+    fn the_last_policy_gets_a_final_fixed_refit_only_when_something_is_new() {
+        let rc = ReprConfig { holdout: 0.5, dataset_trajectories: 100, ..cfg(Method::Arc) };
+        let mut f = FixedRefits { every: 2, actors: 1, next_point: 2, ..FixedRefits::default() };
+        let mut data = Dataset::new(1, 1, &rc);
+        f.advance(&mut data, 0, false);
+        for v in 0..3 {
+            f.pending.insert((v, 0, 0, v), vec![traj(v as f32), traj(v as f32)]);
+        }
+        f.advance(&mut data, 3, true);
+        let queued: Vec<(u64, bool)> = f.queued.iter().map(|q| (q.basis, q.last)).collect();
+        assert_eq!(queued, vec![(2, false), (3, true)], "the point at 2, then the final one on version 2");
+        assert!(!f.nothing_left);
+        // A run whose last version is a refit point: that refit is the final one.
+        let mut g = FixedRefits { every: 2, actors: 1, next_point: 2, ..FixedRefits::default() };
+        let mut data = Dataset::new(1, 1, &rc);
+        g.advance(&mut data, 0, false);
+        g.pending.insert((0, 0, 0, 0), vec![traj(0.0), traj(0.0)]);
+        g.pending.insert((1, 0, 0, 1), vec![traj(1.0), traj(1.0)]);
+        g.advance(&mut data, 2, true);
+        let queued: Vec<(u64, bool)> = g.queued.iter().map(|q| (q.basis, q.last)).collect();
+        assert_eq!(queued, vec![(2, true)]);
     }
 
     #[test]

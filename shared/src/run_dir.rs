@@ -105,6 +105,12 @@ impl RunDir {
         self.checkpoints().join("initial_policy.safetensors")
     }
 
+    /// The policy of `version` a deterministic run's representation server refits with (the
+    /// learner writes it at each refit point; the server removes it once that refit is kept).
+    pub fn refit_policy(&self, version: u64) -> PathBuf {
+        self.checkpoints().join(format!("refit-policy-v{version}.safetensors"))
+    }
+
     /// The representation server's whole state (optimisers, random stream, dataset).
     pub fn repserver_state(&self) -> PathBuf {
         self.checkpoints().join("repserver.safetensors")

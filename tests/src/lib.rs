@@ -291,6 +291,7 @@ pub fn kill_test_settings(iterations: u64) -> Vec<String> {
             "eval_episodes=100",
             "repr.enabled=false",
             "seed=11",
+            "pipeline.deterministic=false",
             "pipeline.max_policy_lag=1",
             "trpo.min_log_std=-inf",
             "env_config.blocked_goal_fraction=0",

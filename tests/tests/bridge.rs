@@ -106,10 +106,11 @@ fn send_rogue_rollouts(endpoint: &str, hub: &TestRun) -> (usize, usize) {
 /// iteration needs a batch from the other host too.
 /// The GCP objective and seed whose final success the actor-kill fault test calibrated (spread
 /// about ±0.05 over seeds at 100 iterations).
-const SETS: [&str; 10] = [
+const SETS: [&str; 11] = [
     "iterations=100",
     "eval_every=10",
     "repr.enabled=false",
+    "pipeline.deterministic=false",
     "pipeline.max_policy_lag=1",
     "pipeline.actors=1",
     "pipeline.envs_per_actor=50",

@@ -10,9 +10,11 @@ use arcrl_tests::{
 use std::os::unix::fs::PermissionsExt;
 use std::time::{Duration, Instant};
 
-const NAV: [&str; 5] = [
+const NAV: [&str; 6] = [
     "eval_every=10",
     "repr.enabled=false",
+    // The faults the surviving actors make up for (the deterministic mode waits for the lost one).
+    "pipeline.deterministic=false",
     "pipeline.max_policy_lag=0",
     "pipeline.batches_per_version=1",
     "seed=5",

@@ -204,6 +204,14 @@ fn validate(cfg: &TrainConfig) -> Result<(), String> {
     if cfg.pipeline.batches_per_version == 0 {
         return refuse("pipeline.batches_per_version", "must be at least 1");
     }
+    if cfg.pipeline.deterministic
+        && (cfg.pipeline.max_policy_lag != 0 || cfg.pipeline.batches_per_version != 1)
+    {
+        return refuse(
+            "pipeline.deterministic",
+            "needs `pipeline.max_policy_lag = 0` and `pipeline.batches_per_version = 1` (one batch per actor and version)",
+        );
+    }
     if !cfg.pipeline.prefix.is_empty() {
         crate::ipc::check_prefix(&cfg.pipeline.prefix).map_err(|e| format!("`pipeline.prefix`: {e}"))?;
     }

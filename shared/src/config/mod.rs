@@ -236,6 +236,16 @@ pub struct PipelineConfig {
     /// naming who waits on what (its status line says so from 10 × the median iteration time,
     /// at least a minute); 0 = wait forever.
     pub stall_timeout_s: u64,
+    /// One seed, one result: the run's metrics and φ do not depend on timing. Needs
+    /// `max_policy_lag = 0` and `batches_per_version = 1`; each iteration takes exactly one batch
+    /// from every actor 0..`actors` (its environments and noise drawn from the seed, the actor and
+    /// the policy version), the learner never republishes a version to make up for a lost actor
+    /// (it waits, and `stall_timeout_s` stops it), and the representation server refits at every
+    /// `repr.refit_every_versions`-th policy version on exactly the batches of the versions before
+    /// it, with no wall-clock rationing (`repr.refit_share` and `repr.refit_min_new_trajectories`
+    /// unused). A learner that shapes with the run's own φ waits at version v for the refit made
+    /// at the last multiple of `repr.refit_every_versions` ≤ v.
+    pub deterministic: bool,
     /// iceoryx2 file prefix of the run's services; empty = made unique per run by `arcrl up`.
     pub prefix: String,
     /// Zenoh endpoint (`tcp/<ip>:<port>`, or `tls/<ip>:<port>` with the TLS files below) on
@@ -309,6 +319,7 @@ impl Default for PipelineConfig {
             batches_per_version: 2,
             checkpoint_every: 10,
             stall_timeout_s: 600,
+            deterministic: false,
             prefix: String::new(),
             listen: String::new(),
             listen_beyond_loopback: false,
@@ -320,6 +331,13 @@ impl Default for PipelineConfig {
 }
 
 impl TrainConfig {
+    /// Whether the run's representation server refits while the GCP trains (it runs, is not
+    /// serve-only or relaying, and its method is fitted).
+    pub fn refits_live(&self) -> bool {
+        let r = &self.repr;
+        r.enabled && !r.serve_only && !self.downstream.follow && r.method != crate::repr::Method::State
+    }
+
     /// Width of the policy's input for an environment of `spec`.
     pub fn policy_input_dim(&self, spec: &crate::env::EnvSpec) -> usize {
         match self.policy_input {
