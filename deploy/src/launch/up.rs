@@ -89,12 +89,24 @@ pub fn resolve(args: &UpArgs) -> Result<TrainConfig> {
         overrides.push("pipeline.prefix=\"\"".into());
         let mut cfg = config::load(&path.display().to_string(), &overrides)?;
         cfg.pipeline.prefix = unique_prefix();
-        return Ok(cfg);
+        return refuse_deterministic_hub(cfg);
     }
     let preset = args.preset.as_deref().context("a preset (or --resume <run-dir>) is needed")?;
     let mut cfg = config::load(preset, &overrides)?;
     if cfg.pipeline.prefix.is_empty() {
         cfg.pipeline.prefix = unique_prefix();
+    }
+    refuse_deterministic_hub(cfg)
+}
+
+/// A run other hosts join takes whichever actors are there, so it cannot be deterministic: the
+/// deterministic mode waits for a batch from each of the run's own `pipeline.actors`.
+fn refuse_deterministic_hub(cfg: TrainConfig) -> Result<TrainConfig> {
+    if cfg.pipeline.deterministic && !cfg.pipeline.listen.is_empty() {
+        anyhow::bail!(
+            "`--listen` lets other hosts' actors join and leave, which `pipeline.deterministic` (the default of this \
+             preset) cannot follow: add `--set pipeline.deterministic=false`"
+        );
     }
     Ok(cfg)
 }
@@ -392,6 +404,17 @@ pub fn run_resolved(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, qu
             match learner.check(MAX_LEARNER_RESTARTS, &mut sup)? {
                 Health::Running => {}
                 Health::Finished => {
+                    // A learner that exits cleanly short of its iterations was stopped by a
+                    // signal of its own, not by this run: say so instead of calling the run done.
+                    let reached = arcrl_learner::pipeline::last_logged_iteration(&dir);
+                    if reached < cfg.iterations as u64 {
+                        break Err(anyhow::anyhow!(
+                            "the learner stopped at iteration {reached} of {} without this run asking it to; \
+                             `arcrl up --resume {}` continues it",
+                            cfg.iterations,
+                            run_dir.display()
+                        ));
+                    }
                     learner_done = Some(Instant::now());
                     if !quiet && !cfg.repr.serve_only && repserver.as_ref().is_some_and(Proc::is_running) {
                         eprintln!(

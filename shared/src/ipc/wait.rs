@@ -57,7 +57,9 @@ impl Waiter {
         // Always drain: a pending notification left in the listener makes the next wait return at once.
         tr!(self.listener.try_wait(|_| woke = true), "listener")?;
         Ok(match result {
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => Wake::Terminate,
+            WaitSetRunResult::TerminationRequest => Wake::Terminate,
+            // `Interrupt` is any signal ending the wait early (SIGCONT after a stop, SIGCHLD):
+            // not a request to stop. A SIGINT/SIGTERM is one, and the next wait returns it.
             _ if woke => Wake::Event,
             _ => Wake::Timeout,
         })
