@@ -47,10 +47,10 @@ on() { # on HOST COMMAND...: run in the repository on HOST
 }
 read -r learner learner_actors <<<"${lines[0]}"
 if [[ $learner == localhost ]]; then
-    listen=(--listen "tcp/127.0.0.1:$port")
+    listen=(--listen "tcp/127.0.0.1:$port" --set pipeline.deterministic=false)
     endpoint="tcp/127.0.0.1:$port"
 else
-    listen=(--listen "tcp/0.0.0.0:$port" --set pipeline.listen_beyond_loopback=true)
+    listen=(--listen "tcp/0.0.0.0:$port" --set pipeline.listen_beyond_loopback=true --set pipeline.deterministic=false)
     endpoint="tcp/$learner:$port"
 fi
 secure=() join_secure=()

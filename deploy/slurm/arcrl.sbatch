@@ -34,7 +34,7 @@ if [[ -n ${SECURE_DIR:-} ]]; then
 fi
 srun --nodes=1 --ntasks=1 -w "$learner" ./target/release/arcrl up "$preset" \
     --actors "${LEARNER_ACTORS:-1}" --run-dir "$run_dir" \
-    --listen "$scheme/0.0.0.0:$port" --set pipeline.listen_beyond_loopback=true "${secure[@]}" "$@" &
+    --listen "$scheme/0.0.0.0:$port" --set pipeline.listen_beyond_loopback=true --set pipeline.deterministic=false "${secure[@]}" "$@" &
 learner_pid=$!
 joiners=()
 for node in "${nodes[@]:1}"; do
