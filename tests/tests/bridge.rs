@@ -275,6 +275,7 @@ fn a_host_joined_over_tls_with_a_password_serves_phi_and_psi_from_its_own_replic
         "iterations=40",
         "eval_every=0",
         "seed=1",
+        "pipeline.deterministic=false",
         "pipeline.actors=1",
         "repr.refit_min_new_trajectories=200",
         "repr.steps_per_refit=200",

@@ -90,7 +90,7 @@ fn a_features_run_acts_and_learns_through_the_served_phi_alone() {
 #[test]
 fn a_shaping_run_that_follows_a_live_gcp_run_shapes_with_its_newer_phi_versions() {
     use std::time::{Duration, Instant};
-    // The live source: a nav2d-wall GCP run whose server refits φ every couple of iterations.
+    // The live source: a nav2d-wall GCP run whose server refits φ every other iteration.
     let live = TestRun::new("live");
     let mut live_up = live.up(
         "nav2d-wall",
@@ -100,9 +100,8 @@ fn a_shaping_run_that_follows_a_live_gcp_run_shapes_with_its_newer_phi_versions(
             "seed=1",
             "pipeline.actors=1",
             "pipeline.checkpoint_every=1",
-            "repr.refit_min_new_trajectories=100",
+            "repr.refit_every_versions=2", // a refit every other iteration (the preset: every 60th)
             "repr.steps_per_refit=100",
-            "repr.refit_share=1", // refits whenever due, not at the preset's rationed pace
         ],
         &[],
     );

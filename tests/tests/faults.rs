@@ -168,6 +168,9 @@ fn representation_server_killed_consumers_keep_phi_and_take_the_next_version() {
         "eval_every=0",
         "seed=2",
         "shaping.warmup_iterations=5",
+        // Shaping goes on with the last φ while the server is down (the deterministic mode would
+        // wait for the refit of its version instead).
+        "pipeline.deterministic=false",
         "repr.refit_min_new_trajectories=200",
         "repr.steps_per_refit=100",
         "repr.refit_share=1", // refits whenever due, not at the preset's rationed pace

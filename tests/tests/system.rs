@@ -131,9 +131,8 @@ fn representation_server_refits_and_serves_phi_during_a_run() {
             "iterations=40",
             "eval_every=0",
             "seed=1",
-            "repr.refit_min_new_trajectories=200",
+            "repr.refit_every_versions=4", // refits while the test watches (the preset: every 60th)
             "repr.steps_per_refit=200",
-            "repr.refit_share=1", // refits whenever due, not at the preset's rationed pace
             "repr.max_request_states=1000",
         ],
         &["--actors", "2"],
