@@ -14,7 +14,7 @@
 //! that fraction of the wall clock). When the learner publishes its final policy, one last refit
 //! runs on whatever is new, the dataset is saved to `repr/dataset.safetensors`, and the process
 //! exits. A deterministic run (`pipeline.deterministic`) refits at fixed policy versions instead
-//! ([`FixedRefits`]).
+//! (`FixedRefits`).
 
 use crate::dataset::{self, Dataset, Trajectory};
 use crate::methods::{self, Representation};
@@ -338,7 +338,7 @@ impl Server {
         Ok(None)
     }
 
-    /// [`Server::step`] of a deterministic run: the refit points the newest policy has passed are
+    /// `Server::step` of a deterministic run: the refit points the newest policy has passed are
     /// queued, each on the batches of the versions before it, and run one after another.
     fn step_fixed(&mut self) -> Result<Option<Result<()>>> {
         let fixed = self.fixed.as_mut().expect("a deterministic run's server");
