@@ -193,7 +193,9 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
             }
             views.push(view);
         }
-        if let (true, false, Some(client)) = (shape_with_phi, deterministic, &mut phi) {
+        // The newest φ, unless a deterministic run chose its φ above (a downstream run's φ is
+        // frozen, or a live source's with `downstream.follow`, which follows it as it comes).
+        if let (true, None, Some(client)) = (shape_with_phi, phi_wanted, &mut phi) {
             follow_shaping_phi(client, &mut learner, warmup, None)?;
         }
         let rep = learner.update(&views);
