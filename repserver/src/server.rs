@@ -1,7 +1,7 @@
 //! The representation server process: three threads.
 //! - main ([`run_with`]): ingests rollouts (a third subscriber of `arcrl/rollouts`, read in
 //!   place, copied once into the sliding [`Dataset`]) and the newest policy; decides when a refit
-//!   is due ([`RefitSchedule`]); publishes each new φ (`arcrl/phi/weights`), checkpoints it
+//!   is due (`RefitSchedule`); publishes each new φ (`arcrl/phi/weights`), checkpoints it
 //!   atomically and writes a `refit` record to `metrics.jsonl`.
 //! - refit worker ([`crate::refit`]): owns the representation while it refits (the main thread
 //!   never blocks on it).

@@ -69,6 +69,7 @@ pub enum ExperimentCommand {
     ///
     /// Writes <out>/report/report.md, report.json and a PNG per metric (mean over seeds ± one
     /// sd, each method at its best sweep value).
+    #[allow(rustdoc::invalid_html_tags)] // `<out>` is --help text, not HTML
     #[command(after_long_help = REPORT_HELP)]
     Report(report::ReportArgs),
 }

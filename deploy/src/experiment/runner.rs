@@ -23,6 +23,7 @@ pub struct RunArgs {
     pub file: PathBuf,
     /// Output directory: one run directory per run, a copy of the file as `experiment.toml`, and
     /// later `report/` [default: runs/experiments/<name>].
+    #[allow(rustdoc::invalid_html_tags)] // `<name>` is --help text, not HTML
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Runs at the same time; each is a whole `arcrl up` (learner, actors, representation server),

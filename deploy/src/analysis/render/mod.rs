@@ -61,6 +61,7 @@ pub struct RenderArgs {
     #[arg(long)]
     pub seed: Option<u64>,
     /// Folder to write render.png and render.gif into [default: <run dir>/plots].
+    #[allow(rustdoc::invalid_html_tags)] // `<run dir>` is --help text, not HTML
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Environment steps between two GIF frames (the last step is always a frame) [default: the smallest that keeps a horizon to at most 60 frames].
