@@ -104,18 +104,16 @@ pub fn run_with(cfg: TrainConfig, run_dir: &Path, verify_zero_copy: bool, resume
         None
     };
     if let (true, Some(client)) = (sees_phi, &mut phi) {
-        if !wait_for_first_phi(&t, client, &mut metrics)? {
+        let Some(first) = wait_for_first_phi(&t, client, &mut metrics)? else {
             return Ok(()); // terminated while waiting
-        }
-        let (net, params) = client.network();
-        let (version, params) = (client.local_version().unwrap_or(0), params.unwrap_or_default().to_vec());
-        learner.input_phi = Some(PhiSnapshot { net: net.clone(), params, version });
-        eprintln!("learner: the policy sees φ(s) of φ version {version}");
+        };
+        eprintln!("learner: the policy sees φ(s) of φ version {}", first.version);
+        learner.input_phi = Some(first);
     }
     // A deterministic run's server must see every batch: its first φ says it subscribed.
     if deterministic && cfg.refits_live() && !sees_phi {
         let mut client = arcrl_shared::phi::PhiClient::new(&t, learner.spec.state_dim, &cfg.repr)?;
-        if !wait_for_first_phi(&t, &mut client, &mut metrics)? {
+        if wait_for_first_phi(&t, &mut client, &mut metrics)?.is_none() {
             return Ok(());
         }
     }
@@ -320,23 +318,23 @@ fn evaluate_starting_policy(
     Ok(())
 }
 
-/// Waits for the first φ the run's server publishes; false if the run was told to stop first.
+/// Waits for the first φ the run's server publishes; None if the run was told to stop first.
 /// Says every 10 s what it is waiting for.
 fn wait_for_first_phi(
     t: &Transport,
     client: &mut arcrl_shared::phi::PhiClient,
     metrics: &mut MetricsWriter,
-) -> Result<bool> {
+) -> Result<Option<PhiSnapshot>> {
     let since = Instant::now();
     let mut said = Instant::now();
     loop {
         metrics.beat();
         if t.terminating() {
-            return Ok(false);
+            return Ok(None);
         }
         client.follow()?;
-        if let (Some(_), (_, Some(_))) = (client.local_version(), client.network()) {
-            return Ok(true);
+        if let (Some(version), (net, Some(params))) = (client.local_version(), client.network()) {
+            return Ok(Some(PhiSnapshot { net: net.clone(), params: params.to_vec(), version }));
         }
         if said.elapsed() > Duration::from_secs(10) {
             eprintln!("learner: waiting for φ on arcrl/phi/weights ({:.0} s)", since.elapsed().as_secs_f64());
