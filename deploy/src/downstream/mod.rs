@@ -145,6 +145,9 @@ pub fn prepare(mut cfg: TrainConfig, run_dir: &Path) -> Result<TrainConfig> {
                     spec.state_dim
                 );
             }
+            // Each φ file has its own width (a source's sweep chooses it per method); the run's
+            // processes rebuild φ from the config, so it records the file's.
+            cfg.repr.latent_dim = net.output_dim();
             let expected = phi_network(spec.state_dim, &cfg.repr);
             if net != expected {
                 bail!(

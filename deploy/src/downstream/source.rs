@@ -37,9 +37,11 @@ pub struct SourceArgs {
     /// baselines are written into the run directory itself.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Baselines to fit on the run's dataset, comma-separated (`state` needs no fit).
-    #[arg(long, value_delimiter = ',', default_value = "vae,slowness,predictive,inverse")]
-    pub methods: Vec<String>,
+    /// Representations to fit, comma-separated (`state` needs no fit). Unset: the run's own
+    /// method and every baseline (vae, slowness, predictive, inverse); with `--dataset run` the
+    /// run's own φ is kept as its server fitted it.
+    #[arg(long, value_delimiter = ',')]
+    pub methods: Option<Vec<String>>,
     /// Adam steps of each baseline fit.
     #[arg(long, default_value_t = 3000)]
     pub steps: usize,
@@ -54,11 +56,12 @@ pub struct SourceArgs {
     /// × 100 steps of the final GCP) or `run` (the run's own dataset, keeping its server's φ).
     #[arg(long, value_enum, default_value_t = DatasetChoice::Fresh)]
     pub dataset: DatasetChoice,
-    /// Fit every representation with this latent dimension instead of the run's, the run's own
-    /// (ARC) refitted offline on its dataset with D_act of its GCP, into a new source (`--out`,
-    /// whose config records the dimension): an ablation of φ's width on the same data and GCP.
-    #[arg(long)]
-    pub latent_dim: Option<usize>,
+    /// A `[repr]` setting of the fits, `repr.KEY=VALUE` for every method or `METHOD:repr.KEY=VALUE`
+    /// for one (repeatable; e.g. `repr.latent_dim=3`, `vae:repr.vae_beta=4`): the appendix's
+    /// sweeps of φ's width and of each objective's weights, on one dataset. Each φ file has its
+    /// own width; downstream runs take it from the file. Only with `--dataset fresh`.
+    #[arg(long = "set", value_name = "[METHOD:]repr.KEY=VALUE")]
+    pub sets: Vec<String>,
 }
 
 /// What `arcrl source` fits its representations on.
@@ -97,6 +100,76 @@ pub fn fresh_dataset(cfg: &TrainConfig, gcp: &Policy, params: &[f32]) -> Result<
     Ok(data)
 }
 
+/// The baselines a source fits beside the run's own representation (appendix "Benchmark
+/// Representations").
+const BASELINES: [Method; 4] = [Method::Vae, Method::Slowness, Method::Predictive, Method::Inverse];
+
+/// The `--set` settings of `arcrl source`: `repr.KEY=VALUE` for every fit, `METHOD:repr.KEY=VALUE`
+/// for one method's.
+#[derive(Debug, Default)]
+struct FitSettings {
+    common: Vec<String>,
+    per_method: Vec<(Method, String)>,
+}
+
+impl FitSettings {
+    fn parse(sets: &[String]) -> Result<Self> {
+        let mut parsed = Self::default();
+        for set in sets {
+            let (method, setting) = match set.split_once(':') {
+                Some((m, rest)) if !m.contains('=') => {
+                    (Some(Method::parse(m.trim()).map_err(anyhow::Error::msg)?), rest)
+                }
+                _ => (None, set.as_str()),
+            };
+            let key = setting.split_once('=').map(|(k, _)| k.trim()).unwrap_or("");
+            if !key.starts_with("repr.") || key == "repr.method" || key == "repr.enabled" {
+                bail!(
+                    "--set {set}: a source's fits take `[repr]` settings (e.g. repr.latent_dim=3, \
+                     vae:repr.vae_beta=4); `{key}` would change the dataset or the method, not the fit"
+                );
+            }
+            match method {
+                Some(m) => parsed.per_method.push((m, setting.to_string())),
+                None => parsed.common.push(setting.to_string()),
+            }
+        }
+        Ok(parsed)
+    }
+
+    /// A per-method setting must name a method that is fitted.
+    fn check_methods(&self, methods: &[Method]) -> Result<()> {
+        if let Some((m, s)) = self.per_method.iter().find(|(m, _)| !methods.contains(m)) {
+            bail!("--set {}:{s}: `{}` is not among the methods fitted ({:?})", m.name(), m.name(), methods);
+        }
+        Ok(())
+    }
+
+    /// The overrides of one method's fit (the common ones first), or of the source's config.
+    fn of(&self, method: Option<Method>) -> Vec<String> {
+        let own = self.per_method.iter().filter(|(m, _)| Some(*m) == method).map(|(_, s)| s.clone());
+        self.common.iter().cloned().chain(own).collect()
+    }
+}
+
+/// One line a fitted φ in `SOURCE.md`: its width, its settings and its held-out loss.
+fn fit_lines(fits: &Value) -> String {
+    let Some(fits) = fits.as_object() else { return String::new() };
+    fits.iter()
+        .filter(|(name, _)| *name != "psi")
+        .map(|(name, fit)| {
+            let settings: Vec<&str> =
+                fit["settings"].as_array().into_iter().flatten().filter_map(Value::as_str).collect();
+            format!(
+                "\n  - {name}: width {}, {}held-out loss {:.4}",
+                fit["latent_dim"],
+                if settings.is_empty() { String::new() } else { format!("{}, ", settings.join(", ")) },
+                fit["val_loss"].as_f64().unwrap_or(f64::NAN)
+            )
+        })
+        .collect()
+}
+
 /// The paper's GCP budget for an environment: (iterations, trajectories per iteration, steps).
 fn paper_budget(env: &str) -> Option<(u64, u64, u64)> {
     match env {
@@ -115,11 +188,6 @@ pub fn run(args: SourceArgs) -> Result<()> {
     let cfg = config::load(&cfg_path.display().to_string(), &[]).with_context(|| {
         format!("{}: not a run directory (reading its config.toml)", args.run_dir.display())
     })?;
-    let methods: Vec<Method> = args
-        .methods
-        .iter()
-        .map(|m| Method::parse(m.trim()).map_err(anyhow::Error::msg))
-        .collect::<Result<_>>()?;
     let fresh = args.dataset == DatasetChoice::Fresh;
     if fresh && args.out.is_none() {
         bail!(
@@ -127,6 +195,24 @@ pub fn run(args: SourceArgs) -> Result<()> {
              to fit the baselines into the run beside its server's φ)"
         );
     }
+    if !fresh && !args.sets.is_empty() {
+        bail!("--set refits φ on the paper's fresh dataset; it does not go with `--dataset run`");
+    }
+    let sets = FitSettings::parse(&args.sets)?;
+    let mut methods: Vec<Method> = match &args.methods {
+        Some(list) => {
+            list.iter().map(|m| Method::parse(m.trim()).map_err(anyhow::Error::msg)).collect::<Result<_>>()?
+        }
+        // With fresh data the run's own method is fitted too, on the same dataset as the rest.
+        None => fresh.then_some(cfg.repr.method).into_iter().chain(BASELINES).collect(),
+    };
+    let mut seen = Vec::new();
+    methods.retain(|m| {
+        let new = !seen.contains(m);
+        seen.push(*m);
+        new
+    });
+    sets.check_methods(&methods)?;
     let needed = if fresh { vec![run.policy()] } else { vec![run.policy(), run.phi(), run.dataset()] };
     for needed in needed {
         if !needed.exists() {
@@ -141,6 +227,11 @@ pub fn run(args: SourceArgs) -> Result<()> {
             cfg.policy_input
         );
     }
+    let config_of = |method: Option<Method>| -> Result<TrainConfig> {
+        config::load(&cfg_path.display().to_string(), &sets.of(method))
+            .with_context(|| format!("--set {}", sets.of(method).join(" --set ")))
+    };
+    let out_cfg = config_of(None)?;
     let out = RunDir::new(args.out.clone().unwrap_or_else(|| args.run_dir.clone()));
     std::fs::create_dir_all(out.checkpoints())?;
     if args.with_dataset {
@@ -156,36 +247,10 @@ pub fn run(args: SourceArgs) -> Result<()> {
     } else {
         load_run_dataset(run.root(), &cfg)?
     };
-    let mut out_cfg = cfg.clone();
-    let mut methods = methods;
-    if let Some(k) = args.latent_dim {
-        if args.out.is_none() {
-            bail!("--latent-dim writes a new source: give it --out <dir> (the run's own φ stays as it is)");
-        }
-        if k == 0 {
-            bail!("--latent-dim must be at least 1");
-        }
-        out_cfg.repr.latent_dim = k;
-        methods.insert(0, cfg.repr.method);
-    }
-    // With fresh data the run's own method is fitted here too, on the same dataset as the rest.
-    let refit_own = args.latent_dim.is_some() || fresh;
-    if fresh && args.latent_dim.is_none() {
-        methods.insert(0, cfg.repr.method);
-    }
-    let mut seen = Vec::new();
-    methods.retain(|m| {
-        if seen.contains(m) {
-            false
-        } else {
-            seen.push(*m);
-            true
-        }
-    });
-    let repr = ReprConfig { pairs_per_step: args.batch, ..out_cfg.repr.clone() };
     let mut fits = serde_json::Map::new();
-    let fitted_here = |m: &Method| *m != Method::State && (refit_own || *m != cfg.repr.method);
+    let fitted_here = |m: &Method| *m != Method::State && (fresh || *m != cfg.repr.method);
     for method in methods.into_iter().filter(fitted_here) {
+        let repr = ReprConfig { pairs_per_step: args.batch, ..config_of(Some(method))?.repr };
         let bar = indicatif::ProgressBar::new(args.steps.div_ceil(repr.steps_per_refit.max(1)) as u64);
         bar.set_style(
             indicatif::ProgressStyle::with_template(&format!(
@@ -212,13 +277,14 @@ pub fn run(args: SourceArgs) -> Result<()> {
         let rep = last.expect("at least one refit");
         fits.insert(
             method.name().into(),
-            json!({"steps": args.steps, "train_loss": rep.train_loss, "val_loss": rep.val_loss}),
+            json!({"steps": args.steps, "train_loss": rep.train_loss, "val_loss": rep.val_loss,
+                "latent_dim": repr.latent_dim, "settings": sets.of(Some(method))}),
         );
         eprintln!("arcrl source: wrote {}", path.display());
     }
     if out.root() != run.root() {
         let mut files = vec![(run.policy(), out.policy())];
-        if refit_own {
+        if fresh {
             std::fs::write(out.config(), toml::to_string(&out_cfg)?)?;
         } else {
             files.extend([(run.config(), out.config()), (run.phi(), out.phi())]);
@@ -245,10 +311,6 @@ pub fn run(args: SourceArgs) -> Result<()> {
             "held_out_trajectories": data.held_out.len(),
             "steps": data.train.front().map(|t| t.steps(data.act_dim)),
         });
-        if refit_own {
-            summary["phi_refitted_offline"] =
-                json!({"run_latent_dim": cfg.repr.latent_dim, "steps": args.steps});
-        }
         std::fs::write(out.root().join("summary.json"), serde_json::to_string_pretty(&summary)? + "\n")?;
         std::fs::write(out.root().join("SOURCE.md"), source_page(&cfg, &summary, &args))?;
         eprintln!("arcrl source: wrote the pretrained source {}", out.root().display());
@@ -366,31 +428,23 @@ fn source_page(cfg: &TrainConfig, summary: &Value, args: &SourceArgs) -> String 
         pes = paper["env_steps"],
         succ = fmt(&run["eval_success_last3"]),
         blocked = fmt(&run["eval_blocked_success_last3"]),
-        phi_line = match summary.get("phi_refitted_offline") {
-            Some(_) if summary["dataset"]["protocol"] == "fresh" => format!(
+        phi_line = if summary["dataset"]["protocol"] == "fresh" {
+            format!(
                 "every φ fitted once on {} fresh trajectories of the final GCP ({} steps each, start and goal \
-                 as in training, sampled actions; another {} held out): {} Adam steps each, {}'s held-out loss {}",
+                 as in training, sampled actions; another {} held out): {} Adam steps each; per φ its width, \
+                 settings and held-out loss:{}",
                 summary["dataset"]["train_trajectories"],
                 summary["dataset"]["steps"],
                 summary["dataset"]["held_out_trajectories"],
                 args.steps,
-                cfg.repr.method.name(),
-                fmt(&summary["baselines"][cfg.repr.method.name()]["val_loss"]),
-            ),
-            Some(r) => format!(
-                "φ refitted offline at latent dimension {} ({} Adam steps, held-out loss {}); the run's server fitted dimension {} (R² {}, rank correlation {})",
-                summary["latent_dim"],
-                r["steps"],
-                fmt(&summary["baselines"][cfg.repr.method.name()]["val_loss"]),
-                r["run_latent_dim"],
-                fmt(&run["phi_val_fit"]),
-                fmt(&run["phi_val_rank_corr"])
-            ),
-            None => format!(
+                fit_lines(&summary["baselines"]),
+            )
+        } else {
+            format!(
                 "φ's held-out fit at the last refit: R² {}, rank correlation {}",
                 fmt(&run["phi_val_fit"]),
                 fmt(&run["phi_val_rank_corr"])
-            ),
+            )
         },
         cmd = command.join(" "),
         up = up_command(cfg, &args.run_dir),
@@ -467,12 +521,12 @@ mod tests {
             let args = SourceArgs {
                 run_dir: run_dir.clone(),
                 out: Some(out.clone()),
-                methods: vec!["vae".into(), "inverse".into()],
+                methods: Some(vec!["arc".into(), "vae".into(), "inverse".into()]),
                 steps: 20,
                 batch: 64,
                 with_dataset: true,
                 dataset: DatasetChoice::Fresh,
-                latent_dim: None,
+                sets: vec!["vae:repr.latent_dim=3".into()],
             };
             run(args).unwrap();
             let mut files: Vec<(String, Vec<u8>)> = ["checkpoints", "repr"]
@@ -494,16 +548,41 @@ mod tests {
         for ((name, a), (_, b)) in first.iter().zip(&second) {
             assert!(a == b, "{name} differs between two sources of one run and seed");
         }
+        // A per-method width is that φ file's own; the others keep the run's.
+        let width =
+            |file: &str| load_phi(&tmp.path().join("a/checkpoints").join(file)).unwrap().0.output_dim();
+        assert_eq!((width("phi.safetensors"), width("phi-vae.safetensors")), (2, 3));
+        assert_eq!(width("phi-inverse.safetensors"), 2);
+        let refused = |sets: &[&str], methods: Option<Vec<String>>| {
+            run(SourceArgs {
+                run_dir: run_dir.clone(),
+                out: Some(tmp.path().join("refused")),
+                methods,
+                steps: 1,
+                batch: 8,
+                with_dataset: false,
+                dataset: DatasetChoice::Fresh,
+                sets: sets.iter().map(|s| s.to_string()).collect(),
+            })
+            .unwrap_err()
+            .to_string()
+        };
+        let e = refused(&["env_config.region=3"], None);
+        assert!(e.contains("env_config.region") && e.contains("[repr]"), "{e}");
+        let e = refused(&["slowness:repr.vae_beta=4"], Some(vec!["vae".into()]));
+        assert!(e.contains("`slowness` is not among the methods fitted"), "{e}");
+        let e = refused(&["repr.latent_dim=0"], Some(vec!["vae".into()]));
+        assert!(e.contains("repr.latent_dim"), "{e}");
         // Without --out the paper's protocol has nowhere to put its φ.
         let e = run(SourceArgs {
             run_dir: run_dir.clone(),
             out: None,
-            methods: vec![],
+            methods: None,
             steps: 1,
             batch: 8,
             with_dataset: false,
             dataset: DatasetChoice::Fresh,
-            latent_dim: None,
+            sets: vec![],
         })
         .unwrap_err();
         assert!(e.to_string().contains("--out"), "{e}");

@@ -347,6 +347,29 @@ mod tests {
     }
 
     #[test]
+    fn the_shaping_presets_are_appendix_a1_in_an_8_m_square() {
+        // (preset, its GCP's preset, A.1's horizon and trajectories per iteration).
+        for (preset, gcp, horizon, trajectories) in
+            [("shaping-wheeled", "wheeled", 100, 200), ("shaping-ant", "ant", 200, 250)]
+        {
+            let (cfg, source) = (load(preset, &[]).unwrap(), load(gcp, &[]).unwrap());
+            let (shaped, small) = (&cfg.env_config, &source.env_config);
+            assert_eq!(shaped.region, Some(8.0), "{preset}: the paper's 8 m square");
+            let small_side = small.region.unwrap_or(3.0);
+            assert!(small_side == 3.0 || small_side == 2.0, "{gcp}: {small_side} m");
+            let horizon_of =
+                |c: &TrainConfig| crate::env::make_env(&c.env, &c.env_config).unwrap().spec().horizon;
+            assert_eq!((horizon_of(&cfg), horizon_of(&source)), (horizon, horizon), "{preset}");
+            assert_eq!(cfg.trajectories_per_iteration, trajectories, "{preset}");
+            assert_eq!(cfg.trajectories_per_iteration, source.trajectories_per_iteration);
+            assert_eq!(shaped.start, small.start, "{preset}: starts drawn as its GCP's");
+            assert_eq!(shaped.epsilon, small.epsilon, "{preset}");
+            assert_eq!(format!("{:?}", cfg.trpo), format!("{:?}", source.trpo), "{preset}: A.1's TRPO");
+            assert!(cfg.downstream.init_policy, "{preset}: initialised from the source's GCP");
+        }
+    }
+
+    #[test]
     fn a_bridge_endpoint_is_loopback_tcp_or_tls_with_its_files_unless_asked_otherwise() {
         let ok = |sets: &[&str]| {
             let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
