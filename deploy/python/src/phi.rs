@@ -580,6 +580,17 @@ impl PhiClient {
         self.transport = None;
     }
 
+    fn __enter__(slf: PyRef<'_, Self>) -> PyRef<'_, Self> {
+        slf
+    }
+
+    /// Closes the client at the end of a `with` block.
+    #[pyo3(signature = (*_args))]
+    fn __exit__(&mut self, _args: &Bound<'_, PyTuple>) -> bool {
+        self.close();
+        false
+    }
+
     fn __repr__(&self) -> String {
         format!(
             "PhiClient({} of {}, prefix `{}`, {} → {}, version {:?})",
