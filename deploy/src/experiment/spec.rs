@@ -93,10 +93,11 @@ impl SweepValue {
         self.value.to_string()
     }
 
-    /// The value for people and run names: strings unquoted (`4`, `0.005`, `arc`).
+    /// The value for people and run names: strings unquoted (`4`, `0.005`, `arc`), a path by its
+    /// last component (`vae-w3` of `runs/sweeps/wheeled/vae-w3`).
     pub fn label(&self) -> String {
         match &self.value {
-            toml::Value::String(s) => s.clone(),
+            toml::Value::String(s) => s.rsplit('/').next().unwrap_or(s).to_string(),
             v => v.to_string(),
         }
     }
@@ -214,11 +215,13 @@ impl ExperimentFile {
                     }
                     if let toml::Value::String(t) = v {
                         if t.is_empty()
-                            || !t.bytes().all(|b| b.is_ascii_alphanumeric() || b"._-".contains(&b))
+                            || t.ends_with('/')
+                            || !t.bytes().all(|b| b.is_ascii_alphanumeric() || b"._-/".contains(&b))
                         {
                             bail!(
-                                "{whose} over `{}`: string value {t:?} must be only A-Z, a-z, 0-9, `.`, `_` \
-                                 and `-` (it becomes part of run names)",
+                                "{whose} over `{}`: string value {t:?} must be only A-Z, a-z, 0-9, `.`, `_`, \
+                                 `-` and `/` (a path such as a source directory), not ending in `/`: \
+                                 it becomes part of run names",
                                 s.key
                             );
                         }
@@ -426,6 +429,20 @@ set = ["shaping.alpha=0"]
             (g[0].name.as_str(), g[0].overrides[3].as_str()),
             ("arc-alphavae-s1", "shaping.alpha=\"vae\"")
         );
+        // A source directory: the whole path to `arcrl up`, its last component in the name.
+        let paths =
+            EXAMPLE.replace("values = [1, 4, 16]", "values = [\"runs/sweep/arc-w2\", \"runs/sweep/arc-w3\"]");
+        let g = ExperimentFile::parse(&paths, "x.toml").unwrap().grid();
+        assert_eq!(
+            (g[3].name.as_str(), g[3].overrides[3].as_str()),
+            ("arc-alphaarc-w3-s1", "shaping.alpha=\"runs/sweep/arc-w3\"")
+        );
+        let trailing = EXAMPLE.replace("values = [1, 4, 16]", "values = [\"runs/sweep/\"]");
+        let e = format!("{:#}", ExperimentFile::parse(&trailing, "x.toml").unwrap_err());
+        assert!(e.contains("not ending in `/`"), "{e}");
+        let same_leaf = EXAMPLE.replace("values = [1, 4, 16]", "values = [\"a/arc-w2\", \"b/arc-w2\"]");
+        let e = format!("{:#}", ExperimentFile::parse(&same_leaf, "x.toml").unwrap_err());
+        assert!(e.contains("make the sweep values distinct"), "{e}");
     }
 
     #[test]
