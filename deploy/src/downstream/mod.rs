@@ -354,6 +354,7 @@ fn write_commander(
     let commander = CommanderSpec {
         scheme,
         meta_step: cfg.hrl.meta_step,
+        low_level: cfg.hrl.low_level,
         low,
         high,
         clusters,

@@ -109,11 +109,18 @@ pub struct HrlConfig {
     pub clusters: usize,
     /// Low-level steps per high-level step (the paper: 50).
     pub meta_step: usize,
+    /// How the frozen GCP acts: `sampled` from π(a | s, g) (the paper) or its `mean` action.
+    pub low_level: crate::env::commanded::LowLevel,
 }
 
 impl Default for HrlConfig {
     fn default() -> Self {
-        Self { scheme: crate::env::commanded::Scheme::Flat, clusters: 4, meta_step: 50 }
+        Self {
+            scheme: crate::env::commanded::Scheme::Flat,
+            clusters: 4,
+            meta_step: 50,
+            low_level: crate::env::commanded::LowLevel::Sampled,
+        }
     }
 }
 

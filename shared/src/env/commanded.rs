@@ -7,7 +7,8 @@
 //!   s_i drawn uniformly (appendix A.6);
 //! - **state**: a full goal state, ψ = identity (HIRO-style commanding in state space);
 //!
-//! then the GCP acts for `meta_step` steps toward g with its mean action, and the task rewards of
+//! then the GCP acts for `meta_step` steps toward g, its actions sampled from π(a | s, g) as the
+//! paper's low level does (or its mean action, [`LowLevel::Mean`]), and the task rewards of
 //! those steps are summed into the one high-level reward. The task underneath is a
 //! [`super::sequence::Sequence`]; its state (base state + one-hot of the checkpoint) is the
 //! high-level state, and the GCP reads the base part. Everything the high level commands through
@@ -51,6 +52,18 @@ impl Scheme {
     }
 }
 
+/// How the frozen GCP acts at the low level (`hrl.low_level`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LowLevel {
+    /// a ~ π(a | s, g): the paper's "executes for 50 timesteps according to π(a | s, g_h)".
+    #[default]
+    Sampled,
+    /// The GCP's mean action (deterministic; a GCP that reaches goals only with its noise does
+    /// worse).
+    Mean,
+}
+
 /// The commander file's description (`commander.json`); the networks sit beside it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -59,6 +72,9 @@ pub struct CommanderSpec {
     pub scheme: Scheme,
     /// Low-level steps per high-level step (the paper: 50).
     pub meta_step: usize,
+    /// Whether the GCP's actions are sampled or its mean.
+    #[serde(default)]
+    pub low_level: LowLevel,
     /// Lower bounds of the high-level action (latent or state box; `[0]` for clusters).
     pub low: Vec<f32>,
     /// Upper bounds (`[k − 1]` for clusters).
@@ -212,6 +228,7 @@ pub struct Commanded {
     rng: Rng,
     work: MlpWork,
     gcp_input: Vec<f32>,
+    gcp_mean: Vec<f32>,
     gcp_action: Vec<f32>,
     goal: Vec<f32>,
     low_state: Vec<f32>,
@@ -259,6 +276,7 @@ impl Commanded {
             rng: Rng::new(0),
             work: MlpWork::default(),
             gcp_input: vec![0.0; 2 * bd],
+            gcp_mean: vec![0.0; ad],
             gcp_action: vec![0.0; ad],
             goal: vec![0.0; bd],
             low_state: vec![0.0; bd + CHECKPOINTS],
@@ -297,7 +315,8 @@ impl Env for Commanded {
         self.task.state(out)
     }
 
-    /// One meta-step: the command's goal, then `meta_step` steps of the GCP's mean action.
+    /// One meta-step: the command's goal, then `meta_step` steps of the GCP (sampled from the
+    /// episode's stream, or its mean).
     fn advance(&mut self, action: &[f32], next_state: &mut [f32]) -> f32 {
         let c = self.commander.clone();
         c.goal(action, &mut self.rng, &mut self.work, &mut self.goal);
@@ -308,7 +327,13 @@ impl Env for Commanded {
         self.trace.clear();
         for _ in 0..c.spec.meta_step {
             self.gcp_input[..bd].copy_from_slice(&self.low_state[..bd]);
-            c.gcp.forward(&c.gcp_params, &self.gcp_input, 1, &mut self.work, &mut self.gcp_action);
+            c.gcp.forward(&c.gcp_params, &self.gcp_input, 1, &mut self.work, &mut self.gcp_mean);
+            match c.spec.low_level {
+                LowLevel::Sampled => {
+                    c.gcp.sample(&c.gcp_params, &self.gcp_mean, &mut self.rng, &mut self.gcp_action)
+                }
+                LowLevel::Mean => self.gcp_action.copy_from_slice(&self.gcp_mean),
+            }
             // `step` checks and clips the GCP's action as for any policy.
             let out =
                 self.task.step(&self.gcp_action, &[], &mut self.low_state).expect("a finite GCP action");
@@ -367,7 +392,15 @@ mod tests {
             let net = Mlp::new(&[2, 2], crate::nn::Activation::Relu);
             (net, crate::repr::identity_params(2))
         });
-        let spec = CommanderSpec { scheme, meta_step, low, high, clusters, representation: "test".into() };
+        let spec = CommanderSpec {
+            scheme,
+            meta_step,
+            low_level: LowLevel::Mean,
+            low,
+            high,
+            clusters,
+            representation: "test".into(),
+        };
         let c = Commander { spec, gcp, gcp_params, psi };
         c.check().unwrap();
         Arc::new(c)
@@ -376,6 +409,55 @@ mod tests {
     fn waypoints() -> Sequence {
         let cfg = EnvConfig { horizon: Some(500), ..Default::default() };
         Sequence::waypoints(crate::env::make_env("nav2d-wall", &cfg).unwrap(), None).unwrap()
+    }
+
+    #[test]
+    fn the_sampled_low_level_draws_from_the_gcps_gaussian_and_the_mean_one_does_not() {
+        let sigma = 0.2f32;
+        let high_with = |low_level: LowLevel| {
+            let mut c = Arc::try_unwrap(commander(Scheme::State, 1, vec![])).ok().unwrap();
+            let n = c.gcp_params.len();
+            c.gcp_params[n - 2..].fill(sigma.ln());
+            c.spec.low_level = low_level;
+            Commanded::new(waypoints(), Arc::new(c)).unwrap()
+        };
+        // A start with free space all around (the wall is at the region's middle).
+        let start = [-0.6f32, -0.6];
+        let nav = Nav2d::new(Layout::Wall, &EnvConfig::default()).unwrap();
+        assert!((-4..=4)
+            .all(|i| (-4..=4).all(|j| nav.is_free(start[0] + 0.05 * i as f32, start[1] + 0.05 * j as f32))));
+        // Displacements of one GCP step commanded at goal g from `start`, `n` times.
+        let moves = |high: &mut Commanded, g: [f32; 2], n: usize| -> Vec<[f32; 2]> {
+            let mut state = vec![0.0; 2 + CHECKPOINTS];
+            high.reset(&mut Rng::new(7), &mut state);
+            state[..2].copy_from_slice(&start);
+            (0..n)
+                .map(|_| {
+                    high.reset_to(&state).unwrap();
+                    let mut next = state.clone();
+                    high.advance(&g, &mut next);
+                    [next[0] - start[0], next[1] - start[1]]
+                })
+                .collect()
+        };
+        // The mean low level: a deterministic step of the GCP's mean, g − s, and its scale.
+        let mut mean = high_with(LowLevel::Mean);
+        let unit = moves(&mut mean, [start[0] + 0.1, start[1]], 2);
+        assert_eq!(unit[0], unit[1], "the mean action is deterministic");
+        let per_action = unit[0][0] / 0.1;
+        assert!(per_action > 0.0 && unit[0][1].abs() < 1e-6, "{unit:?}");
+        // Sampled at g = s: mean 0, standard deviation σ in each dimension, independent.
+        let n = 4000;
+        let draws = moves(&mut high_with(LowLevel::Sampled), start, n);
+        for d in 0..2 {
+            let a: Vec<f64> = draws.iter().map(|m| (m[d] / per_action) as f64).collect();
+            let mu = a.iter().sum::<f64>() / n as f64;
+            let sd = (a.iter().map(|x| (x - mu).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
+            assert!(mu.abs() < 4.0 * sigma as f64 / (n as f64).sqrt(), "dimension {d}: mean {mu}");
+            assert!((sd / sigma as f64 - 1.0).abs() < 0.06, "dimension {d}: sd {sd} against σ {sigma}");
+        }
+        let xy: f64 = draws.iter().map(|m| (m[0] * m[1]) as f64).sum::<f64>() / n as f64;
+        assert!(xy.abs() / f64::from((per_action * sigma).powi(2)) < 0.1, "correlated draws: {xy}");
     }
 
     #[test]
@@ -454,6 +536,7 @@ mod tests {
         let spec = CommanderSpec {
             scheme: Scheme::State,
             meta_step: 50,
+            low_level: LowLevel::Mean,
             low: vec![-1.0; 3],
             high: vec![1.0; 3],
             clusters: vec![],
