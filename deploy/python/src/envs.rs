@@ -40,6 +40,8 @@ struct Slot {
     steps: Option<usize>,
     reward: f32,
     success: bool,
+    /// Whether the new state is inside the task's forbidden region (reach-while-avoid's disc).
+    forbidden: bool,
     truncated: bool,
     /// The last state and goal of an episode that ended at this step (before the automatic reset).
     final_state: Vec<f32>,
@@ -63,6 +65,7 @@ impl Slot {
         self.steps = Some(steps);
         self.reward = out.reward;
         self.success = out.success;
+        self.forbidden = self.env.forbidden(&self.state) == Some(true);
         self.truncated = steps >= horizon;
         if self.truncated && autoreset {
             self.final_state.copy_from_slice(&self.state);
@@ -231,6 +234,7 @@ impl EnvCore {
                 steps: None,
                 reward: 0.0,
                 success: false,
+                forbidden: false,
                 truncated: false,
                 final_state: vec![0.0; sd],
                 final_goal: vec![0.0; gd],
@@ -270,7 +274,8 @@ impl EnvCore {
     }
 
     /// The environments' facts: `name`, `preset`, `env`, `task`, `state_dim`, `action_dim`,
-    /// `goal_dim`, `action_low`, `action_high`, `horizon`, `epsilon`, `choices`, `num_envs`.
+    /// `goal_dim`, `action_low`, `action_high`, `horizon`, `epsilon`, `choices`, `num_envs`, and
+    /// `has_forbidden` (the task has a region to stay out of).
     #[getter]
     fn spec<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let (preset, env, task) = (self.preset.clone(), self.env.clone(), self.task.clone());
@@ -290,6 +295,7 @@ impl EnvCore {
         d.set_item("epsilon", s.epsilon)?;
         d.set_item("choices", s.choices)?;
         d.set_item("num_envs", b.slots.len())?;
+        d.set_item("has_forbidden", has_forbidden(b))?;
         Ok(d)
     }
 
@@ -326,8 +332,9 @@ impl EnvCore {
     }
 
     /// Steps every environment with its row of `actions` (float32, `(n, action_dim)`):
-    /// `(states, goals, rewards, successes, truncations, final_states, final_goals)`, the last two
-    /// None unless an episode ended and was reset in this step.
+    /// `(states, goals, rewards, successes, truncations, final_states, final_goals, forbidden)`:
+    /// the final ones None unless an episode ended and was reset in this step, `forbidden`
+    /// (whether each new state is inside the task's forbidden region) None for tasks without one.
     fn step<'py>(&mut self, py: Python<'py>, actions: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyTuple>> {
         let b = self.batch()?;
         let (n, sd, gd, ad) = (b.slots.len(), b.spec.state_dim, b.spec.goal_dim, b.spec.action_dim);
@@ -361,7 +368,12 @@ impl EnvCore {
         } else {
             (py.None().into_bound(py), py.None().into_bound(py))
         };
-        PyTuple::new(py, [states, goals, rewards, success, truncated, final_states, final_goals])
+        let forbidden = if has_forbidden(b) {
+            array(py, [n], |o: &mut [bool]| o.iter_mut().zip(&b.slots).for_each(|(o, s)| *o = s.forbidden))?
+        } else {
+            py.None().into_bound(py)
+        };
+        PyTuple::new(py, [states, goals, rewards, success, truncated, final_states, final_goals, forbidden])
     }
 
     /// The goal part of the reward for rows of achieved states and desired goals (what a step
@@ -394,6 +406,12 @@ impl EnvCore {
             }
         })
     }
+}
+
+/// Whether the batch's task has a forbidden region.
+fn has_forbidden(b: &Batch) -> bool {
+    let s = &b.slots[0];
+    s.env.forbidden(&s.state).is_some()
 }
 
 /// Row `i` of `rows` equal rows in `v`.

@@ -161,6 +161,23 @@ def test_reach_avoid_has_a_box_observation_and_its_fixed_goal():
     assert np.array_equal(env.reset(seed=3)[0][:2], [-1.5, -1.5])
 
 
+def test_reach_avoid_says_when_the_body_is_in_the_disc():
+    env = gym.make("arcrl/WheeledReachAvoid-v0").unwrapped
+    assert env.arcrl_spec["has_forbidden"]
+    env.reset(seed=2)  # a heading that drives straight across the disc
+    radius = 0.6  # the disc of radius 1 in task units, × 0.6 in the car's 3 m square
+    seen = set()
+    for _ in range(100):
+        obs, r, *_, info = env.step(np.array([1.0, 1.0], np.float32))
+        inside = bool(np.hypot(obs[0], obs[1]) < radius)
+        assert info["in_forbidden"] == inside
+        seen.add(inside)
+    assert seen == {True, False}
+    nav = gym.make("arcrl/Nav2dWall-v0").unwrapped
+    nav.reset(seed=0)
+    assert "in_forbidden" not in nav.step(np.zeros(2, np.float32))[4]
+
+
 def test_overrides_and_presets_by_name():
     env = arcrl.ArcrlEnv("nav2d-rooms", overrides=["env_config.horizon=3"])
     assert env.horizon == 3

@@ -102,7 +102,9 @@ class ArcrlEnv(gym.Env):
     ``arcrl up --set`` takes them (``env_config.horizon=50``). Actions outside the box are
     clipped, as arcrl's learners rely on; ``strict_actions=True`` raises ``ValueError`` instead.
     Episodes run the whole horizon: ``truncated`` at the last step, never ``terminated``.
-    ``info["is_success"]`` is the goal test (‖s − g‖∞ < ε) where the task has a goal.
+    ``info["is_success"]`` is the goal test (‖s − g‖∞ < ε; reach-while-avoid: within its radius)
+    where the task has a goal, ``info["in_forbidden"]`` whether the state is inside the task's
+    region to stay out of (reach-while-avoid's disc).
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
@@ -168,8 +170,10 @@ class ArcrlEnv(gym.Env):
             if a.shape != self._action_shape:
                 raise ValueError(f"{self.arcrl_spec['name']}: action of shape {a.shape}, expected {self._action_shape}")
             a = a.reshape(1, -1)
-        states, goals, rewards, success, truncated, _, _ = self._core.step(a)
+        states, goals, rewards, success, truncated, _, _, forbidden = self._core.step(a)
         info = {"is_success": bool(success[0])} if self.arcrl_spec["goal_dim"] > 0 else {}
+        if forbidden is not None:
+            info["in_forbidden"] = bool(forbidden[0])
         return self._observe(states[0], goals[0]), float(rewards[0]), False, bool(truncated[0]), info
 
     def compute_reward(self, achieved_goal, desired_goal, info=None):

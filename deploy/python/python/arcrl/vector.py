@@ -87,12 +87,15 @@ class ArcrlVectorEnv(VectorEnv):
             if a.shape != (self.num_envs,) or a.dtype.kind not in "iu" or a.min() < 0 or a.max() >= self.single_action_space.n:
                 raise ValueError(f"{self.arcrl_spec['name']}: actions must be {self.num_envs} integer choices in [0, {self.single_action_space.n})")
             actions = a.astype(np.float32).reshape(-1, 1)
-        states, goals, rewards, success, truncated, final_states, final_goals = self._core.step(actions)
+        states, goals, rewards, success, truncated, final_states, final_goals, forbidden = self._core.step(actions)
         terminated = np.zeros(self.num_envs, bool)
         infos: dict[str, Any] = {}
         if self.arcrl_spec["goal_dim"] > 0:
             infos["is_success"] = success
             infos["_is_success"] = np.ones(self.num_envs, bool)
+        if forbidden is not None:
+            infos["in_forbidden"] = forbidden
+            infos["_in_forbidden"] = np.ones(self.num_envs, bool)
         if final_states is not None:
             infos["final_obs"] = self._observe(final_states, final_goals)
             infos["_final_obs"] = truncated.copy()
