@@ -127,6 +127,7 @@ class ArcrlEnv(gym.Env):
         self.observation_space, self.action_space = spaces_of(self.arcrl_spec, self.goal_observation)
         self.render_mode = None
         self._goal = np.zeros(self.arcrl_spec["goal_dim"], np.float32)
+        self._state = np.zeros(self.arcrl_spec["state_dim"], np.float32)
         self._seeded = False
         self._discrete = self.arcrl_spec["choices"] is not None
         self._action_shape = (self.arcrl_spec["action_dim"],)
@@ -135,6 +136,11 @@ class ArcrlEnv(gym.Env):
     def goal(self) -> np.ndarray:
         """The current episode's goal state (a copy); reach-while-avoid's fixed goal too."""
         return self._goal.copy()
+
+    @property
+    def state(self) -> np.ndarray:
+        """The current state (a copy), whatever a wrapper makes of the observation."""
+        return self._state.copy()
 
     @property
     def horizon(self) -> int:
@@ -157,7 +163,7 @@ class ArcrlEnv(gym.Env):
             self._core.seed([int(self.np_random.integers(2**63))])
         self._seeded = True
         states, goals = self._core.reset()
-        self._goal = goals[0]
+        self._goal, self._state = goals[0], states[0]
         return self._observe(states[0], goals[0].copy()), {}
 
     def step(self, action):
@@ -171,6 +177,7 @@ class ArcrlEnv(gym.Env):
                 raise ValueError(f"{self.arcrl_spec['name']}: action of shape {a.shape}, expected {self._action_shape}")
             a = a.reshape(1, -1)
         states, goals, rewards, success, truncated, _, _, forbidden = self._core.step(a)
+        self._state = states[0]
         info = {"is_success": bool(success[0])} if self.arcrl_spec["goal_dim"] > 0 else {}
         if forbidden is not None:
             info["in_forbidden"] = bool(forbidden[0])
