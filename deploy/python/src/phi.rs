@@ -36,7 +36,8 @@ fn locate(source: &str) -> PyResult<PathBuf> {
         }
     }
     if let Some(found) = tried.iter().find(|d| d.join("config.toml").is_file()) {
-        return Ok(found.clone());
+        // Without the `../..` of the built-in root, as a person would write it.
+        return Ok(found.canonicalize().unwrap_or_else(|_| found.clone()));
     }
     let places: Vec<String> = tried.iter().map(|d| d.display().to_string()).collect();
     Err(PyFileNotFoundError::new_err(format!(

@@ -16,6 +16,7 @@ METHODS = ["arc", "vae", "slowness", "predictive", "inverse"]
 @pytest.mark.parametrize("method", METHODS)
 def test_phi_of_every_method_matches_a_numpy_forward_pass(method, rng):
     phi = arcrl.load_phi(str(PRETRAINED / "nav2d-wall"), method)
+    assert phi.source == str(PRETRAINED / "nav2d-wall")
     path = PRETRAINED / "nav2d-wall" / "checkpoints" / ("phi.safetensors" if method == "arc" else f"phi-{method}.safetensors")
     assert phi.path == str(path)
     forward, version, sizes = numpy_mlp(path)
