@@ -62,6 +62,10 @@ pub struct SourceArgs {
     /// own width; downstream runs take it from the file. Only with `--dataset fresh`.
     #[arg(long = "set", value_name = "[METHOD:]repr.KEY=VALUE")]
     pub sets: Vec<String>,
+    /// A Markdown file appended to `SOURCE.md` under "How its settings were chosen" (e.g. the
+    /// report of the sweep that chose each `--set`).
+    #[arg(long)]
+    pub notes: Option<PathBuf>,
 }
 
 /// What `arcrl source` fits its representations on.
@@ -312,7 +316,12 @@ pub fn run(args: SourceArgs) -> Result<()> {
             "steps": data.train.front().map(|t| t.steps(data.act_dim)),
         });
         std::fs::write(out.root().join("summary.json"), serde_json::to_string_pretty(&summary)? + "\n")?;
-        std::fs::write(out.root().join("SOURCE.md"), source_page(&cfg, &summary, &args))?;
+        let mut page = source_page(&cfg, &summary, &args);
+        if let Some(notes) = &args.notes {
+            let text = std::fs::read_to_string(notes).with_context(|| format!("--notes {}", notes.display()))?;
+            page.push_str(&format!("\n## How its settings were chosen\n\n{}\n", text.trim_end()));
+        }
+        std::fs::write(out.root().join("SOURCE.md"), page)?;
         eprintln!("arcrl source: wrote the pretrained source {}", out.root().display());
     }
     Ok(())
@@ -527,6 +536,7 @@ mod tests {
                 with_dataset: true,
                 dataset: DatasetChoice::Fresh,
                 sets: vec!["vae:repr.latent_dim=3".into()],
+                notes: None,
             };
             run(args).unwrap();
             let mut files: Vec<(String, Vec<u8>)> = ["checkpoints", "repr"]
@@ -563,6 +573,7 @@ mod tests {
                 with_dataset: false,
                 dataset: DatasetChoice::Fresh,
                 sets: sets.iter().map(|s| s.to_string()).collect(),
+                notes: None,
             })
             .unwrap_err()
             .to_string()
@@ -583,6 +594,7 @@ mod tests {
             with_dataset: false,
             dataset: DatasetChoice::Fresh,
             sets: vec![],
+            notes: None,
         })
         .unwrap_err();
         assert!(e.to_string().contains("--out"), "{e}");
