@@ -318,7 +318,8 @@ pub fn run(args: SourceArgs) -> Result<()> {
         std::fs::write(out.root().join("summary.json"), serde_json::to_string_pretty(&summary)? + "\n")?;
         let mut page = source_page(&cfg, &summary, &args);
         if let Some(notes) = &args.notes {
-            let text = std::fs::read_to_string(notes).with_context(|| format!("--notes {}", notes.display()))?;
+            let text =
+                std::fs::read_to_string(notes).with_context(|| format!("--notes {}", notes.display()))?;
             page.push_str(&format!("\n## How its settings were chosen\n\n{}\n", text.trim_end()));
         }
         std::fs::write(out.root().join("SOURCE.md"), page)?;
