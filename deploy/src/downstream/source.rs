@@ -203,6 +203,13 @@ pub fn run(args: SourceArgs) -> Result<()> {
         bail!("--set refits φ on the paper's fresh dataset; it does not go with `--dataset run`");
     }
     let sets = FitSettings::parse(&args.sets)?;
+    // Read before the fits, so that a wrong path fails at once rather than after them.
+    let notes = match &args.notes {
+        Some(path) => {
+            Some(std::fs::read_to_string(path).with_context(|| format!("--notes {}", path.display()))?)
+        }
+        None => None,
+    };
     let mut methods: Vec<Method> = match &args.methods {
         Some(list) => {
             list.iter().map(|m| Method::parse(m.trim()).map_err(anyhow::Error::msg)).collect::<Result<_>>()?
@@ -317,9 +324,7 @@ pub fn run(args: SourceArgs) -> Result<()> {
         });
         std::fs::write(out.root().join("summary.json"), serde_json::to_string_pretty(&summary)? + "\n")?;
         let mut page = source_page(&cfg, &summary, &args);
-        if let Some(notes) = &args.notes {
-            let text =
-                std::fs::read_to_string(notes).with_context(|| format!("--notes {}", notes.display()))?;
+        if let Some(text) = &notes {
             page.push_str(&format!("\n## How its settings were chosen\n\n{}\n", text.trim_end()));
         }
         std::fs::write(out.root().join("SOURCE.md"), page)?;
