@@ -66,6 +66,11 @@ pub struct SourceArgs {
     /// report of the sweep that chose each `--set`).
     #[arg(long)]
     pub notes: Option<PathBuf>,
+    /// Seed of the fresh dataset and of every fit, in place of the run's own `seed`: one seed
+    /// gives the same source bytes, several seeds show how much a source varies with its data
+    /// and fits on one GCP. Only with `--dataset fresh`.
+    #[arg(long)]
+    pub seed: Option<u64>,
 }
 
 /// What `arcrl source` fits its representations on.
@@ -189,10 +194,14 @@ fn paper_budget(env: &str) -> Option<(u64, u64, u64)> {
 pub fn run(args: SourceArgs) -> Result<()> {
     let run = RunDir::new(&args.run_dir);
     let cfg_path = run.config();
-    let cfg = config::load(&cfg_path.display().to_string(), &[]).with_context(|| {
+    let seed_set: Vec<String> = args.seed.map(|s| format!("seed={s}")).into_iter().collect();
+    let cfg = config::load(&cfg_path.display().to_string(), &seed_set).with_context(|| {
         format!("{}: not a run directory (reading its config.toml)", args.run_dir.display())
     })?;
     let fresh = args.dataset == DatasetChoice::Fresh;
+    if !fresh && args.seed.is_some() {
+        bail!("--seed draws a new fresh dataset; `--dataset run` keeps the run's own");
+    }
     if fresh && args.out.is_none() {
         bail!(
             "fitting every φ on fresh data writes a new source: give it --out <dir> (or `--dataset run` \
@@ -239,7 +248,8 @@ pub fn run(args: SourceArgs) -> Result<()> {
         );
     }
     let config_of = |method: Option<Method>| -> Result<TrainConfig> {
-        config::load(&cfg_path.display().to_string(), &sets.of(method))
+        let overrides = [seed_set.clone(), sets.of(method)].concat();
+        config::load(&cfg_path.display().to_string(), &overrides)
             .with_context(|| format!("--set {}", sets.of(method).join(" --set ")))
     };
     let out_cfg = config_of(None)?;
@@ -531,7 +541,7 @@ mod tests {
         }
         let starts: Vec<&[f32]> = data.train.iter().map(|t| &t.states[..data.state_dim]).collect();
         assert!(starts.windows(2).any(|w| w[0] != w[1]), "starts are drawn, not fixed");
-        let made = |name: &str| {
+        let made = |name: &str, seed: Option<u64>| {
             let out = tmp.path().join(name);
             let args = SourceArgs {
                 run_dir: run_dir.clone(),
@@ -543,6 +553,7 @@ mod tests {
                 dataset: DatasetChoice::Fresh,
                 sets: vec!["vae:repr.latent_dim=3".into()],
                 notes: None,
+                seed,
             };
             run(args).unwrap();
             let mut files: Vec<(String, Vec<u8>)> = ["checkpoints", "repr"]
@@ -554,7 +565,7 @@ mod tests {
             files.sort();
             files
         };
-        let (first, second) = (made("a"), made("b"));
+        let (first, second) = (made("a", None), made("b", None));
         let names: Vec<&str> = first.iter().map(|(n, _)| n.as_str()).collect();
         for expected in
             ["phi.safetensors", "phi-vae.safetensors", "phi-inverse.safetensors", "psi.safetensors"]
@@ -563,6 +574,14 @@ mod tests {
         }
         for ((name, a), (_, b)) in first.iter().zip(&second) {
             assert!(a == b, "{name} differs between two sources of one run and seed");
+        }
+        // Another --seed draws another dataset and other fits of the same GCP.
+        let other_seed = made("c", Some(cfg.seed + 1));
+        let bytes_of = |files: &[(String, Vec<u8>)], name: &str| {
+            files.iter().find(|(n, _)| n == name).map(|(_, b)| b.clone()).unwrap()
+        };
+        for name in ["phi.safetensors", "phi-vae.safetensors", "dataset.safetensors"] {
+            assert!(bytes_of(&first, name) != bytes_of(&other_seed, name), "{name} ignores --seed");
         }
         // A per-method width is that φ file's own; the others keep the run's.
         let width =
@@ -580,6 +599,7 @@ mod tests {
                 dataset: DatasetChoice::Fresh,
                 sets: sets.iter().map(|s| s.to_string()).collect(),
                 notes: None,
+                seed: None,
             })
             .unwrap_err()
             .to_string()
@@ -601,6 +621,7 @@ mod tests {
             dataset: DatasetChoice::Fresh,
             sets: vec![],
             notes: None,
+            seed: None,
         })
         .unwrap_err();
         assert!(e.to_string().contains("--out"), "{e}");

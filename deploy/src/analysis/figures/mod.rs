@@ -1,5 +1,6 @@
-//! `arcrl figures <run-dir>`: the paper's figures from a finished run, in the run's φ (ARC by
-//! default), in a VAE fitted here on the run's dataset, and in raw-state space.
+//! `arcrl figures <run-dir>`: the paper's figures from a finished run or a source, in its φ (ARC
+//! by default), in a VAE (the source's own where it has one, else fitted here on the run's
+//! dataset), and in raw-state space.
 //!
 //! - `nav2d-wall` / `nav2d-rooms`: figure 4 ([`fig4`]), the dataset's latent maps with the
 //!   wall-separation or room-clustering number of each; `plots/latent_maps.png`, `plots/figure4.json`.
@@ -31,7 +32,8 @@ pub mod mds;
 pub struct FiguresArgs {
     /// A finished run directory (config.toml, checkpoints/phi.safetensors, repr/dataset.safetensors).
     pub run_dir: PathBuf,
-    /// Adam steps of the VAE baseline fitted on the run's dataset.
+    /// Adam steps of the VAE baseline fitted on the run's dataset when the directory has no
+    /// `checkpoints/phi-vae.safetensors` of its own (a source made by `arcrl source` has one).
     #[arg(long, default_value_t = 3000)]
     pub vae_steps: usize,
     /// States drawn from the held-out trajectories for the maps and the numbers (figure 4).
@@ -95,29 +97,50 @@ pub fn method_title(method: Method) -> &'static str {
     }
 }
 
-/// The representations both figures compare, left to right: the run's φ, a VAE fitted here on
-/// the run's dataset, and the raw state.
+/// The representations both figures compare, left to right: the run's φ, a VAE, and the raw
+/// state.
 pub struct Subjects {
     phi: (Mlp, Vec<f32>),
     /// φ's version (its checkpoint's refit count).
     pub phi_version: u64,
     phi_method: Method,
-    vae: Box<dyn Representation>,
+    vae: (Mlp, Vec<f32>),
+    /// Where the VAE comes from: the directory's own `phi-vae` file, or fitted here.
+    pub vae_origin: String,
     state: (Mlp, Vec<f32>),
 }
 
 impl Subjects {
-    /// Loads the run's φ and fits the VAE baseline on `data` for `args.vae_steps` steps.
+    /// Loads the run's φ, and its VAE where it has one (a source's, fitted on the source's
+    /// dataset at its chosen width and β); without one, fits a VAE on `data` for
+    /// `args.vae_steps` steps at the run's `[repr]` settings.
     pub fn load(args: &FiguresArgs, run: &RunDir, cfg: &TrainConfig, data: &Dataset) -> Result<Self> {
         let (net, params, phi_version) =
             load_phi(&run.phi()).with_context(|| format!("{}", run.phi().display()))?;
         let sd = net.input_dim();
         let state_net = phi_network(sd, &ReprConfig { method: Method::State, ..ReprConfig::default() });
+        let own_vae = run.phi_of(Method::Vae);
+        let (vae, vae_origin) = if cfg.repr.method != Method::Vae && own_vae.exists() {
+            let (vae_net, vae_params, _) =
+                load_phi(&own_vae).with_context(|| format!("{}", own_vae.display()))?;
+            if vae_net.input_dim() != sd {
+                bail!("{}: a VAE of {} inputs beside a φ of {sd}", own_vae.display(), vae_net.input_dim());
+            }
+            eprintln!("arcrl figures: the VAE is {}", own_vae.display());
+            ((vae_net, vae_params), own_vae.display().to_string())
+        } else {
+            let fitted = fit_vae(data, &cfg.repr, args.vae_steps, cfg.seed);
+            (
+                (fitted.encoder().clone(), fitted.params().to_vec()),
+                format!("fitted here, {} steps", args.vae_steps),
+            )
+        };
         Ok(Self {
             phi: (net, params),
             phi_version,
             phi_method: cfg.repr.method,
-            vae: fit_vae(data, &cfg.repr, args.vae_steps, cfg.seed),
+            vae,
+            vae_origin,
             state: (state_net, identity_params(sd)),
         })
     }
@@ -132,7 +155,7 @@ impl Subjects {
                 &self.phi.0,
                 &self.phi.1,
             ),
-            encoder(Method::Vae, method_title(Method::Vae).into(), self.vae.encoder(), self.vae.params()),
+            encoder(Method::Vae, method_title(Method::Vae).into(), &self.vae.0, &self.vae.1),
             encoder(Method::State, method_title(Method::State).into(), &self.state.0, &self.state.1),
         ]
     }
