@@ -258,7 +258,7 @@ pub fn run(args: SourceArgs) -> Result<()> {
     if args.with_dataset {
         std::fs::create_dir_all(out.repr())?;
     }
-    let (gcp, gcp_params, _) = load_policy(&run.policy())
+    let (gcp, gcp_params, gcp_iterations) = load_policy(&run.policy())
         .with_context(|| format!("reading the run's GCP {}", run.policy().display()))?;
     let data = if fresh {
         eprintln!(
@@ -324,7 +324,7 @@ pub fn run(args: SourceArgs) -> Result<()> {
     // After the copies: every φ of the source is in `out` now, the run's own included.
     fits.insert("psi".into(), fit_decoders(&out, &out_cfg, &data)?);
     if out.root() != run.root() {
-        let mut summary = summary(&out_cfg, &run, fits);
+        let mut summary = summary(&out_cfg, &run, fits, gcp_iterations);
         summary["latent_dim"] = json!(out_cfg.repr.latent_dim);
         summary["dataset"] = json!({
             "protocol": if fresh { "fresh" } else { "run" },
@@ -392,18 +392,25 @@ fn fit_decoders(out: &RunDir, cfg: &TrainConfig, data: &Dataset) -> Result<Value
     Ok(Value::Object(report))
 }
 
-/// The numbers a source is judged by: the run's own summary, the baselines' fits, the budget.
-fn summary(cfg: &TrainConfig, run: &RunDir, fits: serde_json::Map<String, Value>) -> Value {
+/// The numbers a source is judged by: the run's own summary, the baselines' fits, the budget the
+/// GCP was trained for (its checkpoint's version: a run stopped early counts what it did).
+fn summary(
+    cfg: &TrainConfig,
+    run: &RunDir,
+    fits: serde_json::Map<String, Value>,
+    gcp_iterations: u64,
+) -> Value {
     let horizon =
         arcrl_shared::env::make_env(&cfg.env, &cfg.env_config).map(|e| e.spec().horizon).unwrap_or(0);
-    let steps = cfg.iterations as u64 * cfg.trajectories_per_iteration as u64 * horizon as u64;
+    let iterations = if gcp_iterations > 0 { gcp_iterations } else { cfg.iterations as u64 };
+    let steps = iterations * cfg.trajectories_per_iteration as u64 * horizon as u64;
     let paper = paper_budget(&cfg.env).map(|(i, t, h)| {
         json!({"iterations": i, "trajectories_per_iteration": t,
         "horizon": h, "env_steps": i * t * h})
     });
     json!({
         "env": cfg.env, "seed": cfg.seed, "representation": cfg.repr.method.name(),
-        "budget": {"iterations": cfg.iterations, "trajectories_per_iteration": cfg.trajectories_per_iteration,
+        "budget": {"iterations": iterations, "trajectories_per_iteration": cfg.trajectories_per_iteration,
             "horizon": horizon, "env_steps": steps},
         "paper_budget": paper,
         "run": run_summary(run),

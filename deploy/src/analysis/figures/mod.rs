@@ -207,12 +207,21 @@ pub fn plot_states(data: &Dataset, n: usize, rng: &mut Rng) -> Vec<f32> {
     data.sample_states(split, n, rng)
 }
 
-/// What the run's own records say about the GCP and the φ fit that a figure rests on: the mean
-/// of the last three evaluations (success, and success on blocked pairs where the environment
-/// has walls), and the last refit's held-out fit with the lowest fit of the run's second half
-/// (a fit that falls over the run shows there).
+/// What the run's own records (a source's: those of the run it was made from) say about the GCP
+/// and the φ fit that a figure rests on: the mean of the last three evaluations (success, and
+/// success on blocked pairs where the environment has walls), and the last refit's held-out fit
+/// with the lowest fit of the run's second half (a fit that falls over the run shows there).
 pub fn run_summary(run: &RunDir) -> Value {
     let records = arcrl_shared::metrics::read_records(&run.metrics());
+    // A source keeps no metrics, but its summary.json holds those of the run it was made from.
+    if records.is_empty() {
+        let source_summary = std::fs::read_to_string(run.root().join("summary.json"))
+            .ok()
+            .and_then(|text| serde_json::from_str::<Value>(&text).ok());
+        if let Some(made_from) = source_summary.and_then(|mut v| v.get_mut("run").map(Value::take)) {
+            return made_from;
+        }
+    }
     let evals: Vec<_> = records
         .iter()
         .filter(|r| r.is("learner", "iteration") && r.f64("eval_success_rate").is_some())
