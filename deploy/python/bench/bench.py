@@ -38,7 +38,7 @@ ENVS = [
     ("arcrl/Nav2dWall-v0", "nav2d-wall", 0.3),
     ("arcrl/AntGoal-v0", "ant", 0.8),
 ]
-PHI_SOURCE, PHI_PRESET = "ant", "shaping-ant"
+PHI_SOURCE, PHI_PRESET = "ant-5m", "shaping-ant"
 PHI_BATCHES = [1, 256, 4096]
 
 

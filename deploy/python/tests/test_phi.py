@@ -53,7 +53,7 @@ def test_large_batches_across_threads_give_the_rows_one_at_a_time(rng):
 
 def test_bad_sources_methods_and_states_raise_naming_the_problem(tmp_path):
     with pytest.raises(FileNotFoundError, match="no ψ for `arc`"):
-        arcrl.load_psi("ant", "arc")  # the ant source ships no ψ
+        arcrl.load_psi("ant-5m", "arc")  # the 5 m Ant's source ships no ψ
     with pytest.raises(ValueError, match="unknown representation method `pca`"):
         arcrl.load_phi("ant", "pca")
     with pytest.raises(FileNotFoundError, match="not a run directory or source"):
