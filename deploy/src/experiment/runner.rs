@@ -236,9 +236,10 @@ fn outcome(p: &Planned, status: ExitStatus) -> std::result::Result<(), String> {
     }
 }
 
+/// A line on stdout; a closed stdout (`| head`, a dead `tee`) does not stop the grid.
 fn say(line: String) {
-    println!("{line}");
-    let _ = std::io::stdout().flush();
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out, "{line}").and_then(|_| out.flush());
 }
 
 /// SIGTERM to every running child (each `arcrl up` stops its processes cleanly), then waits;

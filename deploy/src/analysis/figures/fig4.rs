@@ -211,7 +211,7 @@ pub fn figure4(args: &FiguresArgs, run: &RunDir, cfg: &TrainConfig) -> Result<()
     let outlines = layout_outlines(&env);
 
     let mut summary = json!({"env": cfg.env, "metric": metric, "phi_version": subjects.phi_version, "states": n,
-        "vae": subjects.vae_origin});
+        "vae_from": subjects.vae_origin});
     let (mut panels, mut names) = (vec![], vec![]);
     // The same k-means seed for every representation: only the map differs.
     let kmeans_seed = cfg.seed ^ 0x6b6d;

@@ -151,7 +151,7 @@ pub fn figure5(args: &FiguresArgs, run: &RunDir, cfg: &TrainConfig) -> Result<()
     let subjects = Subjects::load(args, run, cfg, &data)?;
     let mut summary = json!({"env": cfg.env, "metric": "secondary_important_spread_ratio",
         "phi_version": subjects.phi_version, "perturbations": n, "important": p.important_factor,
-        "secondary": p.secondary_factor, "base_state": base, "vae": subjects.vae_origin});
+        "secondary": p.secondary_factor, "base_state": base, "vae_from": subjects.vae_origin});
     // Rows as in `Perturbations::stacked`: the base, the important cloud, the secondary cloud.
     let colours: Vec<Rgb> = std::iter::repeat_n(BLUE, n).chain(std::iter::repeat_n(ORANGE, n)).collect();
     // wheeled-rooms: do the rooms cluster in each map? Its state also holds heading and
