@@ -344,6 +344,13 @@ mod tests {
             assert_eq!(cfg.env_config.task, Some(crate::env::Task::ReachAvoid));
             assert_eq!(cfg.policy_hidden, [50, 50]);
         }
+        // The paper's Ant case: its source, "by Iteration 100", A.1's Ant batch.
+        let ant = load("features-ant", &[]).unwrap();
+        assert_eq!(ant.downstream.phi_from, "deploy/pretrained/ant");
+        assert_eq!(
+            (ant.iterations, ant.trajectories_per_iteration, ant.env_config.horizon),
+            (100, 250, Some(200))
+        );
     }
 
     #[test]
