@@ -420,18 +420,21 @@ mod tests {
 
     #[test]
     fn the_hierarchical_presets_load_and_refuse_impossible_settings_naming_the_key() {
+        use crate::env::commanded::LowLevel;
         use crate::env::commanded::Scheme;
-        for (preset, task) in [
-            ("hrl-nav2d-wall", crate::env::Task::Waypoints),
-            ("hrl-nav2d-rooms", crate::env::Task::RoomSequence),
-            ("hrl-wheeled-rooms", crate::env::Task::RoomSequence),
-            ("hrl-wheeled", crate::env::Task::Waypoints),
-            ("hrl-ant", crate::env::Task::Waypoints),
+        use crate::env::Task::{RoomSequence, Waypoints};
+        // The paper's: waypoints in latent space (A.5), rooms in cluster space (A.6), the GCP sampled.
+        for (preset, task, scheme) in [
+            ("hrl-nav2d-wall", Waypoints, Scheme::Latent),
+            ("hrl-nav2d-rooms", RoomSequence, Scheme::Cluster),
+            ("hrl-wheeled-rooms", RoomSequence, Scheme::Cluster),
+            ("hrl-wheeled", Waypoints, Scheme::Latent),
+            ("hrl-ant", Waypoints, Scheme::Latent),
         ] {
             let cfg = load(preset, &[]).unwrap();
             assert_eq!(
-                (cfg.env_config.task, cfg.hrl.scheme, cfg.hrl.meta_step),
-                (Some(task), Scheme::Latent, 50)
+                (cfg.env_config.task, cfg.hrl.scheme, cfg.hrl.meta_step, cfg.hrl.low_level),
+                (Some(task), scheme, 50, LowLevel::Sampled)
             );
             assert!(!cfg.downstream.init_policy && cfg.downstream.is_downstream());
         }
