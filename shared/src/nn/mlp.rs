@@ -165,6 +165,11 @@ impl Mlp {
         *self.sizes.last().unwrap()
     }
 
+    /// Every width, input first.
+    pub fn sizes(&self) -> &[usize] {
+        &self.sizes
+    }
+
     fn layers(&self) -> usize {
         self.sizes.len() - 1
     }
