@@ -2,10 +2,12 @@
 //! two-level policy is an environment whose action is a command and whose step is a meta-step.
 //!
 //! At each meta-step the high-level action picks a goal g for the frozen GCP,
-//! - **latent**: a latent z, g = ψ(z) with ψ the decoder fitted beside φ (appendix A.5);
+//! - **latent**: a latent z, g = ψ(z) with ψ the decoder fitted beside φ (appendix A.5), z the
+//!   point of the source latents' box the action in [−1, 1]ᵈ stands for ([`Commander::box_point`]);
 //! - **cluster**: a cluster c of k-means on φ of the dataset states, g = ψ(φ(s_i)) for a member
 //!   s_i drawn uniformly (appendix A.6);
-//! - **state**: a full goal state, ψ = identity (HIRO-style commanding in state space);
+//! - **state**: a full goal state of the source states' box, mapped alike (HIRO-style commanding
+//!   in state space);
 //!
 //! then the GCP acts for `meta_step` steps toward g, its actions sampled from π(a | s, g) as the
 //! paper's low level does (or its mean action, [`LowLevel::Mean`]), and the task rewards of
@@ -75,9 +77,12 @@ pub struct CommanderSpec {
     /// Whether the GCP's actions are sampled or its mean.
     #[serde(default)]
     pub low_level: LowLevel,
-    /// Lower bounds of the high-level action (latent or state box; `[0]` for clusters).
+    /// Lower bounds of the box of latents or states the high level commands in (`[0]` for
+    /// clusters). The high-level action itself lies in [−1, 1] per dimension and is mapped onto
+    /// the box affinely, as rllab's normalised environments map actions (the paper's TRPO ran on
+    /// rllab): a Gaussian policy's unit noise then spans the box whatever the latents' scale.
     pub low: Vec<f32>,
-    /// Upper bounds (`[k − 1]` for clusters).
+    /// Upper bounds (`[k − 1]` for clusters, whose action is the index itself).
     pub high: Vec<f32>,
     /// For clusters: each cluster's goals, the decoded latents of its members, flat (`n_c × state_dim`).
     #[serde(default)]
@@ -199,12 +204,21 @@ impl Commander {
         Ok(c)
     }
 
+    /// The point of the box `[low, high]` that the action `u ∈ [−1, 1]ᵈ` stands for.
+    pub fn box_point(&self, u: &[f32]) -> Vec<f32> {
+        let s = &self.spec;
+        u.iter()
+            .zip(s.low.iter().zip(&s.high))
+            .map(|(u, (l, h))| l + 0.5 * (u.clamp(-1.0, 1.0) + 1.0) * (h - l))
+            .collect()
+    }
+
     /// Writes the goal for `action` into `goal`, drawing a cluster member with `rng`.
     pub fn goal(&self, action: &[f32], rng: &mut Rng, work: &mut MlpWork, goal: &mut [f32]) {
         match self.spec.scheme {
             Scheme::Latent => {
                 let (net, params) = self.psi.as_ref().expect("checked at load");
-                net.forward(params, action, 1, work, goal);
+                net.forward(params, &self.box_point(action), 1, work, goal);
             }
             Scheme::Cluster => {
                 let k = self.spec.clusters.len();
@@ -214,7 +228,7 @@ impl Commander {
                 let i = rng.below(n);
                 goal.copy_from_slice(&members[i * goal.len()..(i + 1) * goal.len()]);
             }
-            Scheme::State => goal.copy_from_slice(action),
+            Scheme::State => goal.copy_from_slice(&self.box_point(action)),
             Scheme::Flat => unreachable!("refused at load"),
         }
     }
@@ -256,18 +270,11 @@ impl Commanded {
             });
         }
         let s = &commander.spec;
-        let (action_dim, choices) = match s.scheme {
-            Scheme::Cluster => (1, Some(s.clusters.len())),
-            _ => (s.low.len(), None),
+        let (action_dim, choices, action_low, action_high) = match s.scheme {
+            Scheme::Cluster => (1, Some(s.clusters.len()), s.low.clone(), s.high.clone()),
+            _ => (s.low.len(), None, vec![-1.0; s.low.len()], vec![1.0; s.low.len()]),
         };
-        let spec = EnvSpec {
-            action_dim,
-            action_low: s.low.clone(),
-            action_high: s.high.clone(),
-            horizon: t.horizon / m,
-            choices,
-            ..t
-        };
+        let spec = EnvSpec { action_dim, action_low, action_high, horizon: t.horizon / m, choices, ..t };
         let ad = task.spec().action_dim;
         Ok(Self {
             task,
@@ -527,6 +534,27 @@ mod tests {
         let latent = commander(Scheme::Latent, 50, vec![]);
         latent.goal(&[0.25, 0.75], &mut rng, &mut work, &mut g);
         assert_eq!(g, [0.25, 0.75], "ψ = identity decodes z to itself");
+    }
+
+    #[test]
+    fn the_high_level_acts_in_a_unit_box_mapped_onto_the_latents_box() {
+        let mut c = Arc::try_unwrap(commander(Scheme::Latent, 50, vec![])).ok().unwrap();
+        // Latents as ARC's on the paper's D_act target: a box of ±100 and one off-centre.
+        (c.spec.low, c.spec.high) = (vec![-100.0, 10.0], vec![100.0, 30.0]);
+        let c = Arc::new(c);
+        let (mut rng, mut work, mut g) = (Rng::new(1), MlpWork::default(), [0.0; 2]);
+        for (u, z) in [([-1.0, -1.0], [-100.0, 10.0]), ([0.0, 0.0], [0.0, 20.0]), ([1.0, 0.5], [100.0, 25.0])]
+        {
+            c.goal(&u, &mut rng, &mut work, &mut g);
+            assert_eq!(g, z, "ψ = identity: the goal is the box point of {u:?}");
+        }
+        c.goal(&[3.0, -7.0], &mut rng, &mut work, &mut g);
+        assert_eq!(g, [100.0, 10.0], "beyond the unit box: its edge");
+        let high = Commanded::new(waypoints(), c).unwrap();
+        assert_eq!(
+            (high.spec().action_low.clone(), high.spec().action_high.clone()),
+            (vec![-1.0; 2], vec![1.0; 2])
+        );
     }
 
     #[test]
