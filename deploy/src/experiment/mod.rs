@@ -4,8 +4,9 @@
 //! over seeds, and learning curves with a band over seeds.
 //!
 //! The parts: [`spec`] (the file and the grid it expands to), [`run_state`] (where a run stands on
-//! disk), [`runner`] (`run`) and [`report`] (`report`). The file format is [`FORMAT`].
+//! disk), [`runner`] (`run`), [`report`] (`report`) and [`keep`] (`keep`). The file format is [`FORMAT`].
 
+pub mod keep;
 pub mod report;
 pub mod run_state;
 pub mod runner;
@@ -72,6 +73,13 @@ pub enum ExperimentCommand {
     #[allow(rustdoc::invalid_html_tags)] // `<out>` is --help text, not HTML
     #[command(after_long_help = REPORT_HELP)]
     Report(report::ReportArgs),
+    /// Copy the finished runs' config.toml and metrics.jsonl (no checkpoints) to a directory to
+    /// commit while the grid goes on in slices.
+    ///
+    /// The kept directory reports as the grid does (`arcrl experiment report <dir>`); copied back
+    /// under the grid's output (`cp -rn <dir>/. <out>/`), its runs count complete and are skipped.
+    #[allow(rustdoc::invalid_html_tags)] // `<dir>` is --help text, not HTML
+    Keep(keep::KeepArgs),
 }
 
 /// How `arcrl experiment report` makes its numbers, as its `--help` prints it.
@@ -88,5 +96,6 @@ pub fn run(args: ExperimentArgs) -> Result<()> {
     match args.what {
         ExperimentCommand::Run(a) => runner::run(a),
         ExperimentCommand::Report(a) => report::run(a),
+        ExperimentCommand::Keep(a) => keep::run(a),
     }
 }
