@@ -1,6 +1,7 @@
 //! `arcrl experiment keep <out> --to <dir>`: the small files of a grid's finished runs, to commit
-//! while the grid goes on in slices. A run's `config.toml` and `metrics.jsonl` are all that
-//! `arcrl experiment report` reads and all that `arcrl experiment run` needs to count it complete,
+//! while the grid goes on in slices. A run's `config.toml` and the learner's records of its
+//! `metrics.jsonl` are all that `arcrl experiment report` reads and all that `arcrl experiment
+//! run` needs to count it complete,
 //! so a kept directory is reported as it is and, copied back under the grid's output, its runs are
 //! skipped rather than run again.
 
@@ -16,8 +17,8 @@ use std::path::{Path, PathBuf};
 pub struct KeepArgs {
     /// The grid's output directory (what `arcrl experiment run` wrote).
     pub out: PathBuf,
-    /// Where the kept files go: `experiment.toml`, and `<run>/config.toml` and
-    /// `<run>/metrics.jsonl` of every complete run (about 20 kB a run; no checkpoints).
+    /// Where the kept files go: `experiment.toml`, and `<run>/config.toml` and the learner's
+    /// records of `<run>/metrics.jsonl` of every complete run (a few kB a run; no checkpoints).
     #[allow(rustdoc::invalid_html_tags)] // `<run>` is --help text, not HTML
     #[arg(long)]
     pub to: PathBuf,
@@ -55,10 +56,23 @@ pub fn keep(out: &Path, to: &Path) -> Result<Kept> {
         std::fs::create_dir_all(dest.root())
             .with_context(|| format!("creating {}", dest.root().display()))?;
         copy(&from.config(), &dest.config())?;
-        copy(&from.metrics(), &dest.metrics())?;
+        keep_learner_records(&from.metrics(), &dest.metrics())?;
         complete.push(run.name);
     }
     Ok(Kept { complete, left })
+}
+
+/// Copies the learner's records of `from` (a `metrics.jsonl`) to `to`: the report's curves and the
+/// run's completion are in them; the actors' per-batch records, most of the file, are left out.
+fn keep_learner_records(from: &Path, to: &Path) -> Result<()> {
+    let text = std::fs::read_to_string(from).with_context(|| format!("reading {}", from.display()))?;
+    let kept: String = text
+        .lines()
+        .filter(|l| serde_json::from_str::<serde_json::Value>(l).is_ok_and(|r| r["process"] == "learner"))
+        .flat_map(|l| [l, "\n"])
+        .collect();
+    std::fs::write(to, kept).with_context(|| format!("writing {}", to.display()))?;
+    Ok(())
 }
 
 fn copy(from: &Path, to: &Path) -> Result<()> {
@@ -97,7 +111,8 @@ mod tests {
                 format!("{{\"process\":\"learner\",\"kind\":\"iteration\",\"step\":{i},\"time\":1.0}}\n")
             })
             .collect();
-        std::fs::write(dir.metrics(), lines).unwrap();
+        let actor = "{\"process\":\"actor-0\",\"kind\":\"batch\",\"step\":0,\"time\":1.0}\n";
+        std::fs::write(dir.metrics(), format!("{actor}{lines}")).unwrap();
         std::fs::write(dir.checkpoints().join("policy.safetensors"), b"big").unwrap();
     }
 
@@ -114,6 +129,8 @@ mod tests {
         assert!(!to.join("a-s2").exists() && !to.join("a-s1/checkpoints").exists());
         assert_eq!(run_state(&to.join("a-s1")).unwrap(), RunState::Complete { iterations: 3 });
         assert_eq!(std::fs::read_to_string(to.join("experiment.toml")).unwrap(), FILE);
+        let records = std::fs::read_to_string(RunDir::new(to.join("a-s1")).metrics()).unwrap();
+        assert_eq!(records.lines().count(), 3, "the learner's records only: {records}");
         let err = keep(&tmp.path().join("nowhere"), &to).unwrap_err().to_string();
         assert!(err.contains("no experiment.toml"), "{err}");
     }
