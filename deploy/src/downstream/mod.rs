@@ -355,6 +355,7 @@ fn write_commander(
         scheme,
         meta_step: cfg.hrl.meta_step,
         low_level: cfg.hrl.low_level,
+        action_scale: cfg.hrl.action_scale,
         low,
         high,
         clusters,

@@ -66,6 +66,19 @@ pub enum LowLevel {
     Mean,
 }
 
+/// How the latent and state schemes read the high-level action (`hrl.action_scale`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActionScale {
+    /// In [−1, 1]ᵈ, mapped affinely onto the box (rllab's normalised environments; the paper's
+    /// TRPO ran on rllab): a Gaussian policy's unit noise spans the box whatever the latents' scale.
+    #[default]
+    Unit,
+    /// The latent or state itself, clipped to the box: unit noise covers ±1 of it, a sliver of
+    /// latents that span ±100.
+    Raw,
+}
+
 /// The commander file's description (`commander.json`); the networks sit beside it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -77,10 +90,11 @@ pub struct CommanderSpec {
     /// Whether the GCP's actions are sampled or its mean.
     #[serde(default)]
     pub low_level: LowLevel,
+    /// How the high-level action maps onto the box below.
+    #[serde(default)]
+    pub action_scale: ActionScale,
     /// Lower bounds of the box of latents or states the high level commands in (`[0]` for
-    /// clusters). The high-level action itself lies in [−1, 1] per dimension and is mapped onto
-    /// the box affinely, as rllab's normalised environments map actions (the paper's TRPO ran on
-    /// rllab): a Gaussian policy's unit noise then spans the box whatever the latents' scale.
+    /// clusters); [`ActionScale`] says how the action reaches it.
     pub low: Vec<f32>,
     /// Upper bounds (`[k − 1]` for clusters, whose action is the index itself).
     pub high: Vec<f32>,
@@ -204,12 +218,16 @@ impl Commander {
         Ok(c)
     }
 
-    /// The point of the box `[low, high]` that the action `u ∈ [−1, 1]ᵈ` stands for.
+    /// The point of the box `[low, high]` that the action stands for: with [`ActionScale::Unit`]
+    /// the action `u ∈ [−1, 1]ᵈ` maps affinely onto it, with [`ActionScale::Raw`] it is the point.
     pub fn box_point(&self, u: &[f32]) -> Vec<f32> {
         let s = &self.spec;
         u.iter()
             .zip(s.low.iter().zip(&s.high))
-            .map(|(u, (l, h))| l + 0.5 * (u.clamp(-1.0, 1.0) + 1.0) * (h - l))
+            .map(|(u, (l, h))| match s.action_scale {
+                ActionScale::Unit => l + 0.5 * (u.clamp(-1.0, 1.0) + 1.0) * (h - l),
+                ActionScale::Raw => u.clamp(*l, *h),
+            })
             .collect()
     }
 
@@ -272,7 +290,10 @@ impl Commanded {
         let s = &commander.spec;
         let (action_dim, choices, action_low, action_high) = match s.scheme {
             Scheme::Cluster => (1, Some(s.clusters.len()), s.low.clone(), s.high.clone()),
-            _ => (s.low.len(), None, vec![-1.0; s.low.len()], vec![1.0; s.low.len()]),
+            _ => match s.action_scale {
+                ActionScale::Unit => (s.low.len(), None, vec![-1.0; s.low.len()], vec![1.0; s.low.len()]),
+                ActionScale::Raw => (s.low.len(), None, s.low.clone(), s.high.clone()),
+            },
         };
         let spec = EnvSpec { action_dim, action_low, action_high, horizon: t.horizon / m, choices, ..t };
         let ad = task.spec().action_dim;
@@ -403,6 +424,7 @@ mod tests {
             scheme,
             meta_step,
             low_level: LowLevel::Mean,
+            action_scale: ActionScale::Unit,
             low,
             high,
             clusters,
@@ -550,6 +572,14 @@ mod tests {
         }
         c.goal(&[3.0, -7.0], &mut rng, &mut work, &mut g);
         assert_eq!(g, [100.0, 10.0], "beyond the unit box: its edge");
+        let mut raw = Arc::try_unwrap(commander(Scheme::Latent, 50, vec![])).ok().unwrap();
+        raw.spec = CommanderSpec { action_scale: ActionScale::Raw, ..c.spec.clone() };
+        raw.goal(&[0.5, 15.0], &mut rng, &mut work, &mut g);
+        assert_eq!(g, [0.5, 15.0], "raw: the action is the latent");
+        raw.goal(&[-300.0, 0.0], &mut rng, &mut work, &mut g);
+        assert_eq!(g, [-100.0, 10.0], "raw: clipped to the box");
+        let raw_high = Commanded::new(waypoints(), Arc::new(raw)).unwrap();
+        assert_eq!(raw_high.spec().action_low, vec![-100.0, 10.0]);
         let high = Commanded::new(waypoints(), c).unwrap();
         assert_eq!(
             (high.spec().action_low.clone(), high.spec().action_high.clone()),
@@ -565,6 +595,7 @@ mod tests {
             scheme: Scheme::State,
             meta_step: 50,
             low_level: LowLevel::Mean,
+            action_scale: ActionScale::Unit,
             low: vec![-1.0; 3],
             high: vec![1.0; 3],
             clusters: vec![],
