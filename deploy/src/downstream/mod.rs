@@ -373,8 +373,8 @@ fn write_commander(
     Ok(())
 }
 
-/// Copies a checkpoint, naming both ends on failure.
-fn copy(from: &Path, to: &Path) -> Result<()> {
+/// Copies a file, naming both ends on failure.
+pub(crate) fn copy(from: &Path, to: &Path) -> Result<()> {
     std::fs::copy(from, to).with_context(|| format!("copying {} to {}", from.display(), to.display()))?;
     Ok(())
 }

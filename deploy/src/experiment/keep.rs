@@ -1,13 +1,12 @@
 //! `arcrl experiment keep <out> --to <dir>`: the small files of a grid's finished runs, to commit
 //! while the grid goes on in slices. A run's `config.toml` and the learner's records of its
 //! `metrics.jsonl` are all that `arcrl experiment report` reads and all that `arcrl experiment
-//! run` needs to count it complete,
-//! so a kept directory is reported as it is and, copied back under the grid's output, its runs are
-//! skipped rather than run again.
+//! run` needs to count it complete, so a kept directory is reported as it is and, copied back
+//! under the grid's output, its runs are skipped rather than run again.
 
 use super::run_state::{run_state, RunState};
-use super::spec::ExperimentFile;
-use anyhow::{bail, Context, Result};
+use crate::downstream::copy;
+use anyhow::{Context, Result};
 use arcrl_shared::run_dir::RunDir;
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -35,14 +34,7 @@ pub struct Kept {
 
 /// Copies the grid at `out`'s finished runs' small files to `to`.
 pub fn keep(out: &Path, to: &Path) -> Result<Kept> {
-    let file_path = out.join("experiment.toml");
-    if !file_path.exists() {
-        bail!(
-            "{}: no experiment.toml there; is it the output directory of `arcrl experiment run`?",
-            out.display()
-        );
-    }
-    let (file, _) = ExperimentFile::load(&file_path)?;
+    let (file, file_path) = super::load_output(out)?;
     std::fs::create_dir_all(to).with_context(|| format!("creating {}", to.display()))?;
     copy(&file_path, &to.join("experiment.toml"))?;
     let (mut complete, mut left) = (vec![], vec![]);
@@ -72,11 +64,6 @@ fn keep_learner_records(from: &Path, to: &Path) -> Result<()> {
         .flat_map(|l| [l, "\n"])
         .collect();
     std::fs::write(to, kept).with_context(|| format!("writing {}", to.display()))?;
-    Ok(())
-}
-
-fn copy(from: &Path, to: &Path) -> Result<()> {
-    std::fs::copy(from, to).with_context(|| format!("copying {} to {}", from.display(), to.display()))?;
     Ok(())
 }
 

@@ -91,6 +91,19 @@ mean ± sample standard deviation over seeds, seeds found (with a value) / compl
 for each extra metric. Incomplete runs are included and marked `*`; methods without data are \
 listed as missing; metrics in no record are warned about.";
 
+/// The experiment file a grid's output directory `out` holds (`experiment.toml`), and its path.
+pub fn load_output(out: &std::path::Path) -> Result<(spec::ExperimentFile, std::path::PathBuf)> {
+    let path = out.join("experiment.toml");
+    if !path.exists() {
+        anyhow::bail!(
+            "{}: no experiment.toml there; is it the output directory of `arcrl experiment run`?",
+            out.display()
+        );
+    }
+    let (file, _) = spec::ExperimentFile::load(&path)?;
+    Ok((file, path))
+}
+
 /// Runs `arcrl experiment <what>`.
 pub fn run(args: ExperimentArgs) -> Result<()> {
     match args.what {

@@ -620,14 +620,7 @@ fn draw(report: &Report, dir: &Path) -> Result<Vec<PathBuf>> {
 
 /// Runs `arcrl experiment report`: writes `report/` and prints the methods table.
 pub fn run(args: ReportArgs) -> Result<()> {
-    let path = args.out.join("experiment.toml");
-    if !path.exists() {
-        anyhow::bail!(
-            "{}: no experiment.toml there; is it the output directory of `arcrl experiment run`?",
-            args.out.display()
-        );
-    }
-    let (file, _) = ExperimentFile::load(&path)?;
+    let (file, _) = super::load_output(&args.out)?;
     let metrics: Vec<String> =
         std::iter::once(file.metric.clone()).chain(file.extra_metrics.iter().cloned()).collect();
     let runs =
