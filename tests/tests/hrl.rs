@@ -34,9 +34,10 @@ fn a_latent_high_level_learns_to_visit_rooms_through_the_frozen_gcp() {
     let its = learner_iterations(&recs);
     assert_eq!(its.iter().map(|r| r.step).collect::<Vec<_>>(), (0..=10).collect::<Vec<_>>(), "{err}");
     // Rooms entered per evaluation episode (10 meta-steps): the fresh high level (σ = 1 around
-    // z ≈ 0, evaluated at its mean) enters almost none; this run measured 0.2 → 1.67 (the grid's
-    // 60 iterations reach 9.3).
+    // z ≈ 0, evaluated at its mean) enters almost none; this run measured 0.17 → 8.53 with the
+    // default principal box.
     let (start, end) = (its[0].f64("eval_return_mean").unwrap(), its[10].f64("eval_return_mean").unwrap());
+    eprintln!("latent high level: {start:.2} → {end:.2} rooms per evaluation episode");
     assert!(end >= 1.2 && end > start + 1.0, "checkpoints per episode {start} → {end}");
     // The shipped ψ decodes the shipped φ: the source's states come back within a few centimetres.
     let said = err.lines().find(|l| l.contains("reconstructs the source's")).expect(&err);

@@ -14,7 +14,9 @@ pub mod source;
 
 use anyhow::{bail, Context, Result};
 use arcrl_shared::config::{self, PolicyInput, ShapingWith, TrainConfig};
-use arcrl_shared::env::commanded::{CommanderSpec, Scheme, COMMANDER_GCP, COMMANDER_JSON, COMMANDER_PSI};
+use arcrl_shared::env::commanded::{
+    ActionScale, CommanderSpec, PrincipalFrame, Scheme, COMMANDER_GCP, COMMANDER_JSON, COMMANDER_PSI,
+};
 use arcrl_shared::env::{make_env, EnvConfig, EnvSpec};
 use arcrl_shared::kmeans::kmeans;
 use arcrl_shared::nn::checkpoint::load_policy;
@@ -308,11 +310,21 @@ fn write_commander(
             "arcrl up: ψ(φ(s)) reconstructs the source's {n} states to a mean ‖ψ(φ(s)) − s‖ of {err:.4}"
         );
     }
-    let (low, high, clusters) = match scheme {
+    let principal = cfg.hrl.action_scale == ActionScale::Principal;
+    let action_box = |points: &[f32], dim: usize| -> (Option<PrincipalFrame>, Vec<f32>, Vec<f32>) {
+        if principal {
+            let (frame, l, h) = PrincipalFrame::of(points, dim);
+            (Some(frame), l, h)
+        } else {
+            let (l, h) = bounds(points, dim);
+            (None, l, h)
+        }
+    };
+    let (frame, low, high, clusters) = match scheme {
         Scheme::Flat => unreachable!("no commander for the flat baseline"),
         Scheme::State => {
-            let (l, h) = bounds(&states, sd);
-            (l, h, vec![])
+            let (f, l, h) = action_box(&states, sd);
+            (f, l, h, vec![])
         }
         Scheme::Latent => {
             if let Some(LatentMaps { psi_path, .. }) = &maps {
@@ -327,8 +339,8 @@ fn write_commander(
                     0,
                 )?;
             }
-            let (l, h) = bounds(&latents, latent_dim);
-            (l, h, vec![])
+            let (f, l, h) = action_box(&latents, latent_dim);
+            (f, l, h, vec![])
         }
         Scheme::Cluster => {
             let k = cfg.hrl.clusters;
@@ -348,7 +360,7 @@ fn write_commander(
             if let Some(c) = clusters.iter().position(Vec::is_empty) {
                 bail!("k-means with k = {k} left cluster {c} empty on the source's states; choose a smaller `hrl.clusters`");
             }
-            (vec![0.0], vec![(k - 1) as f32], clusters)
+            (None, vec![0.0], vec![(k - 1) as f32], clusters)
         }
     };
     let commander = CommanderSpec {
@@ -356,12 +368,20 @@ fn write_commander(
         meta_step: cfg.hrl.meta_step,
         low_level: cfg.hrl.low_level,
         action_scale: cfg.hrl.action_scale,
+        frame,
         low,
         high,
         clusters,
         representation: if scheme == Scheme::State { "state-space".into() } else { method.name().into() },
     };
     std::fs::write(out.join(COMMANDER_JSON), serde_json::to_string(&commander)? + "\n")?;
+    if matches!(scheme, Scheme::Latent | Scheme::State) {
+        let (far, spacing) = goal_reach(&commander, maps.as_ref().map(|m| &m.psi), &states, sd, cfg.seed);
+        eprintln!(
+            "arcrl up: {GOAL_PROBES} uniform high-level actions command goals a mean {far:.3} from the nearest of \
+             the source's states (which lie {spacing:.3} from their nearest neighbour)"
+        );
+    }
     let abs = std::fs::canonicalize(&out)?;
     cfg.env_config.commander = Some(abs.display().to_string());
     eprintln!(
@@ -371,6 +391,49 @@ fn write_commander(
         abs.display()
     );
     Ok(())
+}
+
+/// High-level actions [`goal_reach`] draws.
+const GOAL_PROBES: usize = 1000;
+
+/// How far the goals the high level can command lie from the states the GCP learned to reach:
+/// the mean distance from the goal of each of [`GOAL_PROBES`] actions drawn uniformly from
+/// [−1, 1]ᵈ to its nearest source state, and, for scale, the mean distance from each of up to as
+/// many source states to its nearest other one. Goals far off the states are goals ψ extrapolates.
+fn goal_reach(
+    spec: &CommanderSpec,
+    psi: Option<&(Mlp, Vec<f32>)>,
+    states: &[f32],
+    sd: usize,
+    seed: u64,
+) -> (f64, f64) {
+    let mut rng = arcrl_shared::rng::Rng::new(seed ^ 0x60a1);
+    let dim = spec.low.len();
+    let points: Vec<f32> = (0..GOAL_PROBES)
+        .flat_map(|_| spec.box_point(&(0..dim).map(|_| rng.range(-1.0, 1.0)).collect::<Vec<_>>()))
+        .collect();
+    let goals = match psi {
+        Some((net, params)) => {
+            let mut g = vec![0.0; GOAL_PROBES * sd];
+            net.forward(params, &points, GOAL_PROBES, &mut MlpWork::default(), &mut g);
+            g
+        }
+        None => points,
+    };
+    let nearest = |x: &[f32], skip: Option<usize>| -> f64 {
+        states
+            .chunks(sd)
+            .enumerate()
+            .filter(|(i, _)| Some(*i) != skip)
+            .map(|(_, s)| s.iter().zip(x).map(|(a, b)| ((a - b) * (a - b)) as f64).sum::<f64>())
+            .fold(f64::INFINITY, f64::min)
+            .sqrt()
+    };
+    let far = goals.chunks(sd).map(|g| nearest(g, None)).sum::<f64>() / GOAL_PROBES as f64;
+    let n = (states.len() / sd).min(GOAL_PROBES);
+    let spacing = states.chunks(sd).take(n).enumerate().map(|(i, s)| nearest(s, Some(i))).sum::<f64>()
+        / n.max(1) as f64;
+    (far, spacing)
 }
 
 /// Copies a file, naming both ends on failure.

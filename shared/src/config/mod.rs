@@ -111,9 +111,10 @@ pub struct HrlConfig {
     pub meta_step: usize,
     /// How the frozen GCP acts: `sampled` from π(a | s, g) (the paper) or its `mean` action.
     pub low_level: crate::env::commanded::LowLevel,
-    /// How the latent and state schemes read the high-level action: `unit` (in [−1, 1]ᵈ, mapped
-    /// onto the box of the source's latents or states, as rllab normalises actions) or `raw` (the
-    /// latent or state itself, clipped to that box).
+    /// How the latent and state schemes read the high-level action: `principal` (in [−1, 1]ᵈ,
+    /// mapped onto the box of the source's latents or states in their principal axes), `unit`
+    /// (onto their axis-aligned box, as rllab normalises actions) or `raw` (the latent or state
+    /// itself, clipped to that box).
     pub action_scale: crate::env::commanded::ActionScale,
 }
 
@@ -124,7 +125,7 @@ impl Default for HrlConfig {
             clusters: 4,
             meta_step: 50,
             low_level: crate::env::commanded::LowLevel::Sampled,
-            action_scale: crate::env::commanded::ActionScale::Unit,
+            action_scale: crate::env::commanded::ActionScale::Principal,
         }
     }
 }

@@ -3,10 +3,11 @@
 //!
 //! At each meta-step the high-level action picks a goal g for the frozen GCP,
 //! - **latent**: a latent z, g = ψ(z) with ψ the decoder fitted beside φ (appendix A.5), z the
-//!   point of the source latents' box the action in [−1, 1]ᵈ stands for ([`Commander::box_point`]);
+//!   point of the source latents' principal box the action in [−1, 1]ᵈ stands for
+//!   ([`CommanderSpec::box_point`]);
 //! - **cluster**: a cluster c of k-means on φ of the dataset states, g = ψ(φ(s_i)) for a member
 //!   s_i drawn uniformly (appendix A.6);
-//! - **state**: a full goal state of the source states' box, mapped alike (HIRO-style commanding
+//! - **state**: a full goal state of the source states' principal box, mapped alike (HIRO-style commanding
 //!   in state space);
 //!
 //! then the GCP acts for `meta_step` steps toward g, its actions sampled from π(a | s, g) as the
@@ -70,9 +71,15 @@ pub enum LowLevel {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ActionScale {
-    /// In [−1, 1]ᵈ, mapped affinely onto the box (rllab's normalised environments; the paper's
-    /// TRPO ran on rllab): a Gaussian policy's unit noise spans the box whatever the latents' scale.
+    /// In [−1, 1]ᵈ, mapped affinely onto the box of the points in their principal axes
+    /// ([`PrincipalFrame`]): as [`ActionScale::Unit`], but a representation whose latents fill
+    /// only a plane of their space (ARC's 5-D latent of the Ant spans 2 dimensions) is commanded
+    /// on that plane, not at box corners that no state maps to and ψ decodes metres away.
     #[default]
+    Principal,
+    /// In [−1, 1]ᵈ, mapped affinely onto the axis-aligned box (rllab's normalised environments;
+    /// the paper's TRPO ran on rllab): a Gaussian policy's unit noise spans the box whatever the
+    /// latents' scale.
     Unit,
     /// The latent or state itself, clipped to the box: unit noise covers ±1 of it, a sliver of
     /// latents that span ±100.
@@ -93,8 +100,12 @@ pub struct CommanderSpec {
     /// How the high-level action maps onto the box below.
     #[serde(default)]
     pub action_scale: ActionScale,
+    /// With [`ActionScale::Principal`]: the frame the box below is in.
+    #[serde(default)]
+    pub frame: Option<PrincipalFrame>,
     /// Lower bounds of the box of latents or states the high level commands in (`[0]` for
-    /// clusters); [`ActionScale`] says how the action reaches it.
+    /// clusters), in [`CommanderSpec::frame`]'s coordinates if it has one; [`ActionScale`] says
+    /// how the action reaches it.
     pub low: Vec<f32>,
     /// Upper bounds (`[k − 1]` for clusters, whose action is the index itself).
     pub high: Vec<f32>,
@@ -103,6 +114,81 @@ pub struct CommanderSpec {
     pub clusters: Vec<Vec<f32>>,
     /// Which representation the goals come from (for the record).
     pub representation: String,
+}
+
+impl CommanderSpec {
+    /// The point of the box `[low, high]` that the action stands for: with [`ActionScale::Unit`]
+    /// and [`ActionScale::Principal`] the action `u ∈ [−1, 1]ᵈ` maps affinely onto it (the
+    /// latter's box in its frame), with [`ActionScale::Raw`] it is the point.
+    pub fn box_point(&self, u: &[f32]) -> Vec<f32> {
+        let s = self;
+        let p: Vec<f32> = u
+            .iter()
+            .zip(s.low.iter().zip(&s.high))
+            .map(|(u, (l, h))| match s.action_scale {
+                ActionScale::Unit | ActionScale::Principal => l + 0.5 * (u.clamp(-1.0, 1.0) + 1.0) * (h - l),
+                ActionScale::Raw => u.clamp(*l, *h),
+            })
+            .collect();
+        match &s.frame {
+            Some(frame) => frame.point(&p),
+            None => p,
+        }
+    }
+}
+
+/// The principal axes of a set of points: a point of the box in these coordinates, p, is the
+/// latent or state `origin + Σⱼ pⱼ axesⱼ`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PrincipalFrame {
+    /// The points' mean.
+    pub origin: Vec<f32>,
+    /// Unit eigenvectors of the points' covariance, largest eigenvalue first, flat (`d × d`,
+    /// row j the j-th axis).
+    pub axes: Vec<f32>,
+}
+
+impl PrincipalFrame {
+    /// The frame of `points` (row-major, `dim` wide), and the box of their coordinates in it.
+    pub fn of(points: &[f32], dim: usize) -> (Self, Vec<f32>, Vec<f32>) {
+        let n = (points.len() / dim).max(1);
+        let mut mean = vec![0.0f64; dim];
+        for row in points.chunks(dim) {
+            mean.iter_mut().zip(row).for_each(|(m, &x)| *m += x as f64 / n as f64);
+        }
+        let mut cov = nalgebra::DMatrix::<f64>::zeros(dim, dim);
+        for row in points.chunks(dim) {
+            let c = nalgebra::DVector::from_iterator(dim, row.iter().zip(&mean).map(|(&x, m)| x as f64 - m));
+            cov += &c * c.transpose() / n as f64;
+        }
+        let eig = nalgebra::SymmetricEigen::new(cov);
+        let mut order: Vec<usize> = (0..dim).collect();
+        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+        let axes: Vec<f32> = order
+            .iter()
+            .flat_map(|&j| eig.eigenvectors.column(j).iter().map(|&v| v as f32).collect::<Vec<_>>())
+            .collect();
+        let frame = Self { origin: mean.iter().map(|&m| m as f32).collect(), axes };
+        let (mut low, mut high) = (vec![f32::INFINITY; dim], vec![f32::NEG_INFINITY; dim]);
+        for row in points.chunks(dim) {
+            for (j, axis) in frame.axes.chunks(dim).enumerate() {
+                let p: f32 = row.iter().zip(&frame.origin).zip(axis).map(|((x, o), a)| (x - o) * a).sum();
+                (low[j], high[j]) = (low[j].min(p), high[j].max(p));
+            }
+        }
+        (frame, low, high)
+    }
+
+    /// The latent or state at coordinates `p`.
+    pub fn point(&self, p: &[f32]) -> Vec<f32> {
+        let dim = self.origin.len();
+        let mut z = self.origin.clone();
+        for (pj, axis) in p.iter().zip(self.axes.chunks(dim)) {
+            z.iter_mut().zip(axis).for_each(|(z, a)| *z += pj * a);
+        }
+        z
+    }
 }
 
 /// The frozen low level and goal map of a hierarchical run.
@@ -167,6 +253,25 @@ impl Commander {
                 "the action box must be finite with low ≤ high in every dimension".into(),
             ));
         }
+        let commands_points = matches!(s.scheme, Scheme::Latent | Scheme::State);
+        match (&s.frame, s.action_scale == ActionScale::Principal && commands_points) {
+            (None, true) => return Err(config_error("a principal action scale needs its frame".into())),
+            (Some(f), true)
+                if f.origin.len() != s.low.len()
+                    || f.axes.len() != s.low.len() * s.low.len()
+                    || !f.origin.iter().chain(&f.axes).all(|x| x.is_finite()) =>
+            {
+                return Err(config_error(format!(
+                    "the principal frame must be finite, with an origin of {} and {} axes of as many",
+                    s.low.len(),
+                    s.low.len()
+                )));
+            }
+            (Some(_), false) => {
+                return Err(config_error("a frame is only for the principal action scale".into()))
+            }
+            _ => {}
+        }
         let goal_dim = self.gcp.input_dim() / 2;
         match s.scheme {
             Scheme::Latent => {
@@ -218,25 +323,12 @@ impl Commander {
         Ok(c)
     }
 
-    /// The point of the box `[low, high]` that the action stands for: with [`ActionScale::Unit`]
-    /// the action `u ∈ [−1, 1]ᵈ` maps affinely onto it, with [`ActionScale::Raw`] it is the point.
-    pub fn box_point(&self, u: &[f32]) -> Vec<f32> {
-        let s = &self.spec;
-        u.iter()
-            .zip(s.low.iter().zip(&s.high))
-            .map(|(u, (l, h))| match s.action_scale {
-                ActionScale::Unit => l + 0.5 * (u.clamp(-1.0, 1.0) + 1.0) * (h - l),
-                ActionScale::Raw => u.clamp(*l, *h),
-            })
-            .collect()
-    }
-
     /// Writes the goal for `action` into `goal`, drawing a cluster member with `rng`.
     pub fn goal(&self, action: &[f32], rng: &mut Rng, work: &mut MlpWork, goal: &mut [f32]) {
         match self.spec.scheme {
             Scheme::Latent => {
                 let (net, params) = self.psi.as_ref().expect("checked at load");
-                net.forward(params, &self.box_point(action), 1, work, goal);
+                net.forward(params, &self.spec.box_point(action), 1, work, goal);
             }
             Scheme::Cluster => {
                 let k = self.spec.clusters.len();
@@ -246,7 +338,7 @@ impl Commander {
                 let i = rng.below(n);
                 goal.copy_from_slice(&members[i * goal.len()..(i + 1) * goal.len()]);
             }
-            Scheme::State => goal.copy_from_slice(&self.box_point(action)),
+            Scheme::State => goal.copy_from_slice(&self.spec.box_point(action)),
             Scheme::Flat => unreachable!("refused at load"),
         }
     }
@@ -291,7 +383,9 @@ impl Commanded {
         let (action_dim, choices, action_low, action_high) = match s.scheme {
             Scheme::Cluster => (1, Some(s.clusters.len()), s.low.clone(), s.high.clone()),
             _ => match s.action_scale {
-                ActionScale::Unit => (s.low.len(), None, vec![-1.0; s.low.len()], vec![1.0; s.low.len()]),
+                ActionScale::Unit | ActionScale::Principal => {
+                    (s.low.len(), None, vec![-1.0; s.low.len()], vec![1.0; s.low.len()])
+                }
                 ActionScale::Raw => (s.low.len(), None, s.low.clone(), s.high.clone()),
             },
         };
@@ -425,6 +519,7 @@ mod tests {
             meta_step,
             low_level: LowLevel::Mean,
             action_scale: ActionScale::Unit,
+            frame: None,
             low,
             high,
             clusters,
@@ -588,6 +683,48 @@ mod tests {
     }
 
     #[test]
+    fn a_principal_box_commands_latents_on_the_plane_they_fill() {
+        // Latents on a line of a 2-D space, as ARC's 5-D Ant latents fill a plane: z = t·(3, 4)/5 + (1, 1).
+        let points: Vec<f32> =
+            (0..=10).flat_map(|i| [1.0 + 0.6 * (i as f32 - 5.0), 1.0 + 0.8 * (i as f32 - 5.0)]).collect();
+        let (frame, low, high) = PrincipalFrame::of(&points, 2);
+        assert!(frame.origin.iter().all(|o| (o - 1.0).abs() < 1e-5), "{:?}", frame.origin);
+        assert!((frame.axes[0].abs() - 0.6).abs() < 1e-5 && (frame.axes[1].abs() - 0.8).abs() < 1e-5);
+        assert!(
+            (high[0] - low[0] - 10.0).abs() < 1e-4 && (high[1] - low[1]).abs() < 1e-4,
+            "{low:?} {high:?}"
+        );
+        let mut c = Arc::try_unwrap(commander(Scheme::Latent, 50, vec![])).ok().unwrap();
+        c.spec =
+            CommanderSpec { action_scale: ActionScale::Principal, frame: Some(frame), low, high, ..c.spec };
+        c.check().unwrap();
+        let (mut rng, mut work, mut g) = (Rng::new(1), MlpWork::default(), [0.0; 2]);
+        for u in [[-1.0, 0.3], [0.0, -1.0], [1.0, 1.0], [0.4, 0.0]] {
+            c.goal(&u, &mut rng, &mut work, &mut g);
+            let t = (g[0] - 1.0) / 0.6;
+            assert!((1.0 + 0.8 * t - g[1]).abs() < 1e-4, "{u:?} → {g:?} is off the line");
+            assert!(
+                (t.abs() - 5.0 * u[0].abs()).abs() < 1e-3,
+                "{u:?} → {g:?}: the first action spans the line"
+            );
+        }
+        // The axis-aligned box of the same points commands its corners, off the line.
+        let (l, h) = ([-2.0, -3.0], [4.0, 5.0]);
+        c.spec = CommanderSpec {
+            action_scale: ActionScale::Unit,
+            frame: None,
+            low: l.into(),
+            high: h.into(),
+            ..c.spec
+        };
+        c.goal(&[1.0, -1.0], &mut rng, &mut work, &mut g);
+        assert_eq!(g, [4.0, -3.0]);
+        let no_frame = CommanderSpec { action_scale: ActionScale::Principal, ..c.spec.clone() };
+        c.spec = no_frame;
+        assert!(c.check().unwrap_err().to_string().contains("needs its frame"));
+    }
+
+    #[test]
     fn bad_commanders_are_refused_with_the_reason() {
         let err = |c: Commander| c.check().unwrap_err().to_string();
         let (gcp, gcp_params) = go_to_goal();
@@ -596,6 +733,7 @@ mod tests {
             meta_step: 50,
             low_level: LowLevel::Mean,
             action_scale: ActionScale::Unit,
+            frame: None,
             low: vec![-1.0; 3],
             high: vec![1.0; 3],
             clusters: vec![],
