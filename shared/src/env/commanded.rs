@@ -121,16 +121,15 @@ impl CommanderSpec {
     /// and [`ActionScale::Principal`] the action `u ∈ [−1, 1]ᵈ` maps affinely onto it (the
     /// latter's box in its frame), with [`ActionScale::Raw`] it is the point.
     pub fn box_point(&self, u: &[f32]) -> Vec<f32> {
-        let s = self;
         let p: Vec<f32> = u
             .iter()
-            .zip(s.low.iter().zip(&s.high))
-            .map(|(u, (l, h))| match s.action_scale {
+            .zip(self.low.iter().zip(&self.high))
+            .map(|(u, (l, h))| match self.action_scale {
                 ActionScale::Unit | ActionScale::Principal => l + 0.5 * (u.clamp(-1.0, 1.0) + 1.0) * (h - l),
                 ActionScale::Raw => u.clamp(*l, *h),
             })
             .collect();
-        match &s.frame {
+        match &self.frame {
             Some(frame) => frame.point(&p),
             None => p,
         }
