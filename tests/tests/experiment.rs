@@ -124,6 +124,15 @@ fn a_grid_runs_every_run_skips_them_on_a_rerun_and_reports_the_best_sweep_value(
         assert_eq!(steps(&out.join(n)), [1, 2, 3, 4], "{n} ran again");
     }
 
+    // The file changed under finished runs: refused, naming the run and the key, nothing runs.
+    let changed = tmp.path().join("changed.toml");
+    std::fs::write(&changed, std::fs::read_to_string(&file).unwrap().replace("0.01", "0.03")).unwrap();
+    let refused = experiment_cmd(&["run", "--out"], &[&out, &changed]);
+    assert!(!refused.status.success(), "a changed file ran:\n{}", stdout(&refused));
+    let why = String::from_utf8_lossy(&refused.stderr);
+    assert!(why.contains("a-s1") && why.contains("trpo.max_kl 0.01 then, 0.03 now"), "{why}");
+    assert_eq!(steps(&out.join("a-s1")), [1, 2, 3, 4], "a-s1 ran again");
+
     // The report: both methods, b's best value one of its values, one seed each, the chart.
     let rep = experiment_cmd(&["report"], &[&out]);
     assert_ok(&rep, "the report");

@@ -1,10 +1,11 @@
 //! `arcrl experiment keep <out> --to <dir>`: the small files of a grid's finished runs, to commit
 //! while the grid goes on in slices. A run's `config.toml` and the learner's records of its
 //! `metrics.jsonl` are all that `arcrl experiment report` reads and all that `arcrl experiment
-//! run` needs to count it complete, so a kept directory is reported as it is and, copied back
+//! run` needs to count it complete (with `experiment-run.toml`, the settings it was started with,
+//! to check it is still the file's run), so a kept directory is reported as it is and, copied back
 //! under the grid's output, its runs are skipped rather than run again.
 
-use super::run_state::{run_state, RunState};
+use super::run_state::{run_state, RunSettings, RunState};
 use crate::downstream::copy;
 use anyhow::{Context, Result};
 use arcrl_shared::run_dir::RunDir;
@@ -16,8 +17,9 @@ use std::path::{Path, PathBuf};
 pub struct KeepArgs {
     /// The grid's output directory (what `arcrl experiment run` wrote).
     pub out: PathBuf,
-    /// Where the kept files go: `experiment.toml`, and `<run>/config.toml` and the learner's
-    /// records of `<run>/metrics.jsonl` of every complete run (a few kB a run; no checkpoints).
+    /// Where the kept files go: `experiment.toml`, and `<run>/config.toml`,
+    /// `<run>/experiment-run.toml` and the learner's records of `<run>/metrics.jsonl` of every
+    /// complete run (a few kB a run; no checkpoints).
     #[allow(rustdoc::invalid_html_tags)] // `<run>` is --help text, not HTML
     #[arg(long)]
     pub to: PathBuf,
@@ -48,6 +50,9 @@ pub fn keep(out: &Path, to: &Path) -> Result<Kept> {
         std::fs::create_dir_all(dest.root())
             .with_context(|| format!("creating {}", dest.root().display()))?;
         copy(&from.config(), &dest.config())?;
+        if RunSettings::path(&root).exists() {
+            copy(&RunSettings::path(&root), &RunSettings::path(dest.root()))?;
+        }
         keep_learner_records(&from.metrics(), &dest.metrics())?;
         complete.push(run.name);
     }

@@ -4,7 +4,9 @@
 use anyhow::{Context, Result};
 use arcrl_shared::config;
 use arcrl_shared::run_dir::RunDir;
-use std::path::Path;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 
 /// The state of one run directory.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -87,6 +89,68 @@ pub fn run_state(root: &Path) -> Result<RunState> {
     Ok(RunState::Resumable { done, of })
 }
 
+/// What a grid's run was started with: the experiment file's preset and the run's `--set`
+/// overrides. Recorded in the run's directory, so that a run finished under other settings than the
+/// file gives it now is not counted as one of the file's results.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RunSettings {
+    /// The experiment file's `preset`, as written there.
+    pub preset: String,
+    /// The run's overrides in the order `arcrl up` applied them.
+    pub overrides: Vec<String>,
+}
+
+impl RunSettings {
+    /// Where a run's settings are recorded.
+    pub fn path(root: &Path) -> PathBuf {
+        root.join("experiment-run.toml")
+    }
+
+    /// The settings recorded in the run at `root` (None for a run made before they were recorded).
+    pub fn read(root: &Path) -> Result<Option<Self>> {
+        let path = Self::path(root);
+        if !path.exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+        let settings =
+            toml::from_str(&text).with_context(|| format!("{}: not a run's settings", path.display()))?;
+        Ok(Some(settings))
+    }
+
+    /// Records these settings in the run at `root`.
+    pub fn write(&self, root: &Path) -> Result<()> {
+        let path = Self::path(root);
+        std::fs::write(&path, toml::to_string(self)?).with_context(|| format!("writing {}", path.display()))
+    }
+
+    /// Each key's value, the last override of a key winning as it does in `arcrl up`.
+    fn values(&self) -> BTreeMap<&str, &str> {
+        self.overrides
+            .iter()
+            .map(|o| o.split_once('=').map_or((o.trim(), ""), |(k, v)| (k.trim(), v.trim())))
+            .collect()
+    }
+
+    /// How `now` differs from these recorded settings, one phrase per difference (none if equal).
+    pub fn differences(&self, now: &RunSettings) -> Vec<String> {
+        let mut out = Vec::new();
+        if self.preset != now.preset {
+            out.push(format!("preset {:?} then, {:?} now", self.preset, now.preset));
+        }
+        let (then, now) = (self.values(), now.values());
+        for key in then.keys().chain(now.keys().filter(|k| !then.contains_key(*k))) {
+            match (then.get(key), now.get(key)) {
+                (Some(a), Some(b)) if a == b => {}
+                (a, b) => {
+                    out.push(format!("{key} {} then, {} now", a.unwrap_or(&"unset"), b.unwrap_or(&"unset")))
+                }
+            }
+        }
+        out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -131,5 +195,34 @@ mod tests {
         std::fs::remove_file(dir.config()).unwrap();
         let e = run_state(&root).unwrap_err().to_string();
         assert!(e.contains("no config.toml"), "{e}");
+    }
+
+    #[test]
+    fn settings_differences_name_each_changed_key_and_the_last_override_of_a_key_wins() {
+        let then = RunSettings {
+            preset: "hrl-wheeled".into(),
+            overrides: vec!["seed=1".into(), "hrl.action_scale=\"unit\"".into(), "iterations=30".into()],
+        };
+        assert!(then.differences(&then).is_empty());
+        let now = RunSettings {
+            preset: "hrl-wheeled".into(),
+            overrides: vec![
+                "seed=1".into(),
+                "iterations = 20".into(),
+                "iterations=30".into(),
+                "eval_every=2".into(),
+            ],
+        };
+        assert_eq!(
+            then.differences(&now),
+            ["hrl.action_scale \"unit\" then, unset now", "eval_every unset then, 2 now"]
+        );
+        let other = RunSettings { preset: "hrl-ant".into(), ..then.clone() };
+        assert_eq!(then.differences(&other), ["preset \"hrl-wheeled\" then, \"hrl-ant\" now"]);
+
+        let tmp = tempfile::tempdir().unwrap();
+        assert_eq!(RunSettings::read(tmp.path()).unwrap(), None);
+        then.write(tmp.path()).unwrap();
+        assert_eq!(RunSettings::read(tmp.path()).unwrap(), Some(then));
     }
 }

@@ -2,7 +2,7 @@
 //! child process, a bounded number at a time, skipping complete runs and resuming interrupted
 //! ones, so that the same command run again after a kill picks the grid up where it stopped.
 
-use super::run_state::{run_state, RunState};
+use super::run_state::{run_state, RunSettings, RunState};
 use super::spec::{ExperimentFile, GridRun, Shard};
 use anyhow::{bail, Context, Result};
 use arcrl_shared::config;
@@ -65,6 +65,8 @@ struct Planned {
     state: RunState,
     /// Arguments of the `arcrl` child (empty for a complete run).
     args: Vec<String>,
+    /// What the experiment file gives the run now, recorded in its directory when it starts.
+    settings: RunSettings,
     /// Something the user should know about this run.
     note: Option<String>,
 }
@@ -140,6 +142,7 @@ fn plan(
         }
     }
     let mut planned = Vec::new();
+    let mut changed = Vec::new();
     for (r, cfg) in grid.into_iter().zip(resolved) {
         if shard.is_some_and(|s| !s.contains(r.index)) || !(methods.is_empty() || methods.contains(&r.method))
         {
@@ -155,8 +158,27 @@ fn plan(
             )),
             _ => None,
         };
+        let settings = RunSettings { preset: file.preset.clone(), overrides: r.overrides.clone() };
+        if matches!(state, RunState::Complete { .. } | RunState::Resumable { .. }) {
+            if let Some(then) = RunSettings::read(&dir).with_context(|| format!("run `{}`", r.name))? {
+                let differences = then.differences(&settings);
+                if !differences.is_empty() {
+                    changed.push(format!("{}: {}", dir.display(), differences.join("; ")));
+                }
+            }
+        }
         let args = up_args(&preset, &dir, &r, &state);
-        planned.push(Planned { position: planned.len() + 1, run: r, dir, state, args, note });
+        planned.push(Planned { position: planned.len() + 1, run: r, dir, state, args, note, settings });
+    }
+    if !changed.is_empty() {
+        bail!(
+            "{} run(s) were started with other settings than {} gives them now, and the grid would \
+             count them as its own:\n  {}\nremove or rename those directories to run them under the file's \
+             settings, or give the file back the settings they were made with",
+            changed.len(),
+            file_path.display(),
+            changed.join("\n  ")
+        );
     }
     Ok(planned)
 }
@@ -192,6 +214,9 @@ fn spawn(exe: &Path, p: &Planned) -> Result<Child> {
         std::fs::remove_dir_all(&p.dir).with_context(|| format!("clearing {}", p.dir.display()))?;
     }
     std::fs::create_dir_all(RunDir::new(&p.dir).logs())?;
+    if matches!(p.state, RunState::New | RunState::Partial) {
+        p.settings.write(&p.dir)?;
+    }
     let log = up_log(&p.dir);
     let out = std::fs::File::options()
         .create(true)
@@ -475,6 +500,33 @@ mod tests {
         assert!(plan(&file, Path::new("e.toml"), tmp.path(), None, &[], 1).is_ok());
         let e = plan(&file, Path::new("e.toml"), tmp.path(), None, &[], 2).err().unwrap().to_string();
         assert!(e.contains("pipeline.prefix"), "{e}");
+    }
+
+    #[test]
+    fn a_finished_run_of_other_settings_fails_the_plan_naming_it_and_the_key() {
+        let text = "name = \"e\"\npreset = \"nav2d-wall\"\nseeds = [1]\nset = [\"iterations=2\"]\n\
+                    [[methods]]\nname = \"a\"\nset = [\"trpo.max_kl=0.02\"]\n";
+        let file = ExperimentFile::parse(text, "e.toml").unwrap();
+        let tmp = tempfile::tempdir().unwrap();
+        let root = tmp.path().join("a-s1");
+        let dir = RunDir::new(&root);
+        std::fs::create_dir_all(dir.logs()).unwrap();
+        let cfg = config::load("nav2d-wall", &["iterations=2".into()]).unwrap();
+        std::fs::write(dir.config(), toml::to_string(&cfg).unwrap()).unwrap();
+        let record = |step: u64| {
+            format!("{{\"process\":\"learner\",\"kind\":\"iteration\",\"step\":{step},\"time\":1.0}}\n")
+        };
+        std::fs::write(dir.metrics(), record(1) + &record(2)).unwrap();
+        // A run made before settings were recorded is taken as it is.
+        let plan_of = |file: &ExperimentFile| plan(file, Path::new("e.toml"), tmp.path(), None, &[], 1);
+        assert_eq!(plan_of(&file).unwrap()[0].state, RunState::Complete { iterations: 2 });
+        let settings = plan_of(&file).unwrap().remove(0).settings;
+        settings.write(&root).unwrap();
+        assert_eq!(plan_of(&file).unwrap()[0].state, RunState::Complete { iterations: 2 });
+
+        let changed = ExperimentFile::parse(&text.replace("0.02", "0.05"), "e.toml").unwrap();
+        let e = plan_of(&changed).err().unwrap().to_string();
+        assert!(e.contains("a-s1") && e.contains("trpo.max_kl 0.02 then, 0.05 now"), "{e}");
     }
 
     #[test]
