@@ -38,6 +38,11 @@ impl RunDir {
         self.root.join("config.toml")
     }
 
+    /// A grid's run only: the preset and overrides `arcrl experiment run` started it with.
+    pub fn experiment_settings(&self) -> PathBuf {
+        self.root.join("experiment-run.toml")
+    }
+
     /// The metrics records of every process.
     pub fn metrics(&self) -> PathBuf {
         self.root.join("metrics.jsonl")

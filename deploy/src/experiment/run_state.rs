@@ -103,7 +103,7 @@ pub struct RunSettings {
 impl RunSettings {
     /// Where a run's settings are recorded.
     pub fn path(root: &Path) -> PathBuf {
-        root.join("experiment-run.toml")
+        RunDir::new(root).experiment_settings()
     }
 
     /// The settings recorded in the run at `root` (None for a run made before they were recorded).
