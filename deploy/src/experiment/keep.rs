@@ -5,7 +5,7 @@
 //! to check it is still the file's run), so a kept directory is reported as it is and, copied back
 //! under the grid's output, its runs are skipped rather than run again.
 
-use super::run_state::{run_state, RunSettings, RunState};
+use super::run_state::{run_state, RunState};
 use crate::downstream::copy;
 use anyhow::{Context, Result};
 use arcrl_shared::run_dir::RunDir;
@@ -50,8 +50,8 @@ pub fn keep(out: &Path, to: &Path) -> Result<Kept> {
         std::fs::create_dir_all(dest.root())
             .with_context(|| format!("creating {}", dest.root().display()))?;
         copy(&from.config(), &dest.config())?;
-        if RunSettings::path(&root).exists() {
-            copy(&RunSettings::path(&root), &RunSettings::path(dest.root()))?;
+        if from.experiment_settings().exists() {
+            copy(&from.experiment_settings(), &dest.experiment_settings())?;
         }
         keep_learner_records(&from.metrics(), &dest.metrics())?;
         complete.push(run.name);

@@ -6,7 +6,7 @@ use arcrl_shared::config;
 use arcrl_shared::run_dir::RunDir;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// The state of one run directory.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -101,14 +101,9 @@ pub struct RunSettings {
 }
 
 impl RunSettings {
-    /// Where a run's settings are recorded.
-    pub fn path(root: &Path) -> PathBuf {
-        RunDir::new(root).experiment_settings()
-    }
-
     /// The settings recorded in the run at `root` (None for a run made before they were recorded).
     pub fn read(root: &Path) -> Result<Option<Self>> {
-        let path = Self::path(root);
+        let path = RunDir::new(root).experiment_settings();
         if !path.exists() {
             return Ok(None);
         }
@@ -120,7 +115,7 @@ impl RunSettings {
 
     /// Records these settings in the run at `root`.
     pub fn write(&self, root: &Path) -> Result<()> {
-        let path = Self::path(root);
+        let path = RunDir::new(root).experiment_settings();
         std::fs::write(&path, toml::to_string(self)?).with_context(|| format!("writing {}", path.display()))
     }
 
