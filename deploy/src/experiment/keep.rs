@@ -76,7 +76,7 @@ fn keep_learner_records(from: &Path, to: &Path) -> Result<()> {
 pub fn run(args: KeepArgs) -> Result<()> {
     let kept = keep(&args.out, &args.to)?;
     eprintln!(
-        "arcrl experiment keep: {} complete runs kept in {}; {} not complete yet{}",
+        "arcrl experiment keep: {} complete run(s) kept in {}; {} not complete yet{}",
         kept.complete.len(),
         args.to.display(),
         kept.left.len(),
