@@ -2,6 +2,11 @@
 //! (highest mean final score over seeds), its mean ± sample standard deviation over seeds, and
 //! learning curves with a band over seeds; as Markdown, JSON and PNG under `<out>/report/`.
 //!
+//! Runs of one seed meet the same evaluation goals (the evaluation environments are seeded by the
+//! run's seed alone), so the report also pairs every method with a reference method seed by seed
+//! ([`Paired`]; the leader unless `--against` names one): a difference on the same seed cancels
+//! that seed's goal draw, which the unpaired spread over seeds still holds.
+//!
 //! A run's final score is the mean of its last [`FINAL_WINDOW`] values of the metric: evaluations
 //! are noisy, and one lucky evaluation should not pick a sweep value. Its learning speed is the
 //! mean of every value after iteration 0 ([`RunData::curve_mean`]): "learns faster" is a claim
@@ -10,7 +15,7 @@
 use super::run_state::{run_state, RunState};
 use super::spec::{short_key, ExperimentFile, GridRun, SweepValue};
 use crate::analysis::draw::{band_chart, Band, BandChart, BandPoint, PALETTE};
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use arcrl_shared::metrics::{read_records, Record};
 use arcrl_shared::run_dir::RunDir;
 use clap::Args;
@@ -28,6 +33,10 @@ pub struct ReportArgs {
     /// The experiment's output directory (what `arcrl experiment run --out` wrote; it holds
     /// `experiment.toml` and one directory per run).
     pub out: PathBuf,
+    /// Pair every method seed by seed with this one (default: the leader, the method with the
+    /// highest mean final score).
+    #[arg(long, value_name = "METHOD")]
+    pub against: Option<String>,
 }
 
 /// One value of a metric in a run: at which iteration, after how many environment steps.
@@ -262,8 +271,88 @@ pub struct Report {
     pub methods: Vec<MethodSummary>,
     /// Methods without any data.
     pub missing: Vec<String>,
+    /// The method every other one is paired with: the leader (highest mean final score on the
+    /// metric, the first on ties) unless [`Report::pair_against`] chose another.
+    pub reference: Option<String>,
+    /// Whether `reference` is the leader.
+    pub reference_is_leader: bool,
+    /// Every other method with data, paired with the reference seed by seed, in file order.
+    pub paired: Vec<Paired>,
     /// What the reader should know (incomplete runs, unknown metrics, runs without data).
     pub warnings: Vec<String>,
+}
+
+/// One method against the reference, both at their best sweep values, on the seeds both have.
+#[derive(Debug, Clone, Serialize)]
+pub struct Paired {
+    /// The method compared with the reference.
+    pub method: String,
+    /// Per metric (the main one and the extras): the reference's final score minus the method's,
+    /// seed by seed.
+    pub metrics: BTreeMap<String, PairedDiff>,
+}
+
+/// The per-seed differences reference − method of one metric.
+#[derive(Debug, Clone, Serialize)]
+pub struct PairedDiff {
+    /// Mean and sample standard deviation of the differences; `n` seeds paired.
+    pub diff: Stat,
+    /// On how many of those seeds the reference scored higher.
+    pub reference_higher: usize,
+}
+
+impl PairedDiff {
+    /// `+0.046 ± 0.012, 3 of 3` (the reference higher on 3 of 3 seeds), or `–` without a pair.
+    pub fn text(&self) -> String {
+        match (self.diff.mean, self.diff.sd) {
+            (Some(m), Some(s)) => format!("{m:+.3} ± {s:.3}, {} of {}", self.reference_higher, self.diff.n),
+            (Some(m), None) => format!("{m:+.3}, {} of 1", self.reference_higher),
+            _ => "–".into(),
+        }
+    }
+}
+
+/// Final scores by seed of the runs at a method's best sweep value: of the main metric, or of
+/// extra metric `extra`.
+fn finals_by_seed(m: &MethodSummary, extra: Option<&str>) -> BTreeMap<u64, f64> {
+    let Some(best) = m.best else { return BTreeMap::new() };
+    m.values[best]
+        .runs
+        .iter()
+        .filter_map(|r| {
+            let v = match extra {
+                None => r.final_metric,
+                Some(e) => r.final_extras.get(e).copied().flatten(),
+            };
+            v.map(|v| (r.seed, v))
+        })
+        .collect()
+}
+
+/// Every method with data but `methods[reference]`, paired with it seed by seed.
+fn pair_with(methods: &[MethodSummary], reference: usize, metric: &str, extras: &[String]) -> Vec<Paired> {
+    let refm = &methods[reference];
+    let keys: Vec<(&str, Option<&str>)> = std::iter::once((metric, None))
+        .chain(extras.iter().map(|e| (e.as_str(), Some(e.as_str()))))
+        .collect();
+    methods
+        .iter()
+        .enumerate()
+        .filter(|(i, m)| *i != reference && m.best.is_some())
+        .map(|(_, m)| Paired {
+            method: m.name.clone(),
+            metrics: keys
+                .iter()
+                .map(|&(name, extra)| {
+                    let (ours, theirs) = (finals_by_seed(refm, extra), finals_by_seed(m, extra));
+                    let diffs: Vec<f64> =
+                        ours.iter().filter_map(|(seed, a)| theirs.get(seed).map(|b| a - b)).collect();
+                    let reference_higher = diffs.iter().filter(|d| **d > 0.0).count();
+                    (name.to_string(), PairedDiff { diff: Stat::of(&diffs), reference_higher })
+                })
+                .collect(),
+        })
+        .collect()
 }
 
 /// The mean curve over `runs` of `metric`: at each iteration any seed has, the mean and spread
@@ -350,7 +439,7 @@ pub fn summarise(file: &ExperimentFile, runs: &[RunData]) -> Report {
             }
             values.push(value);
         }
-        let best = best_value(&values);
+        let best = highest(values.iter().map(|v| v.scores.metric.mean));
         let curves = match best {
             Some(b) => all_metrics.iter().map(|m| (m.to_string(), mean_curve(&groups[b].1, m))).collect(),
             None => BTreeMap::new(),
@@ -383,6 +472,9 @@ pub fn summarise(file: &ExperimentFile, runs: &[RunData]) -> Report {
             final_only: m.final_only,
         });
     }
+    let lead = highest(methods.iter().map(|m| m.scores.metric.mean));
+    let paired = lead.map(|l| pair_with(&methods, l, metric, &file.extra_metrics)).unwrap_or_default();
+    let reference = lead.map(|l| methods[l].name.clone());
     Report {
         experiment: file.name.clone(),
         metric: file.metric.clone(),
@@ -390,6 +482,9 @@ pub fn summarise(file: &ExperimentFile, runs: &[RunData]) -> Report {
         final_window: FINAL_WINDOW,
         methods,
         missing,
+        reference,
+        reference_is_leader: true,
+        paired,
         warnings,
     }
 }
@@ -425,18 +520,18 @@ fn value_summary(file: &ExperimentFile, v: Option<&SweepValue>, group: &[&RunDat
     }
 }
 
-/// The index of the value with the highest mean final score; strictly greater, so the first
-/// of equal values wins (None if no value has a score).
-fn best_value(values: &[ValueSummary]) -> Option<usize> {
-    let mut best: Option<usize> = None;
-    for (i, v) in values.iter().enumerate() {
-        if let Some(score) = v.scores.metric.mean {
-            if best.and_then(|b| values[b].scores.metric.mean).is_none_or(|b| score > b) {
-                best = Some(i);
+/// The index of the highest of `means`; strictly greater, so the first of equal ones wins (None
+/// if none has a value). Picks a method's best sweep value and the report's leader.
+fn highest(means: impl IntoIterator<Item = Option<f64>>) -> Option<usize> {
+    let mut best: Option<(usize, f64)> = None;
+    for (i, mean) in means.into_iter().enumerate() {
+        if let Some(score) = mean {
+            if best.is_none_or(|(_, b)| score > b) {
+                best = Some((i, score));
             }
         }
     }
-    best
+    best.map(|(i, _)| i)
 }
 
 /// Whether none of `runs` has a value of `metric`.
@@ -513,6 +608,43 @@ impl Report {
         s
     }
 
+    /// Pairs every method with `method` instead of the leader; an unknown method, or one without
+    /// data, is an error naming the methods that have data.
+    pub fn pair_against(&mut self, method: &str) -> Result<()> {
+        let with_data: Vec<&str> =
+            self.methods.iter().filter(|m| m.best.is_some()).map(|m| m.name.as_str()).collect();
+        let Some(i) = self.methods.iter().position(|m| m.name == method && m.best.is_some()) else {
+            bail!(
+                "--against {method}: no method of that name with data; methods with data: {}",
+                with_data.join(", ")
+            );
+        };
+        self.reference_is_leader = self.reference.as_deref() == Some(method);
+        self.reference = Some(method.to_string());
+        self.paired = pair_with(&self.methods, i, &self.metric, &self.extra_metrics);
+        Ok(())
+    }
+
+    /// The reference against every other method, seed by seed (empty without a reference).
+    pub fn paired_table(&self) -> String {
+        let Some(reference) = &self.reference else { return String::new() };
+        let metrics: Vec<&String> = std::iter::once(&self.metric).chain(&self.extra_metrics).collect();
+        let mut s = "| method |".to_string();
+        for m in &metrics {
+            let _ = write!(s, " {m}: {reference} − method, {reference} higher on |");
+        }
+        let _ = writeln!(s, "\n|---|{}", "---|".repeat(metrics.len()));
+        for p in &self.paired {
+            let _ = write!(s, "| {} |", p.method);
+            for m in &metrics {
+                let _ =
+                    write!(s, " {} |", p.metrics.get(*m).map(PairedDiff::text).unwrap_or_else(|| "–".into()));
+            }
+            s.push('\n');
+        }
+        s
+    }
+
     /// `report.md`: both tables, how the numbers are made, and the warnings.
     pub fn markdown(&self) -> String {
         let mut s = format!("# Experiment `{}`\n\n", self.experiment);
@@ -527,6 +659,22 @@ impl Report {
         s.push_str(&self.methods_table());
         s.push_str("\n## Every sweep value\n\n");
         s.push_str(&self.values_table());
+        if let Some(reference) = &self.reference {
+            let why = if self.reference_is_leader {
+                format!("the leader, with the highest mean final `{}`", self.metric)
+            } else {
+                "chosen with `--against`".to_string()
+            };
+            let _ = writeln!(
+                s,
+                "\n## Paired with `{reference}`\n\n`{reference}` is {why}. Runs of one seed meet the same \
+                 evaluation goals, so each cell is `{reference}`'s final score minus the method's on the \
+                 same seed, both at their best sweep values: mean ± sd over the seeds both have, and on \
+                 how many of them `{reference}` is higher (for a metric where lower is better, a negative \
+                 difference favours `{reference}`).\n"
+            );
+            s.push_str(&self.paired_table());
+        }
         if !self.missing.is_empty() {
             let _ = writeln!(s, "\nMissing (no data): {}.", self.missing.join(", "));
         }
@@ -625,7 +773,10 @@ pub fn run(args: ReportArgs) -> Result<()> {
         std::iter::once(file.metric.clone()).chain(file.extra_metrics.iter().cloned()).collect();
     let runs =
         file.grid().iter().map(|r| RunData::read(&args.out, r, &metrics)).collect::<Result<Vec<_>>>()?;
-    let report = summarise(&file, &runs);
+    let mut report = summarise(&file, &runs);
+    if let Some(method) = &args.against {
+        report.pair_against(method)?;
+    }
     let dir = args.out.join("report");
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut written = draw(&report, &dir)?;
@@ -798,6 +949,51 @@ name = "never"
         let names: Vec<String> =
             files.iter().map(|p| p.file_name().unwrap().to_string_lossy().into()).collect();
         assert_eq!(names, ["eval_success_rate.png", "eval_return_mean.png"]);
+    }
+
+    #[test]
+    fn every_method_is_paired_with_the_leader_on_the_seeds_both_have() {
+        let text = "name = \"t\"\npreset = \"nav2d-wall\"\nseeds = [1, 2, 3, 4]\n\
+                    extra_metrics = [\"eval_return_mean\"]\n\
+                    [[methods]]\nname = \"b\"\n[[methods]]\nname = \"a\"\n[[methods]]\nname = \"none\"\n";
+        let file = ExperimentFile::parse(text, "t.toml").unwrap();
+        // a: 0.5, 0.6, 0.7 and seed 4 not run (mean 0.6, the leader); b: 0.4, 0.7, 0.3, 0.9.
+        let runs: Vec<RunData> = file
+            .grid()
+            .iter()
+            .map(|r| match (r.method.as_str(), r.seed) {
+                ("a", 4) | ("none", _) => data(r, &[], false),
+                ("a", s) => data(r, &[0.4 + 0.1 * s as f64], true),
+                (_, s) => data(r, &[[0.4, 0.7, 0.3, 0.9][s as usize - 1]], true),
+            })
+            .collect();
+        let report = summarise(&file, &runs);
+        assert_eq!((report.reference.as_deref(), report.reference_is_leader), (Some("a"), true));
+        assert_eq!(report.paired.len(), 1, "the leader and a method without data are not rows");
+        let p = &report.paired[0];
+        assert_eq!(p.method, "b");
+        // Seeds 1–3: 0.1, −0.1, 0.4; seed 4 has no leader run.
+        let d = &p.metrics["eval_success_rate"];
+        assert_eq!((d.diff.n, d.reference_higher), (3, 2));
+        assert!((d.diff.mean.unwrap() - 0.4 / 3.0).abs() < 1e-12);
+        let r = &p.metrics["eval_return_mean"];
+        assert!((r.diff.mean.unwrap() - 4.0 / 3.0).abs() < 1e-9 && r.reference_higher == 2);
+        let md = report.markdown();
+        assert!(md.contains("## Paired with `a`") && md.contains("the leader"), "{md}");
+        assert!(md.contains("| b | +0.133 ± 0.252, 2 of 3 | +1.333 ± 2.517, 2 of 3 |"), "{md}");
+        let json: serde_json::Value = serde_json::to_value(&report).unwrap();
+        assert_eq!(json["paired"][0]["metrics"]["eval_success_rate"]["reference_higher"], 2);
+
+        // Against b instead: the signs turn, and a is a row.
+        let mut against = report.clone();
+        against.pair_against("b").unwrap();
+        assert_eq!((against.reference.as_deref(), against.reference_is_leader), (Some("b"), false));
+        let d = &against.paired[0].metrics["eval_success_rate"];
+        assert_eq!((against.paired[0].method.as_str(), d.reference_higher), ("a", 1));
+        assert!((d.diff.mean.unwrap() + 0.4 / 3.0).abs() < 1e-12);
+        assert!(against.markdown().contains("chosen with `--against`"));
+        let err = report.clone().pair_against("none").unwrap_err().to_string();
+        assert!(err.contains("--against none") && err.contains("with data: b, a"), "{err}");
     }
 
     #[test]
