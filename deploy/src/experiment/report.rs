@@ -271,11 +271,9 @@ pub struct Report {
     pub methods: Vec<MethodSummary>,
     /// Methods without any data.
     pub missing: Vec<String>,
-    /// The method every other one is paired with: the leader (highest mean final score on the
-    /// metric, the first on ties) unless [`Report::pair_against`] chose another.
+    /// The method every other one is paired with: the leader ([`Report::leader`]) unless
+    /// [`Report::pair_against`] chose another.
     pub reference: Option<String>,
-    /// Whether `reference` is the leader.
-    pub reference_is_leader: bool,
     /// Every other method with data, paired with the reference seed by seed, in file order.
     pub paired: Vec<Paired>,
     /// What the reader should know (incomplete runs, unknown metrics, runs without data).
@@ -331,9 +329,10 @@ fn finals_by_seed(m: &MethodSummary, extra: Option<&str>) -> BTreeMap<u64, f64> 
 
 /// Every method with data but `methods[reference]`, paired with it seed by seed.
 fn pair_with(methods: &[MethodSummary], reference: usize, metric: &str, extras: &[String]) -> Vec<Paired> {
-    let refm = &methods[reference];
-    let keys: Vec<(&str, Option<&str>)> = std::iter::once((metric, None))
+    // Per metric: its name, the extra-metric key, and the reference's finals by seed.
+    let keys: Vec<(&str, Option<&str>, BTreeMap<u64, f64>)> = std::iter::once((metric, None))
         .chain(extras.iter().map(|e| (e.as_str(), Some(e.as_str()))))
+        .map(|(name, extra)| (name, extra, finals_by_seed(&methods[reference], extra)))
         .collect();
     methods
         .iter()
@@ -343,8 +342,8 @@ fn pair_with(methods: &[MethodSummary], reference: usize, metric: &str, extras: 
             method: m.name.clone(),
             metrics: keys
                 .iter()
-                .map(|&(name, extra)| {
-                    let (ours, theirs) = (finals_by_seed(refm, extra), finals_by_seed(m, extra));
+                .map(|(name, extra, ours)| {
+                    let theirs = finals_by_seed(m, *extra);
                     let diffs: Vec<f64> =
                         ours.iter().filter_map(|(seed, a)| theirs.get(seed).map(|b| a - b)).collect();
                     let reference_higher = diffs.iter().filter(|d| **d > 0.0).count();
@@ -472,7 +471,7 @@ pub fn summarise(file: &ExperimentFile, runs: &[RunData]) -> Report {
             final_only: m.final_only,
         });
     }
-    let lead = highest(methods.iter().map(|m| m.scores.metric.mean));
+    let lead = leader_index(&methods);
     let paired = lead.map(|l| pair_with(&methods, l, metric, &file.extra_metrics)).unwrap_or_default();
     let reference = lead.map(|l| methods[l].name.clone());
     Report {
@@ -483,7 +482,6 @@ pub fn summarise(file: &ExperimentFile, runs: &[RunData]) -> Report {
         methods,
         missing,
         reference,
-        reference_is_leader: true,
         paired,
         warnings,
     }
@@ -532,6 +530,11 @@ fn highest(means: impl IntoIterator<Item = Option<f64>>) -> Option<usize> {
         }
     }
     best.map(|(i, _)| i)
+}
+
+/// The index of the leader: the method with the highest mean final score (the first on ties).
+fn leader_index(methods: &[MethodSummary]) -> Option<usize> {
+    highest(methods.iter().map(|m| m.scores.metric.mean))
 }
 
 /// Whether none of `runs` has a value of `metric`.
@@ -608,6 +611,11 @@ impl Report {
         s
     }
 
+    /// The leader's name: the method with the highest mean final score (the first on ties).
+    pub fn leader(&self) -> Option<&str> {
+        leader_index(&self.methods).map(|i| self.methods[i].name.as_str())
+    }
+
     /// Pairs every method with `method` instead of the leader; an unknown method, or one without
     /// data, is an error naming the methods that have data.
     pub fn pair_against(&mut self, method: &str) -> Result<()> {
@@ -619,7 +627,6 @@ impl Report {
                 with_data.join(", ")
             );
         };
-        self.reference_is_leader = self.reference.as_deref() == Some(method);
         self.reference = Some(method.to_string());
         self.paired = pair_with(&self.methods, i, &self.metric, &self.extra_metrics);
         Ok(())
@@ -660,7 +667,7 @@ impl Report {
         s.push_str("\n## Every sweep value\n\n");
         s.push_str(&self.values_table());
         if let Some(reference) = &self.reference {
-            let why = if self.reference_is_leader {
+            let why = if self.leader() == Some(reference.as_str()) {
                 format!("the leader, with the highest mean final `{}`", self.metric)
             } else {
                 "chosen with `--against`".to_string()
@@ -968,7 +975,7 @@ name = "never"
             })
             .collect();
         let report = summarise(&file, &runs);
-        assert_eq!((report.reference.as_deref(), report.reference_is_leader), (Some("a"), true));
+        assert_eq!((report.reference.as_deref(), report.leader()), (Some("a"), Some("a")));
         assert_eq!(report.paired.len(), 1, "the leader and a method without data are not rows");
         let p = &report.paired[0];
         assert_eq!(p.method, "b");
@@ -987,11 +994,14 @@ name = "never"
         // Against b instead: the signs turn, and a is a row.
         let mut against = report.clone();
         against.pair_against("b").unwrap();
-        assert_eq!((against.reference.as_deref(), against.reference_is_leader), (Some("b"), false));
+        assert_eq!((against.reference.as_deref(), against.leader()), (Some("b"), Some("a")));
         let d = &against.paired[0].metrics["eval_success_rate"];
         assert_eq!((against.paired[0].method.as_str(), d.reference_higher), ("a", 1));
         assert!((d.diff.mean.unwrap() + 0.4 / 3.0).abs() < 1e-12);
         assert!(against.markdown().contains("chosen with `--against`"));
+        // Back to the leader by name: the page says it is the leader again.
+        against.pair_against("a").unwrap();
+        assert!(against.markdown().contains("the leader"));
         let err = report.clone().pair_against("none").unwrap_err().to_string();
         assert!(err.contains("--against none") && err.contains("with data: b, a"), "{err}");
     }
